@@ -31,6 +31,7 @@ robot:
     youngs_modulus_Pa: 2.10e11
     density_kg_m3: 7850.0
     poisson_ratio: 0.3
+plugins: []                          # user effect modules (dotted names or .py files), see docs/effects.md
 trajectory:                          # reference motion (paper section 2, Fig. 3)
   duration_s: 0.2                    # paper: T = 0.2 s
   start_deg: [0.0, 0.0, 0.0]         # paper: all cranks horizontal at the start

@@ -1,0 +1,190 @@
+"""The extension point for physical effects: one effect, one module, one subclass of ``Effect``.
+
+A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
+
+1. ``Effect(params)`` - once, with the parameters from config (``effects.<name>`` merged over
+   ``config/effects.yaml``); ``Parameter`` declarations validate them (unit, range) and the
+   error names the key.
+2. ``configure(spec)`` - once, before the Pinocchio model is built: change the model's
+   structure (split rods into elastic elements, free the balls in their sockets, change a mass).
+3. ``bind(model)`` - once, after the build: look up the joint and frame indices you need.
+4. ``generalized_force(state)`` - at every right-hand-side evaluation: the generalized force
+   (length ``nv``, motors included) the effect adds to the equations of motion, from the
+   state's positions, velocities, Jacobians and joint reaction forces. A force on a motor
+   coordinate is something the motor must overcome: it shows in the driving torque.
+5. ``report()`` - once, after the run: parameters and whatever the effect counted.
+
+A new effect (say, motor viscous friction) is therefore a new module with one subclass that
+declares ``name`` and ``parameters`` and implements ``generalized_force``, plus an entry in a
+config overlay (``effects: {motor_viscous_friction: {...}}``) and, for code outside this
+package, either a ``plugins:`` entry naming the module or file, or an entry point in the
+``delta_twin.effects`` group. See docs/effects.md.
+"""
+from __future__ import annotations
+
+import abc
+import importlib
+import importlib.util
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar, Mapping
+
+import numpy as np
+
+from ..errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..model import DeltaModel, ModelSpec
+    from ..plant import PlantState
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One effect parameter: its name in config, SI unit, admissible range, meaning and source."""
+
+    name: str
+    unit: str
+    lower: float = -math.inf
+    upper: float = math.inf
+    lower_inclusive: bool = True
+    doc: str = ""
+
+    def check(self, value, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: '{self.name}' must be a number [{self.unit}], got {value!r}")
+        value = float(value)
+        low_ok = value >= self.lower if self.lower_inclusive else value > self.lower
+        if not (math.isfinite(value) and low_ok and value <= self.upper):
+            lo = "[" if self.lower_inclusive else "("
+            raise ConfigError(f"{where}: '{self.name}' = {value} [{self.unit}] is outside its physical range "
+                              f"{lo}{self.lower}, {self.upper}]")
+        return value
+
+
+class Effect(abc.ABC):
+    """Base class of every physical effect the plant can switch on (see the module docstring)."""
+
+    #: key under ``effects:`` in config, and the name used by diagnose
+    name: ClassVar[str]
+    #: declared parameters; config must give each (defaults live in config/effects.yaml)
+    parameters: ClassVar[tuple[Parameter, ...]] = ()
+    #: evaluation order in a step: effects producing joint forces (clearance) before consumers (friction)
+    order: ClassVar[int] = 50
+    #: one line for reports and for diagnose's ranking
+    summary: ClassVar[str] = ""
+
+    def __init__(self, params: Mapping | None = None, *, where: str | None = None):
+        where = where or f"effects.{self.name}"
+        params = dict(params or {})
+        known = {p.name for p in self.parameters}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown parameter '{unknown[0]}' (known: {', '.join(sorted(known)) or 'none'})")
+        missing = [p.name for p in self.parameters if p.name not in params]
+        if missing:
+            raise ConfigError(f"{where}: missing parameter '{missing[0]}'")
+        self.params = {p.name: p.check(params[p.name], where) for p in self.parameters}
+        self.stats: dict = {}
+        self._validate(where)
+
+    def _validate(self, where: str) -> None:
+        """Cross-parameter checks (e.g. mu_dynamic <= mu_static); raise ConfigError naming the key."""
+
+    def configure(self, spec: "ModelSpec") -> None:
+        """Change the model structure before it is built. Most effects only add forces and change nothing here."""
+
+    def bind(self, model: "DeltaModel") -> None:
+        """Cache indices into the built model (called once, after the build)."""
+        self.model = model
+
+    @abc.abstractmethod
+    def generalized_force(self, state: "PlantState") -> np.ndarray:
+        """Generalized force [N, N m] of length model.nv that this effect adds at ``state``."""
+
+    def report(self) -> dict:
+        return {"parameters": dict(self.params), **self.stats}
+
+
+# -- registry -----------------------------------------------------------------------------------
+EFFECTS: dict[str, type[Effect]] = {}
+
+
+def register(cls: type[Effect]) -> type[Effect]:
+    """Class decorator: make an Effect subclass available under its ``name``."""
+    if not (isinstance(cls, type) and issubclass(cls, Effect)):
+        raise TypeError(f"{cls!r} is not an Effect subclass")
+    EFFECTS[cls.name] = cls
+    return cls
+
+
+def load_plugin(spec: str) -> None:
+    """Import a user's effect module (dotted name or .py file); its @register calls add it."""
+    path = Path(spec)
+    try:
+        if path.suffix == ".py":
+            if not path.is_file():
+                raise ConfigError(f"plugins: no such file {path}")
+            mod_spec = importlib.util.spec_from_file_location(f"delta_twin_plugin_{path.stem}", path)
+            module = importlib.util.module_from_spec(mod_spec)
+            mod_spec.loader.exec_module(module)
+        else:
+            importlib.import_module(spec)
+    except ConfigError:
+        raise
+    except Exception as exc:  # a user's module failing to import is a config problem of theirs
+        raise ConfigError(f"plugins: cannot load effect module '{spec}': {exc}") from exc
+
+
+#: the effect modules that ship with delta_twin (imported on first lookup)
+BUILTIN_MODULES = ("clearance", "flexibility", "friction", "payload_mass", "motor_friction")
+
+
+def _load_builtins() -> None:
+    for mod in BUILTIN_MODULES:
+        try:
+            importlib.import_module(f"{__package__}.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.{mod}":
+                raise
+
+
+def _load_entry_points() -> None:
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="delta_twin.effects"):
+        if ep.name not in EFFECTS:
+            cls = ep.load()
+            register(cls)
+
+
+def effect_class(name: str) -> type[Effect]:
+    _load_builtins()
+    if name not in EFFECTS:
+        _load_entry_points()
+    if name not in EFFECTS:
+        raise ConfigError(f"effects: unknown effect '{name}' (known: {', '.join(sorted(EFFECTS))})")
+    return EFFECTS[name]
+
+
+def available_effects() -> dict[str, type[Effect]]:
+    """Every effect known: built in, from entry points, and registered by loaded plugins."""
+    _load_builtins()
+    _load_entry_points()
+    return dict(EFFECTS)
+
+
+def build_effects(cfg: Mapping) -> list[Effect]:
+    """Effects switched on in a merged config, each with defaults merged under its parameters."""
+    for plugin in cfg.get("plugins", []) or []:
+        load_plugin(str(plugin))
+    effects = []
+    for name, overrides in (cfg.get("effects") or {}).items():
+        cls = effect_class(name)
+        if overrides is True:
+            overrides = {}
+        if not isinstance(overrides, Mapping):
+            raise ConfigError(f"effects.{name}: expected a mapping of parameters (or {{}}), got {overrides!r}")
+        params = {**(cfg.get("effect_defaults", {}).get(name) or {}), **overrides}
+        effects.append(cls(params))
+    return sorted(effects, key=lambda e: e.order)

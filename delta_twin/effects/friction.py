@@ -1,0 +1,63 @@
+"""Friction in the 12 passive spherical joints (paper Scenario 1).
+
+A ball joint resists its relative rotation with a torque of magnitude mu(|w|) |F| r_ball
+opposing the relative angular velocity w (Rodrigues da Silva et al., Multibody Syst. Dyn. 56,
+2022; the same law as ADAMS' spherical-joint FRICTION with BALL_RADIUS). |F| is the joint's
+reaction force as the plant computes it at that instant (the loop force at a platform-side
+ball, the crank's force at a crank-side ball, or the contact force when there is clearance).
+mu(w) is Coulomb with a Stribeck transition, mu_k + (mu_s - mu_k) exp(-(w / w_s)^2), and the
+direction is regularised with tanh(|w| / w_eps) so the torque is smooth through w = 0.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Effect, Parameter, register
+
+
+@register
+class SphericalJointFriction(Effect):
+    name = "friction"
+    summary = "Coulomb-Stribeck friction torque mu |F| r_ball in the 12 spherical joints"
+    order = 60                      # after clearance, which supplies the contact forces
+    uses_joint_forces = True
+    parameters = (
+        Parameter("mu_static", "-", 0.0, 1.0, doc="static friction coefficient"),
+        Parameter("mu_dynamic", "-", 0.0, 1.0, doc="dynamic (kinetic) friction coefficient"),
+        Parameter("ball_radius_m", "m", 0.0, 0.1, lower_inclusive=False, doc="lever of the friction force"),
+        Parameter("stribeck_velocity_rad_s", "rad/s", 0.0, lower_inclusive=False,
+                  doc="relative angular speed of the static-to-dynamic transition"),
+        Parameter("regularisation_velocity_rad_s", "rad/s", 0.0, lower_inclusive=False,
+                  doc="angular speed below which the torque fades linearly to zero (tanh)"),
+    )
+
+    def _validate(self, where: str) -> None:
+        from ..errors import ConfigError
+
+        if self.params["mu_dynamic"] > self.params["mu_static"]:
+            raise ConfigError(f"{where}: 'mu_dynamic' ({self.params['mu_dynamic']}) must not exceed "
+                              f"'mu_static' ({self.params['mu_static']})")
+
+    def coefficient(self, speed_rad_s):
+        p = self.params
+        return p["mu_dynamic"] + (p["mu_static"] - p["mu_dynamic"]) * np.exp(-(speed_rad_s / p["stribeck_velocity_rad_s"]) ** 2)
+
+    def joint_torques(self, state) -> np.ndarray:
+        """(12, 3) friction torque on each rod at its joints [N m], frame `base`."""
+        p = self.params
+        out = np.zeros((len(state.J_ball), 3))
+        for i in range(len(state.J_ball)):
+            w = state.relative_angular_velocity(i)
+            speed = np.linalg.norm(w)
+            if speed == 0.0:
+                continue
+            force = np.linalg.norm(state.joint_forces[i])
+            magnitude = self.coefficient(speed) * force * p["ball_radius_m"] * np.tanh(speed / p["regularisation_velocity_rad_s"])
+            out[i] = -magnitude * w / speed
+        return out
+
+    def generalized_force(self, state) -> np.ndarray:
+        f = np.zeros(len(state.v))
+        for i, torque in enumerate(self.joint_torques(state)):
+            f += (state.J_ball[i][3:] - state.J_socket[i][3:]).T @ torque
+        return f
