@@ -75,6 +75,30 @@ def _cylinder_inertia(mass: float, length: float, radius: float, com_x: float) -
     return pin.Inertia(mass, np.array([com_x, 0.0, 0.0]), np.diag([ixx, iyy, iyy]))
 
 
+def add_rod_chain(m: pin.Model, parent: int, placement: pin.SE3, lengths: list[float], mass_kg: float,
+                  radius_m: float, tag: str) -> Rod:
+    """A rod along local x of ``placement``: a universal joint at its first end, then one rigid
+    element per length, consecutive elements joined by two-axis bending joints (local y, z).
+
+    One length gives a rigid rod. The mass is spread in proportion to the element lengths.
+    Returns the Rod with its joint ids and the velocity slices of the bending joints.
+    """
+    total = sum(lengths)
+    rod = Rod(-1, -1, element_lengths_m=list(lengths))
+    jid = m.addJoint(parent, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])), placement,
+                     f"S_{tag}1")
+    rod.joint_ids.append(jid)
+    for e, le in enumerate(lengths):
+        m.appendBodyToJoint(jid, _cylinder_inertia(mass_kg * le / total, le, radius_m, le / 2), pin.SE3.Identity())
+        if e + 1 < len(lengths):
+            jid = m.addJoint(jid, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])),
+                             pin.SE3(np.eye(3), np.array([le, 0, 0])), f"bend_{tag}_{e}")
+            rod.joint_ids.append(jid)
+            iv = m.joints[jid].idx_v
+            rod.bending_v.append(slice(iv, iv + 2))
+    return rod
+
+
 def _frame_from_x(x: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
     x = x / np.linalg.norm(x)
     y = y_hint - (y_hint @ x) * x
@@ -133,23 +157,13 @@ class DeltaModel:
                     parent = m.addJoint(parent, pin.JointModelTranslation(), placement, f"gap_{tag}1")
                     translation_v = slice(m.joints[parent].idx_v, m.joints[parent].idx_v + 3)
                     placement = pin.SE3.Identity()
-                rod = Rod(k, j, element_lengths_m=list(lengths))
-                jid = m.addJoint(parent, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])),
-                                 placement, f"S_{tag}1")
-                rod.joint_ids.append(jid)
-                ball1 = m.addFrame(pin.Frame(f"ball_{tag}1", jid, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
-                self.spherical.append(SphericalJoint(f"S_{tag}1", k, j, 1, ball1, socket_fid, jid, translation_v))
-                for e, le in enumerate(lengths):
-                    mass = robot.rod_mass_kg * le / L
-                    m.appendBodyToJoint(jid, _cylinder_inertia(mass, le, radius, le / 2), pin.SE3.Identity())
-                    if e + 1 < len(lengths):
-                        jid = m.addJoint(jid, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])),
-                                         pin.SE3(np.eye(3), np.array([le, 0, 0])), f"bend_{tag}_{e}")
-                        rod.joint_ids.append(jid)
-                        iv = m.joints[jid].idx_v
-                        rod.bending_v.append(slice(iv, iv + 2))
-                ball2 = m.addFrame(pin.Frame(f"ball_{tag}2", jid, pin.SE3(np.eye(3), np.array([lengths[-1], 0, 0])),
-                                             pin.FrameType.OP_FRAME))
+                rod = add_rod_chain(m, parent, placement, lengths, robot.rod_mass_kg, radius, tag)
+                rod.arm, rod.rod = k, j
+                ball1 = m.addFrame(pin.Frame(f"ball_{tag}1", rod.joint_ids[0], pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+                self.spherical.append(SphericalJoint(f"S_{tag}1", k, j, 1, ball1, socket_fid, rod.joint_ids[0],
+                                                     translation_v))
+                ball2 = m.addFrame(pin.Frame(f"ball_{tag}2", rod.joint_ids[-1],
+                                             pin.SE3(np.eye(3), np.array([lengths[-1], 0, 0])), pin.FrameType.OP_FRAME))
                 rod_ends.append((k, j, tag, ball2, socket_world - p0))
                 self.rods.append(rod)
         # -- platform with payload on a free joint of Euclidean coordinates
