@@ -10,3 +10,18 @@ effects:
     stribeck_velocity_rad_s: 0.1           # CHOSEN: ADAMS' default stiction transition velocity 0.1 mm/s on a 1 mm ball
     regularisation_velocity_rad_s: 0.01    # CHOSEN: a tenth of the Stribeck velocity, so that the smooth sign
                                            # function does not reshape the Stribeck curve; joint rates reach ~10 rad/s
+  clearance:                               # delta_twin/effects/clearance.py
+    clearance_m: 1.0e-4                    # paper section 3.3 (S3): 0.1 mm in all 12 spherical joints
+    contact_ball_radius_m: 0.010           # CHOSEN: a ball as wide as the 20 mm rod (paper T2 d2); gives K = 1.5e11 N/m^1.5 (notes)
+    restitution: 0.9                       # notes: usual for lubricated steel
+    reference_impact_velocity_m_s: 0.1     # CHOSEN: order of the speed at which a ball crosses a 0.2 mm gap in ~1 ms
+    preload_N: 0.0                         # paper: no preload mentioned; the *_preload scenarios use 300 N (see README)
+  flexibility:                             # delta_twin/effects/flexibility.py (rods 2 and 3 elastic, paper S2)
+    segments: 4                            # CHOSEN: the smallest number of RFE spring elements whose first two
+                                           # free-free bending pairs lie within 2 % of Euler-Bernoulli (n = 4: -0.07 %,
+                                           # -0.23 %; n = 3: +0.2 %, +11.8 %); the paper kept two pairs (< 250 Hz)
+    damping_ratio: 0.01                    # notes: ADAMS' default modal damping, 1 % below 100 Hz, which the paper's
+                                           # 78.7 Hz first rod mode got; applied to the rod's first free-free mode,
+                                           # stiffness-proportional (d = beta k), so higher modes get more
+    start_in_static_equilibrium: 1         # CHOSEN: start in the static sag under gravity (as the rigid reference
+                                           # starts in equilibrium), so that S2 shows what the motion excites

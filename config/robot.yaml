@@ -41,4 +41,7 @@ simulation:
   rtol: 1.0e-7                       # CHOSEN: error-controlled integration (scipy); halving is tested for convergence
   atol: 1.0e-9
   max_step_s: 1.0e-3                 # CHOSEN: never step over a 1 ms feature of the command
-  settle_s: 0.0                      # time held at the start pose before the motion (used by clearance)
+  settle_s: 0.0                      # time held at the start pose before the motion [s]
+  method: RK45                       # CHOSEN: scipy solve_ivp method (explicit, error-controlled)
+  baumgarte_rad_s: 200.0             # CHOSEN: loop-closure drift correction, critically damped at 200 rad/s
+                                     # (far below the error-controlled step rate, far above the motion's 5 Hz)

@@ -169,14 +169,17 @@ class BagWriter:
     def __init__(self, path: str | os.PathLike, *, overwrite: bool = False):
         self.path = Path(path)
         self.overwrite = overwrite
+        self._file_name = f"{self.path.name}_0.mcap"
         self._partial: Path | None = None
         self._stream = None
         self._mcap: McapWriter | None = None
+        self._reset()
+
+    def _reset(self) -> None:
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
         self._t_min: int | None = None
         self._t_max: int | None = None
-        self._file_name = f"{self.path.name}_0.mcap"
 
     # -- life cycle -------------------------------------------------------------------------
     def open(self) -> "BagWriter":
@@ -184,6 +187,7 @@ class BagWriter:
         if self._mcap is not None:
             raise BagError(f"{self.path}: bag writer is open already")
         self._check_target()
+        self._reset()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._partial = self.path.with_name(f"{self.path.name}.partial-{uuid.uuid4().hex[:8]}")
@@ -218,8 +222,7 @@ class BagWriter:
             if isinstance(exc, OSError):
                 raise BagError(f"{self.path}: cannot finish bag: {exc}") from exc
             raise
-        self._mcap = None
-        self._partial = None
+        self._mcap = self._partial = self._stream = None
         return self.path
 
     def abort(self) -> None:
@@ -231,9 +234,7 @@ class BagWriter:
                 pass
         if self._partial is not None:
             shutil.rmtree(self._partial, ignore_errors=True)
-        self._mcap = None
-        self._partial = None
-        self._stream = None
+        self._mcap = self._partial = self._stream = None
 
     def __enter__(self) -> "BagWriter":
         return self.open()
@@ -264,15 +265,18 @@ class BagWriter:
             encoders = serialize_dynamic(msgtype, text)
             fields = _field_table(msgtype, text)
         except Exception as exc:  # the vendored rosidl parser raises many kinds
-            raise BagError(f"{self.path}: cannot parse the definition of {msgtype}: {exc}") from exc
+            raise BagError(f"{self.path}: cannot parse the definition of {msgtype}: "
+                           f"{exc}") from exc
         if msgtype not in self._schemas:
-            self._schemas[msgtype] = mcap.register_schema(msgtype, SchemaEncoding.ROS2, text.encode())
+            self._schemas[msgtype] = mcap.register_schema(msgtype, SchemaEncoding.ROS2,
+                                                          text.encode())
         channel_id = mcap.register_channel(
             topic=name, message_encoding=MessageEncoding.CDR, schema_id=self._schemas[msgtype],
             metadata={"offered_qos_profiles": _dump_yaml(profiles).rstrip("\n")})
-        self._topics[name] = _Topic(msgtype, profiles,
-                                    TYPE_HASHES.get(msgtype, "") if type_hash is None else type_hash,
-                                    channel_id, encoders[msgtype], fields)
+        if type_hash is None:
+            type_hash = TYPE_HASHES.get(msgtype, "")
+        self._topics[name] = _Topic(msgtype, profiles, type_hash, channel_id, encoders[msgtype],
+                                    fields)
 
     def write(self, topic: str, t_ns: int, msg: Mapping) -> None:
         """Serialise a plain nested dict (field names as in the .msg) and log it at t_ns."""
@@ -412,7 +416,8 @@ class BagReader:
         self.files = [self.path / Path(n).name for n in names]
         missing = [f.name for f in self.files if not f.is_file()]
         if missing:
-            raise BagError(f"{self.path} is not a complete rosbag2 bag: missing {', '.join(missing)}")
+            raise BagError(f"{self.path} is not a complete rosbag2 bag: missing "
+                           f"{', '.join(missing)}")
         for file in self.files:
             self._check_file(file)
 

@@ -204,20 +204,25 @@ class DeltaModel:
         return np.concatenate([self.data.oMf[sj.ball_frame].translation - self.data.oMf[sj.socket_frame].translation
                                for sj in joints])
 
-    def assemble(self, q_motor: np.ndarray, tol: float = 1e-12) -> np.ndarray:
-        """Configuration with the given motor angles and every ball centred in its socket (Gauss-Newton)."""
-        q = np.zeros(self.nq)
+    def assemble(self, q_motor: np.ndarray, tol: float = 1e-12, q_init: np.ndarray | None = None,
+                 offsets: np.ndarray | None = None) -> np.ndarray:
+        """Configuration with the given motor angles and the platform-side balls at ``offsets``
+        [m] (6, 3) from their socket centres (default: centred), by Gauss-Newton over the rods'
+        and the platform's coordinates; crank-side ball offsets are kept as in ``q_init``."""
+        q = np.zeros(self.nq) if q_init is None else np.array(q_init, dtype=float)
         q[self.motor_v] = q_motor
-        if np.allclose(q_motor, 0.0):
+        if np.allclose(q_motor, 0.0) and offsets is None and q_init is None:
             return q
-        p = self.kin.forward(q_motor) - self.kin.tool
-        q[self.model.joints[self.platform_joint - 1].idx_q:][:3] = p - (self.kin.forward(np.zeros(3)) - self.kin.tool)
+        if q_init is None:
+            p = self.kin.forward(q_motor) - self.kin.tool
+            q[self.model.joints[self.platform_joint - 1].idx_q:][:3] = p - (self.kin.forward(np.zeros(3)) - self.kin.tool)
+        target = np.zeros(18) if offsets is None else np.asarray(offsets, dtype=float).ravel()
         free = np.array([i for i in self.u_v if not any(sj.translation_v is not None and
                                                           sj.translation_v.start <= i < sj.translation_v.stop
                                                           for sj in self.spherical)])
         joints = [sj for sj in self.spherical if sj.end == 2]
         for _ in range(50):
-            res = self.closure_residual(q)
+            res = self.closure_residual(q) - target
             if np.max(np.abs(res)) < tol:
                 return q
             pin.computeJointJacobians(self.model, self.data, q)

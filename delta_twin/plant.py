@@ -168,7 +168,7 @@ class Plant:
             if closures:
                 sol = scipy.linalg.lu_solve(lu, np.concatenate([rhs_u, rhs_c]), check_finite=False)
                 a_u, lam = sol[:nu], sol[nu:].reshape(-1, 3)
-                state.joint_forces = self._reactions(q, v, a_u, ddqm, lam, idx)
+                state.joint_forces = self._reactions(q, v, a_u, ddqm, lam, idx, all_joints=full)
             else:
                 a_u, lam = scipy.linalg.cho_solve(chol, rhs_u, check_finite=False), None
         self._joint_forces = state.joint_forces
@@ -200,13 +200,13 @@ class Plant:
         }
         return dy, out
 
-    def _reactions(self, q, v, a_u, ddqm, lam, idx) -> np.ndarray:
+    def _reactions(self, q, v, a_u, ddqm, lam, idx, all_joints=False) -> np.ndarray:
         """Forces on the balls: lambda at the closed joints, the crank's force at the crank-side balls."""
         forces = self._joint_forces.copy()
         sj = self.dm.spherical
         for i, f in zip(idx, lam):
             forces[i] = f
-        if not self._needs_forces:
+        if not (self._needs_forces or all_joints):
             return forces
         m, d = self.dm.model, self._rnea_data
         a = np.empty(m.nv)

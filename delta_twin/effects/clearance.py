@@ -1,0 +1,146 @@
+"""Radial clearance in the 12 spherical joints (paper Scenario 3): a ball free in its socket.
+
+Each ball may move anywhere inside a sphere of radius c (the radial clearance) around its
+socket centre: free flight inside the gap, a contact force once the penetration
+delta = |x_ball - x_socket| - c is positive. The model therefore has no loop constraint at all
+(``ModelSpec.clearance``: the crank-side balls get a 3-dof translation in their sockets, the
+platform-side balls are joined to the platform only by this force), so nothing forbids the gap.
+
+Contact law: Hertz for a ball of radius R1 inside a socket of radius R2 = R1 + c,
+K = 4/3 E* sqrt(R*), 1/R* = 1/R1 - 1/R2, 1/E* = 2 (1 - nu^2) / E (steel on steel), exponent
+1.5, with Hunt-Crossley dissipation F = K delta^1.5 (1 + 3/2 (1 - e) d(delta)/dt / v_ref)
+(never pulling). v_ref stands for the impact velocity of the classic law, which would need a
+memory of each impact; a fixed reference velocity keeps the force a function of the state
+(stateless), so that error-controlled integration stays valid.
+
+Preload: real Delta robots press the two rods of each parallelogram together with springs at
+both ends, which keeps every ball on its socket wall. ``preload_N`` is the force of each such
+spring, applied between the two balls it joins (a constant-force spring along the line
+between them). Zero means no springs (the paper's S3 as stated).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ConfigError
+from .base import Effect, Parameter, register
+
+
+@register
+class SphericalJointClearance(Effect):
+    name = "clearance"
+    summary = "radial clearance in the 12 spherical joints, Hertz contact with Hunt-Crossley damping"
+    order = 10                      # first: friction uses the contact forces it computes
+    parameters = (
+        Parameter("clearance_m", "m", 0.0, 0.01, lower_inclusive=False, doc="radial clearance c"),
+        Parameter("contact_ball_radius_m", "m", 0.0, 0.1, lower_inclusive=False, doc="ball radius R1 of the Hertz contact"),
+        Parameter("restitution", "-", 0.0, 1.0, lower_inclusive=False, doc="coefficient of restitution e"),
+        Parameter("reference_impact_velocity_m_s", "m/s", 0.0, lower_inclusive=False,
+                  doc="v_ref of the Hunt-Crossley damping term"),
+        Parameter("preload_N", "N", 0.0, doc="force of each spring pressing a rod pair together (0: none)"),
+    )
+
+    def configure(self, spec) -> None:
+        spec.clearance = True
+        robot = spec.robot
+        r1 = self.params["contact_ball_radius_m"]
+        r2 = r1 + self.params["clearance_m"]
+        r_eff = 1.0 / (1.0 / r1 - 1.0 / r2)
+        e_eff = robot.youngs_modulus_Pa / (2.0 * (1.0 - robot.poisson_ratio**2))
+        self.stiffness = 4.0 / 3.0 * e_eff * np.sqrt(r_eff)          # [N/m^1.5]
+        if not self.stiffness > 0:
+            raise ConfigError("effects.clearance: the contact stiffness is not positive (check the material)")
+        self.stats["hertz_stiffness_N_m1_5"] = float(self.stiffness)
+
+    def bind(self, model) -> None:
+        super().bind(model)
+        # preload springs: (index of the rod-2 ball, index of the rod-3 ball) per arm and end
+        by_key = {(sj.arm, sj.rod, sj.end): i for i, sj in enumerate(model.spherical)}
+        self.pairs = [(by_key[(k, 2, end)], by_key[(k, 3, end)]) for k in range(3) for end in (1, 2)]
+
+    def contact_force(self, penetration_m, rate_m_s):
+        p = self.params
+        force = self.stiffness * penetration_m**1.5 * (1.0 + 1.5 * (1.0 - p["restitution"]) * rate_m_s
+                                                      / p["reference_impact_velocity_m_s"])
+        return max(force, 0.0)
+
+    def generalized_force(self, state) -> np.ndarray:
+        c = self.params["clearance_m"]
+        f = np.zeros(len(state.v))
+        for i in range(len(state.J_ball)):
+            d = state.p_ball[i] - state.p_socket[i]
+            dist = np.linalg.norm(d)
+            penetration = dist - c
+            if penetration <= 0.0:
+                state.joint_forces[i] = 0.0
+                continue
+            n = d / dist
+            rate = n @ state.relative_velocity(i)
+            on_ball = -self.contact_force(penetration, rate) * n
+            state.joint_forces[i] = on_ball
+            f += (state.J_ball[i][:3] - state.J_socket[i][:3]).T @ on_ball
+        preload = self.params["preload_N"]
+        if preload > 0.0:
+            for i2, i3 in self.pairs:
+                u = state.p_ball[i3] - state.p_ball[i2]
+                u /= np.linalg.norm(u)
+                f += state.J_ball[i2][:3].T @ (preload * u) - state.J_ball[i3][:3].T @ (preload * u)
+        return f
+
+    def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
+        """Start with every ball resting on its socket wall where the ideal joint force pushes it.
+
+        The ideal model's joint forces at the start pose (plus the preload springs' pull) give
+        each contact force's direction and size, hence each ball's offset (c + Hertz
+        deflection) from its socket centre; the rods and platform are then assembled to fit.
+        Centred balls would instead drop across the gap at t = 0.
+        """
+        from ..plant import Plant  # local: plant imports the effects package
+
+        ideal_cfg = {k: v for k, v in plant.cfg.items() if k != "effects"}
+        ideal_cfg["effects"] = {}
+        ideal = Plant(ideal_cfg)
+        y_ideal = np.concatenate([ideal.dm.q_start[ideal.dm.u_v], np.zeros(len(ideal.dm.u_v))])
+        command = _Hold(ideal.dm.q_start[ideal.dm.motor_v])
+        _, out = ideal._evaluate(0.0, y_ideal, command, full=True)
+        on_ball = out["joint_forces"].copy()
+        preload = self.params["preload_N"]
+        if preload > 0.0:
+            pin_data = ideal.dm.data
+            import pinocchio as pin
+
+            pin.framesForwardKinematics(ideal.dm.model, pin_data, ideal.dm.q_start)
+            pos = np.array([pin_data.oMf[sj.ball_frame].translation for sj in ideal.dm.spherical])
+            for i2, i3 in self.pairs:
+                u = (pos[i3] - pos[i2]) / np.linalg.norm(pos[i3] - pos[i2])
+                on_ball[i2] -= preload * u      # the socket holds the ball against the spring's pull
+                on_ball[i3] += preload * u
+        c = self.params["clearance_m"]
+        model = self.model
+        offsets = np.zeros((len(model.spherical), 3))
+        for i, force in enumerate(on_ball):
+            size = np.linalg.norm(force)
+            if size > 0:
+                offsets[i] = -(c + (size / self.stiffness) ** (2.0 / 3.0)) * force / size
+        q = model.q_start.copy()
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(model.model, model.data, q)
+        for i, sj in enumerate(model.spherical):
+            if sj.translation_v is not None:
+                rot = model.data.oMf[sj.socket_frame].rotation
+                q[sj.translation_v] = rot.T @ offsets[i]
+        far = [i for i, sj in enumerate(model.spherical) if sj.end == 2]
+        q = model.assemble(q[model.motor_v], q_init=q, offsets=offsets[far])
+        self.stats["start_ball_offsets_m"] = float(np.max(np.linalg.norm(offsets, axis=1)))
+        y = y0.copy()
+        y[: len(model.u_v)] = q[model.u_v]
+        return y
+
+
+class _Hold:
+    def __init__(self, q):
+        self.q = np.asarray(q, dtype=float)
+
+    def evaluate(self, t):
+        return self.q, np.zeros(3), np.zeros(3)

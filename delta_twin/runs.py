@@ -1,0 +1,52 @@
+"""One scenario end to end: plant run, bag, summary, plot (what ``delta-twin run`` does)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+from .config import load_config, resolve_scenario
+from .fileio import write_json
+from .plant import Plant
+from .records import write_run_bag
+from .results import PlantResult
+from .trajectory import QuinticTrajectory
+
+
+def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> dict:
+    """Built-in robot, then the user's --model files, then the scenario file."""
+    return load_config([*models, resolve_scenario(scenario)])
+
+
+def simulate_scenario(cfg: dict, progress: bool = False) -> tuple[PlantResult, QuinticTrajectory]:
+    from .cli import _progress_bar
+
+    trajectory = QuinticTrajectory.from_config(cfg)
+    plant = Plant(cfg)
+    callback, close = _progress_bar(plant.name, disable=not progress)
+    try:
+        result = plant.run(trajectory, progress=callback)
+    finally:
+        close()
+    return result, trajectory
+
+
+def run_scenario(scenario, models, out: Path, progress: bool = True, print_fn: Callable = print) -> dict:
+    from .plots import plot_reference
+    from .summary import format_table, reference_summary, reference_table
+
+    cfg = scenario_config(scenario, models)
+    result, trajectory = simulate_scenario(cfg, progress)
+    name = result.scenario
+    out.mkdir(parents=True, exist_ok=True)
+    command = trajectory.sample(cfg["simulation"]["output_rate_hz"])
+    write_run_bag(out / "bags" / name, result, command, overwrite=True)
+    summary = reference_summary(result, trajectory)
+    plot = out / f"{name}.png"
+    plot_reference(result, plot)
+    doc = {"scenario": name, "config_sources": cfg["sources"], "reference" if name == "reference" else name: summary,
+           "effects": result.info["effects"], "plot": str(plot)}
+    write_json(out / "summary.json", doc)
+    print_fn(f"{name}: {cfg['scenario'].get('description', '')}  (wall time {result.info['wall_time_s']:.2f} s, "
+             f"{result.info['n_steps']} steps)")
+    print_fn(format_table(reference_table(summary)))
+    return doc
