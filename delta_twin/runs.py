@@ -4,7 +4,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable, Sequence
 
-from .config import load_config, resolve_scenario
+from .config import load_config, load_yaml, resolve_scenario
+from .effects import build_effects
+from .errors import ConfigError
 from .fileio import write_json
 from .plant import Plant
 from .records import write_run_bag
@@ -13,8 +15,19 @@ from .trajectory import QuinticTrajectory
 
 
 def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> dict:
-    """Built-in robot, then the user's --model files, then the scenario file."""
-    return load_config([*models, resolve_scenario(scenario)])
+    """Built-in robot, then the user's --model files, then the scenario file.
+
+    A scenario other than the reference must switch on at least one effect (otherwise it is
+    the reference under another name, and its deviations would be zero by construction).
+    """
+    path = resolve_scenario(scenario)
+    cfg = load_config([*models, path])
+    data = load_yaml(path)
+    if cfg["scenario"].get("name") != "reference" and not data.get("effects"):
+        raise ConfigError(f"{path}: scenario '{cfg['scenario'].get('name')}' combines no effect: "
+                          "list at least one under 'effects' (or name it 'reference')")
+    build_effects(cfg)  # validates every effect's parameters now, naming the key
+    return cfg
 
 
 def simulate_scenario(cfg: dict, progress: bool = False) -> tuple[PlantResult, QuinticTrajectory]:

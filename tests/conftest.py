@@ -1,0 +1,40 @@
+"""Shared fixtures. DDS stays on loopback in every test process (set before any rclpy.init)."""
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def reference_cfg():
+    from delta_twin.config import load_config
+
+    return load_config([ROOT / "config" / "scenarios" / "reference.yaml"])
+
+
+@pytest.fixture(scope="session")
+def reference_run(reference_cfg):
+    from delta_twin.plant import simulate
+
+    return simulate(reference_cfg)
+
+
+@pytest.fixture
+def overlay(tmp_path):
+    """Write a dict as a YAML overlay file and return its path."""
+    import yaml
+
+    counter = {"n": 0}
+
+    def make(data: dict) -> Path:
+        counter["n"] += 1
+        path = tmp_path / f"overlay_{counter['n']}.yaml"
+        path.write_text(yaml.safe_dump(data))
+        return path
+
+    return make
