@@ -12,10 +12,15 @@ effects:
                                            # function does not reshape the Stribeck curve; joint rates reach ~10 rad/s
   clearance:                               # delta_twin/effects/clearance.py
     clearance_m: 1.0e-4                    # paper section 3.3 (S3): 0.1 mm in all 12 spherical joints
+    contact_law: hertz                     # CHOSEN: steel Hertz contact (notes); adams_impact = ADAMS' IMPACT defaults
     contact_ball_radius_m: 0.010           # CHOSEN: a ball as wide as the 20 mm rod (paper T2 d2); gives K = 1.5e11 N/m^1.5 (notes)
     restitution: 0.9                       # notes: usual for lubricated steel
     reference_impact_velocity_m_s: 0.1     # CHOSEN: order of the speed at which a ball crosses a 0.2 mm gap in ~1 ms
     preload_N: 0.0                         # paper: no preload mentioned; the *_preload scenarios use 300 N (see README)
+    impact_stiffness_N_m_e: 3.98e11        # ADAMS IMPACT default k = 1e5 N/mm^2.2, in SI: 1e5 * 1000^2.2 (adams_impact only)
+    impact_exponent: 2.2                   # ADAMS IMPACT default e (adams_impact only)
+    impact_damping_N_s_m: 1.0e4            # ADAMS IMPACT default c_max = 10 N s/mm (adams_impact only)
+    impact_penetration_m: 1.0e-4           # ADAMS IMPACT default d = 0.1 mm (adams_impact only)
   flexibility:                             # delta_twin/effects/flexibility.py (rods 2 and 3 elastic, paper S2)
     segments: 4                            # CHOSEN: the smallest number of RFE spring elements whose first two
                                            # free-free bending pairs lie within 2 % of Euler-Bernoulli (n = 4: -0.07 %,
@@ -25,3 +30,11 @@ effects:
                                            # stiffness-proportional (d = beta k), so higher modes get more
     start_in_static_equilibrium: 1         # CHOSEN: start in the static sag under gravity (as the rigid reference
                                            # starts in equilibrium), so that S2 shows what the motion excites
+  # candidates an engineer suspects next (used by diagnose; zero by default: the nominal robot has none)
+  payload_mass:                            # delta_twin/effects/payload_mass.py
+    mass_error_kg: 0.0
+  motor_viscous_friction:                  # delta_twin/effects/motor_viscous_friction.py
+    viscous_N_m_s: 0.0
+  motor_coulomb_friction:                  # delta_twin/effects/motor_coulomb_friction.py
+    coulomb_N_m: 0.0
+    regularisation_velocity_rad_s: 0.05    # CHOSEN: 1 % of the motors' peak 5.7 rad/s (C), far below it

@@ -87,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
     common(p_study)
     p_study.add_argument("--scenarios", metavar="LIST", help="comma-separated subset, e.g. S1,S2,S4 (default: all)")
     p_study.set_defaults(func=cmd_study)
+    try:
+        from .twin_cli import add_compare_parser, add_diagnose_parser
+    except ImportError:  # the twin commands ship with delta_twin.twin_cli
+        pass
+    else:
+        add_compare_parser(sub)
+        add_diagnose_parser(sub)
     return parser
 
 

@@ -73,8 +73,8 @@ class PlantState:
     q: np.ndarray                      # full configuration (motors first)
     v: np.ndarray                      # full velocity
     model: DeltaModel
-    J_ball: list                       # per spherical joint: 6 x nv Jacobian of the ball (on the rod)
-    J_socket: list                     # per spherical joint: 6 x nv Jacobian of the socket (crank / platform)
+    J_ball: np.ndarray                 # (12, 6, nv) Jacobians of the balls (on the rods), linear then angular
+    J_socket: np.ndarray               # (12, 6, nv) Jacobians of the sockets (on the cranks / the platform)
     p_ball: np.ndarray                 # (12, 3) ball centres [m]
     p_socket: np.ndarray               # (12, 3) socket centres [m]
     joint_forces: np.ndarray           # (12, 3) force on the ball (rod) at each joint [N]
@@ -87,6 +87,12 @@ class PlantState:
     def relative_velocity(self, i: int) -> np.ndarray:
         """Velocity of the ball centre relative to the socket centre [m/s]."""
         return (self.J_ball[i][:3] - self.J_socket[i][:3]) @ self.v
+
+    def relative_jacobians(self) -> np.ndarray:
+        """(12, 6, nv) Jacobians of the ball relative to its socket (linear, then angular)."""
+        if "J_rel" not in self.extras:
+            self.extras["J_rel"] = self.J_ball - self.J_socket
+        return self.extras["J_rel"]
 
 
 class Plant:
@@ -121,8 +127,40 @@ class Plant:
         self._needs_forces = any(getattr(e, "uses_joint_forces", False) for e in self.effects)
         self._joint_forces = np.zeros((len(self.dm.spherical), 3))
         self.n_evaluations = 0
+        self._prepare_indices()
 
     # -- one evaluation of the equations of motion -------------------------------------------
+    def _prepare_indices(self) -> None:
+        """Index arrays computed once: joint supports of the 24 ball and socket frames, KKT blocks."""
+        m, dm = self.dm.model, self.dm
+        frames = [sj.ball_frame for sj in dm.spherical] + [sj.socket_frame for sj in dm.spherical]
+        masks = np.zeros((len(frames), m.nv))
+        for row, fid in enumerate(frames):
+            joint = m.frames[fid].parentJoint
+            for j in m.supports[joint]:
+                if j > 0:
+                    jm = m.joints[j]
+                    masks[row, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+        self._frames = frames
+        self._masks = masks[:, None, :]
+        self._closure_idx = np.array([dm.spherical.index(c) for c in dm.closures], dtype=int)
+        uv, mv = self._uv, self._mv
+        self._ix_uu, self._ix_um = np.ix_(uv, uv), np.ix_(uv, mv)
+        self._ix_mu, self._ix_mm = np.ix_(mv, uv), np.ix_(mv, mv)
+
+    def _frame_jacobians(self, d) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 3) and LOCAL_WORLD_ALIGNED Jacobians (n, 6, nv) of the ball and socket frames.
+
+        From the world-frame joint Jacobian data.J (spatial velocity at the world origin): the
+        point p moves with v + w x p, so J_lin = J_v - [p]x J_w, restricted to the frame's supports.
+        """
+        pos = np.array([d.oMf[f].translation for f in self._frames])
+        Jv, Jw = d.J[:3], d.J[3:]
+        px, py, pz = pos[:, 0, None], pos[:, 1, None], pos[:, 2, None]
+        cross = np.stack([py * Jw[2] - pz * Jw[1], pz * Jw[0] - px * Jw[2], px * Jw[1] - py * Jw[0]], axis=1)
+        J = np.concatenate([Jv[None] - cross, np.broadcast_to(Jw, cross.shape)], axis=1) * self._masks
+        return pos, J
+
     def _evaluate(self, t: float, y: np.ndarray, command: MotorCommand, full: bool = False):
         dm, m, d = self.dm, self.dm.model, self._data
         mv, uv, nu = self._mv, self._uv, self._nu
@@ -138,33 +176,37 @@ class Plant:
         pin.forwardKinematics(m, d, q, v, self._zeros)
         pin.computeJointJacobians(m, d)
         pin.updateFramePlacements(m, d)
-        sj = dm.spherical
-        J_ball = [pin.getFrameJacobian(m, d, s.ball_frame, LWA) for s in sj]
-        J_socket = [pin.getFrameJacobian(m, d, s.socket_frame, LWA) for s in sj]
-        p_ball = np.array([d.oMf[s.ball_frame].translation for s in sj])
-        p_socket = np.array([d.oMf[s.socket_frame].translation for s in sj])
-        state = PlantState(t, q, v, dm, J_ball, J_socket, p_ball, p_socket, self._joint_forces.copy())
-        closures = dm.closures
-        idx = [sj.index(c) for c in closures]
+        n_sj = len(dm.spherical)
+        pos, J = self._frame_jacobians(d)
+        state = PlantState(t, q, v, dm, J[:n_sj], J[n_sj:], pos[:n_sj], pos[n_sj:], self._joint_forces.copy())
+        idx = self._closure_idx
+        closures = len(idx) > 0
+        M_uu, M_um = M[self._ix_uu], M[self._ix_um]
         if closures:
-            Jc = np.vstack([(J_ball[i] - J_socket[i])[:3] for i in idx])
+            Jc = (state.J_ball[idx, :3] - state.J_socket[idx, :3]).reshape(-1, m.nv)
+            sj = dm.spherical
             gamma = np.concatenate([
                 pin.getFrameClassicalAcceleration(m, d, sj[i].ball_frame, LWA).linear
                 - pin.getFrameClassicalAcceleration(m, d, sj[i].socket_frame, LWA).linear for i in idx])
-            err = (p_ball[idx] - p_socket[idx]).ravel()
+            err = (state.p_ball[idx] - state.p_socket[idx]).ravel()
             derr = Jc @ v
             w = self.baumgarte
             rhs_c = -gamma - Jc[:, mv] @ ddqm - 2 * w * derr - w * w * err
-            K = np.block([[M[np.ix_(uv, uv)], -Jc[:, uv].T], [Jc[:, uv], np.zeros((len(rhs_c), len(rhs_c)))]])
+            n_c = len(rhs_c)
+            K = np.empty((nu + n_c, nu + n_c))
+            K[:nu, :nu] = M_uu
+            K[:nu, nu:] = -Jc[:, uv].T
+            K[nu:, :nu] = Jc[:, uv]
+            K[nu:, nu:] = 0.0
             lu = scipy.linalg.lu_factor(K, check_finite=False)
         else:
-            chol = scipy.linalg.cho_factor(M[np.ix_(uv, uv)], check_finite=False)
+            chol = scipy.linalg.cho_factor(M_uu, check_finite=False)
         passes = 2 if (self._needs_forces and closures) else 1
         for _ in range(passes):
             f = np.zeros(m.nv)
             for effect in self.effects:
                 f += effect.generalized_force(state)
-            rhs_u = f[uv] - h[uv] - M[np.ix_(uv, mv)] @ ddqm
+            rhs_u = f[uv] - h[uv] - M_um @ ddqm
             if closures:
                 sol = scipy.linalg.lu_solve(lu, np.concatenate([rhs_u, rhs_c]), check_finite=False)
                 a_u, lam = sol[:nu], sol[nu:].reshape(-1, 3)
@@ -180,7 +222,7 @@ class Plant:
                                   f"(state index {bad}); the run diverged")
         if not full:
             return dy
-        tau = M[np.ix_(mv, uv)] @ a_u + M[np.ix_(mv, mv)] @ ddqm + h[mv] - f[mv]
+        tau = M[self._ix_mu] @ a_u + M[self._ix_mm] @ ddqm + h[mv] - f[mv]
         if closures:
             tau -= Jc[:, mv].T @ lam.ravel()
         a = np.empty(m.nv)

@@ -63,6 +63,14 @@ class QuinticTrajectory:
 
     def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q, dq/dt, d2q/dt2 at times t [s]; shape (3,) for a scalar t, (N, 3) for an array."""
+        if np.ndim(t) == 0:  # the plant's hot path: plain floats, no array broadcasting
+            T = self.duration_s
+            s = min(max(float(t) / T, 0.0), 1.0)
+            inside = 0.0 <= t <= T
+            shape = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+            dshape = 30.0 * s * s * (1.0 - s) ** 2 / T if inside else 0.0
+            ddshape = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / T**2 if inside else 0.0
+            return self.q0 + self.dq * shape, self.dq * dshape, self.dq * ddshape
         t_arr = np.atleast_1d(np.asarray(t, dtype=float))
         T = self.duration_s
         s = np.clip(t_arr / T, 0.0, 1.0)[:, None]

@@ -49,8 +49,14 @@ class Parameter:
     upper: float = math.inf
     lower_inclusive: bool = True
     doc: str = ""
+    #: for a named option instead of a number: the admissible names
+    choices: tuple[str, ...] | None = None
 
-    def check(self, value, where: str) -> float:
+    def check(self, value, where: str):
+        if self.choices is not None:
+            if value not in self.choices:
+                raise ConfigError(f"{where}: '{self.name}' = {value!r} is not one of {', '.join(self.choices)}")
+            return value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: '{self.name}' must be a number [{self.unit}], got {value!r}")
         value = float(value)
@@ -137,7 +143,8 @@ def load_plugin(spec: str) -> None:
 
 
 #: the effect modules that ship with delta_twin (imported on first lookup)
-BUILTIN_MODULES = ("clearance", "flexibility", "friction", "payload_mass", "motor_friction")
+BUILTIN_MODULES = ("clearance", "flexibility", "friction", "payload_mass", "motor_viscous_friction",
+                   "motor_coulomb_friction")
 
 
 def _load_builtins() -> None:

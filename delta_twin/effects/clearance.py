@@ -6,12 +6,17 @@ delta = |x_ball - x_socket| - c is positive. The model therefore has no loop con
 (``ModelSpec.clearance``: the crank-side balls get a 3-dof translation in their sockets, the
 platform-side balls are joined to the platform only by this force), so nothing forbids the gap.
 
-Contact law: Hertz for a ball of radius R1 inside a socket of radius R2 = R1 + c,
+Contact law ``hertz`` (default): Hertz for a ball of radius R1 inside a socket of radius R2 = R1 + c,
 K = 4/3 E* sqrt(R*), 1/R* = 1/R1 - 1/R2, 1/E* = 2 (1 - nu^2) / E (steel on steel), exponent
 1.5, with Hunt-Crossley dissipation F = K delta^1.5 (1 + 3/2 (1 - e) d(delta)/dt / v_ref)
 (never pulling). v_ref stands for the impact velocity of the classic law, which would need a
 memory of each impact; a fixed reference velocity keeps the force a function of the state
 (stateless), so that error-controlled integration stays valid.
+
+Contact law ``adams_impact``: ADAMS' IMPACT function, F = k delta^e + STEP(delta, 0, 0, d, c_max)
+d(delta)/dt, with ADAMS' default contact parameters (k = 1e5 N/mm^e, e = 2.2, c_max = 10 N s/mm,
+d = 0.1 mm). The paper used ADAMS and states no contact parameters; this law, much softer and
+heavily damped, is how we test whether its small S3 deviations come from ADAMS' defaults.
 
 Preload: real Delta robots press the two rods of each parallelogram together with springs at
 both ends, which keeps every ball on its socket wall. ``preload_N`` is the force of each such
@@ -33,11 +38,17 @@ class SphericalJointClearance(Effect):
     order = 10                      # first: friction uses the contact forces it computes
     parameters = (
         Parameter("clearance_m", "m", 0.0, 0.01, lower_inclusive=False, doc="radial clearance c"),
+        Parameter("contact_law", "-", choices=("hertz", "adams_impact"), doc="contact force law"),
         Parameter("contact_ball_radius_m", "m", 0.0, 0.1, lower_inclusive=False, doc="ball radius R1 of the Hertz contact"),
         Parameter("restitution", "-", 0.0, 1.0, lower_inclusive=False, doc="coefficient of restitution e"),
         Parameter("reference_impact_velocity_m_s", "m/s", 0.0, lower_inclusive=False,
                   doc="v_ref of the Hunt-Crossley damping term"),
         Parameter("preload_N", "N", 0.0, doc="force of each spring pressing a rod pair together (0: none)"),
+        Parameter("impact_stiffness_N_m_e", "N/m^e", 0.0, lower_inclusive=False, doc="adams_impact: k"),
+        Parameter("impact_exponent", "-", 1.0, 5.0, doc="adams_impact: e"),
+        Parameter("impact_damping_N_s_m", "N s/m", 0.0, doc="adams_impact: c_max"),
+        Parameter("impact_penetration_m", "m", 0.0, lower_inclusive=False,
+                  doc="adams_impact: penetration d at which the damping reaches c_max"),
     )
 
     def configure(self, spec) -> None:
@@ -57,34 +68,57 @@ class SphericalJointClearance(Effect):
         # preload springs: (index of the rod-2 ball, index of the rod-3 ball) per arm and end
         by_key = {(sj.arm, sj.rod, sj.end): i for i, sj in enumerate(model.spherical)}
         self.pairs = [(by_key[(k, 2, end)], by_key[(k, 3, end)]) for k in range(3) for end in (1, 2)]
+        self._pair_index = (np.array([a for a, _ in self.pairs]), np.array([b for _, b in self.pairs]))
 
     def contact_force(self, penetration_m, rate_m_s):
+        """Normal force [N] for a penetration [m] growing at rate [m/s]; never pulling."""
         p = self.params
-        force = self.stiffness * penetration_m**1.5 * (1.0 + 1.5 * (1.0 - p["restitution"]) * rate_m_s
-                                                      / p["reference_impact_velocity_m_s"])
+        if p["contact_law"] == "adams_impact":
+            x = min(penetration_m / p["impact_penetration_m"], 1.0)
+            step = x * x * (3.0 - 2.0 * x)          # ADAMS STEP: cubic from 0 at 0 to 1 at d
+            force = p["impact_stiffness_N_m_e"] * penetration_m ** p["impact_exponent"] + \
+                step * p["impact_damping_N_s_m"] * rate_m_s
+        else:
+            force = self.stiffness * penetration_m**1.5 * (1.0 + 1.5 * (1.0 - p["restitution"]) * rate_m_s
+                                                          / p["reference_impact_velocity_m_s"])
         return max(force, 0.0)
+
+    def static_penetration(self, force_N: float) -> float:
+        """Penetration [m] that carries ``force_N`` at rest."""
+        p = self.params
+        if p["contact_law"] == "adams_impact":
+            return (force_N / p["impact_stiffness_N_m_e"]) ** (1.0 / p["impact_exponent"])
+        return (force_N / self.stiffness) ** (2.0 / 3.0)
+
+    def contact_forces(self, penetration_m: np.ndarray, rate_m_s: np.ndarray) -> np.ndarray:
+        """Vectorised ``contact_force`` over the joints (zero where there is no contact)."""
+        p = self.params
+        pen = np.maximum(penetration_m, 0.0)
+        if p["contact_law"] == "adams_impact":
+            x = np.minimum(pen / p["impact_penetration_m"], 1.0)
+            force = p["impact_stiffness_N_m_e"] * pen ** p["impact_exponent"] + \
+                x * x * (3.0 - 2.0 * x) * p["impact_damping_N_s_m"] * rate_m_s
+        else:
+            force = self.stiffness * pen**1.5 * (1.0 + 1.5 * (1.0 - p["restitution"]) * rate_m_s
+                                                 / p["reference_impact_velocity_m_s"])
+        return np.where(penetration_m > 0.0, np.maximum(force, 0.0), 0.0)
 
     def generalized_force(self, state) -> np.ndarray:
         c = self.params["clearance_m"]
-        f = np.zeros(len(state.v))
-        for i in range(len(state.J_ball)):
-            d = state.p_ball[i] - state.p_socket[i]
-            dist = np.linalg.norm(d)
-            penetration = dist - c
-            if penetration <= 0.0:
-                state.joint_forces[i] = 0.0
-                continue
-            n = d / dist
-            rate = n @ state.relative_velocity(i)
-            on_ball = -self.contact_force(penetration, rate) * n
-            state.joint_forces[i] = on_ball
-            f += (state.J_ball[i][:3] - state.J_socket[i][:3]).T @ on_ball
+        J_rel = state.relative_jacobians()[:, :3]                     # (12, 3, nv)
+        d = state.p_ball - state.p_socket
+        dist = np.linalg.norm(d, axis=1)
+        n = d / np.maximum(dist, 1e-300)[:, None]
+        rate = np.einsum("ij,ij->i", n, J_rel @ state.v)
+        on_ball = -self.contact_forces(dist - c, rate)[:, None] * n
+        state.joint_forces = on_ball
+        f = np.einsum("ijk,ij->k", J_rel, on_ball)
         preload = self.params["preload_N"]
         if preload > 0.0:
-            for i2, i3 in self.pairs:
-                u = state.p_ball[i3] - state.p_ball[i2]
-                u /= np.linalg.norm(u)
-                f += state.J_ball[i2][:3].T @ (preload * u) - state.J_ball[i3][:3].T @ (preload * u)
+            i2, i3 = self._pair_index
+            u = state.p_ball[i3] - state.p_ball[i2]
+            u *= preload / np.linalg.norm(u, axis=1)[:, None]
+            f += np.einsum("ijk,ij->k", state.J_ball[i2, :3], u) - np.einsum("ijk,ij->k", state.J_ball[i3, :3], u)
         return f
 
     def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
@@ -121,7 +155,7 @@ class SphericalJointClearance(Effect):
         for i, force in enumerate(on_ball):
             size = np.linalg.norm(force)
             if size > 0:
-                offsets[i] = -(c + (size / self.stiffness) ** (2.0 / 3.0)) * force / size
+                offsets[i] = -(c + self.static_penetration(size)) * force / size
         q = model.q_start.copy()
         import pinocchio as pin
 

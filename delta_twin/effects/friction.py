@@ -45,19 +45,14 @@ class SphericalJointFriction(Effect):
     def joint_torques(self, state) -> np.ndarray:
         """(12, 3) friction torque on each rod at its joints [N m], frame `base`."""
         p = self.params
-        out = np.zeros((len(state.J_ball), 3))
-        for i in range(len(state.J_ball)):
-            w = state.relative_angular_velocity(i)
-            speed = np.linalg.norm(w)
-            if speed == 0.0:
-                continue
-            force = np.linalg.norm(state.joint_forces[i])
-            magnitude = self.coefficient(speed) * force * p["ball_radius_m"] * np.tanh(speed / p["regularisation_velocity_rad_s"])
-            out[i] = -magnitude * w / speed
-        return out
+        w = state.relative_jacobians()[:, 3:] @ state.v                 # (12, 3) relative angular velocity
+        speed = np.linalg.norm(w, axis=1)
+        force = np.linalg.norm(state.joint_forces, axis=1)
+        magnitude = self.coefficient(speed) * force * p["ball_radius_m"] * np.tanh(speed / p["regularisation_velocity_rad_s"])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            direction = np.where(speed[:, None] > 0.0, w / speed[:, None], 0.0)
+        return -magnitude[:, None] * direction
 
     def generalized_force(self, state) -> np.ndarray:
-        f = np.zeros(len(state.v))
-        for i, torque in enumerate(self.joint_torques(state)):
-            f += (state.J_ball[i][3:] - state.J_socket[i][3:]).T @ torque
-        return f
+        torques = self.joint_torques(state)
+        return np.einsum("ijk,ij->k", state.relative_jacobians()[:, 3:], torques)

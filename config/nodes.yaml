@@ -1,0 +1,76 @@
+# Example parameters for the delta_twin nodes, every parameter with its default:
+#   ros2 run delta_twin plant --ros-args --params-file config/nodes.yaml
+# (or <prefix>/lib/delta_twin/plant ...). Each section is keyed by the node name; a second
+# plant renamed with `-r __node:=plant_measured` reads the plant_measured section.
+# Units: SI throughout (s, Hz, m, m/s, m/s^2, N m); angles in the config YAMLs are in degrees.
+# config_files: YAML overlays on the built-in robot (config/robot.yaml), applied in order;
+# [] = the built-in robot as it is (e.g. ["config/scenarios/S1.yaml"] for a scenario).
+
+trajectory:
+  ros__parameters:
+    config_files: []            # overlays; their `trajectory` section sets the quintic motion
+    sample_rate_hz: 1000.0      # [Hz] command samples per second (0.2 s -> 201 points)
+    stream: false               # also stream the reference as JointState on /delta/joint_reference_stream
+    publish_rate_hz: 0.0        # [Hz] stream ticks per wall-clock second; 0 = as fast as acknowledged
+    wait_for_subscribers: 0     # stream only once this many subscribers matched ...
+    settle_s: 0.5               # [s] ... and this much later (start-up race)
+    wait_timeout_s: 30.0        # [s] then stream anyway
+    topic_prefix: ""            # prefix for /delta/joint_reference(_stream)
+
+plant:
+  ros__parameters:
+    config_files: []            # scenario/overlay YAMLs on top of the built-in robot
+    publish_rate_hz: 0.0        # [Hz] ticks per wall-clock second; 0 = as fast as acknowledged
+    topic_prefix: ""            # e.g. "/measured" for a plant that plays the measurement
+    publish_clock: true         # publish the sim time on <prefix>/clock
+    wait_for_subscribers: 0     # publish a run only once this many /joint_states subscribers matched ...
+    settle_s: 0.5               # [s] ... and this much later
+    wait_timeout_s: 30.0        # [s] then publish anyway
+    frame_id: "base"            # frame of /delta/ee_* (the measurement contract's `base`)
+    reference_topic: "/delta/joint_reference"   # where the command comes from
+
+plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
+  ros__parameters:
+    config_files: []
+    publish_rate_hz: 0.0
+    topic_prefix: "/measured"
+    publish_clock: false        # one /clock is enough
+    wait_for_subscribers: 0
+    settle_s: 0.5
+    wait_timeout_s: 30.0
+    frame_id: "base"
+    reference_topic: "/delta/joint_reference"
+
+monitor:
+  ros__parameters:
+    twin_prefix: ""             # the twin's topics: /joint_states, /delta/ee_*
+    measured_prefix: "/measured"   # the measurement's: /measured/joint_states, /measured/delta/ee_*
+    stamp_tolerance_s: 1.0e-6   # [s] stamps this close are the same sample
+    match_window_s: 0.5         # [s] sim time after which a row missing channels goes out with NaN
+    # max |e| per channel, order r_P [m], v_P [m/s], a_P [m/s^2], TA, TB, TC [N m]
+    warn_thresholds: [0.0005, 0.01, 0.5, 2.0, 2.0, 2.0]
+    error_thresholds: [0.002, 0.05, 2.0, 10.0, 10.0, 10.0]
+    diagnostics_rate_hz: 1.0    # [Hz] /diagnostics per wall-clock second
+    hardware_id: "delta_twin"
+
+recorder:
+  ros__parameters:
+    bag_path: "delta_twin_bag"  # bag directory written on shutdown
+    overwrite: false            # replace an existing bag there
+    topics: ["/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
+             "/delta/joint_reference", "/delta/deviation", "/diagnostics"]
+    stamp_source: "header"      # log time = header.stamp ("header") or reception ("receive")
+    discovery_period_s: 0.1     # [s] how often to look for new publishers
+
+player:
+  ros__parameters:
+    bag_path: ""                # bag directory to play (required)
+    rate: 1.0                   # speed relative to the recording; 0 = as fast as acknowledged
+    topic_prefix: ""            # e.g. "/measured" to play a recorded robot as the measurement
+    topics: []                  # [] = every topic in the bag
+    publish_clock: true         # /clock from the log times
+    wait_for_subscribers: 0     # play only once this many subscribers on wait_topic matched ...
+    wait_topic: "/joint_states" # (before the prefix)
+    settle_s: 0.5               # [s] ... and this much later
+    wait_timeout_s: 30.0        # [s] then play anyway
+    exit_when_done: false       # end the executable after the bag

@@ -1,0 +1,10 @@
+# Paper Scenario 5 with preloaded rod pairs: friction + clearance, each parallelogram's rods pressed together
+# by springs of 300 N at both ends. CHOSEN: 300 N is the preload at which an independent engine
+# found every ball staying on its socket wall (shared/reference/modelling-notes.md); real Delta
+# robots preload their rod pairs with springs for this reason. The paper mentions no preload.
+scenario:
+  name: S5_preload
+  description: friction + clearance, rod pairs preloaded with 300 N springs
+effects:
+  friction: {}
+  clearance: {preload_N: 300.0}

@@ -1,0 +1,236 @@
+"""Elastic rods (paper Scenario 2): rods 2 and 3 of every arm bend, steel E = 210 GPa.
+
+Formulation: rigid finite elements (RFE)
+----------------------------------------
+Each rod becomes a chain of rigid elements joined by two-axis bending joints (``add_rod_chain``
+in ``delta_twin.model``), in the classic RFE layout: ``segments`` = n spring-damper elements
+and n + 1 rigid elements, the two end elements of half length,
+``[l/2, l, ..., l, l/2]`` with ``l = L / n``. Each bending joint carries, about both bending
+axes, a rotational spring ``k = E I / l`` (I = pi d^4 / 64 of the solid circular section of
+``robot.rod.diameter_m``; E = ``robot.material.youngs_modulus_Pa``) and a damper ``d = beta k``.
+
+Why RFE and not a modal (floating-frame, ADAMS-MNF-like) body:
+
+* it stays inside Pinocchio's rigid multibody tree: the same CRBA / RNEA, the same loop
+  closures at the platform-side balls, the same friction and clearance effects, with no
+  second formulation (no modal mass invariants, no floating reference frame);
+* the geometric coupling of the large rigid motion with the bending (centrifugal stiffening,
+  the axial rod force acting on the bent rod, Coriolis terms of the vibrating mass) comes out
+  of the multibody equations exactly, with no linearisation about a reference shape;
+* its frequencies converge from below as n grows (tested against Euler-Bernoulli); the price
+  is 2 n extra coordinates per rod and RFE modes up to high frequency (cost grows with n, and
+  an explicit integrator's step is set by the highest, heavily damped, mode).
+
+Damping (stiffness-proportional)
+--------------------------------
+``d = beta k`` on every bending joint, with ``beta = 2 zeta_1 / omega_1`` chosen so that the
+first free-free bending mode of the rod as built (its mass, its discretisation) has the
+damping ratio ``damping_ratio`` (default 1 %, ADAMS' default modal damping below 100 Hz, which
+the paper's 78.7 Hz first rod mode received). Mode i then has ``zeta_i = zeta_1 omega_i / omega_1``:
+the second pair about 2.8 zeta_1 and the high RFE modes much more, like ADAMS' 10 % / 100 %
+above 100 Hz / 1 kHz, so the discretisation's spurious high modes die out.
+
+Torsion is rigid: the crank-side universal joint locks the rod's spin (an axisymmetric rod's
+spin carries no dynamics), the bending joints are universal joints without a spin axis, and
+the torsion modes of a 20 mm steel rod (free-free f = (n / 2L) sqrt(G / rho), about 1.4 kHz)
+lie far above the paper's 250 Hz cut-off. Axial stretching is rigid as well (first axial mode
+about 2.3 kHz).
+
+Rod mass (a consequence of the paper's inconsistent data)
+---------------------------------------------------------
+The robot keeps the paper's Table 2 rod mass (0.34 kg, ``robot.rod.mass_kg``) so that S2
+differs from the reference by elasticity only, while EI is that of the stated solid 20 mm steel
+section (whose mass would be 2.73 kg; the paper's flexible body of Fig. 9 has 2.677 kg). The
+rods in the robot are therefore sqrt(2.73 / 0.34) ~ 2.8 times stiffer per unit mass than the
+paper's flexible body: their free-free bending frequencies are about 213 / 587 Hz instead of
+75 / 207 Hz (``free_free_frequencies(..., mass_kg=0.34, ...)``), and the rods' share of the
+torque oscillation is smaller than in the paper.
+
+Start: with ``start_in_static_equilibrium`` = 1 the rods start in their static sag under
+gravity at the start pose (about 35 um), as the rigid reference starts in equilibrium; with 0
+they start straight, and the sag sets off a small free vibration at t = 0 that is not caused
+by the motion.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import scipy.linalg
+
+from .base import Effect, Parameter, register
+
+#: beta_n L of the free-free Euler-Bernoulli beam (roots of cos x cosh x = 1); further roots (2 n + 1) pi / 2
+_FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.995607838, 14.137165491, 17.278759657)
+
+
+def rfe_element_lengths(length_m: float, segments: int) -> list[float]:
+    """Classic RFE layout: n springs, n + 1 rigid elements ``[l/2, l, ..., l, l/2]``, l = L / n."""
+    n = int(segments)
+    if n < 1:
+        raise ValueError(f"segments must be at least 1, got {segments}")
+    l = length_m / n
+    return [l / 2] + [l] * (n - 1) + [l / 2]
+
+
+def second_moment_of_area(diameter_m: float) -> float:
+    """I = pi d^4 / 64 [m^4] of a solid circular section."""
+    return math.pi * diameter_m**4 / 64.0
+
+
+def euler_bernoulli_free_free(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                              n_modes: int = 3) -> np.ndarray:
+    """First ``n_modes`` free-free Euler-Bernoulli bending frequencies [Hz] (one per pair of planes).
+
+    f_n = (beta_n L)^2 / (2 pi L^2) sqrt(E I / mu), mu = mass / L, beta_n L = 4.7300, 7.8532, 10.9956, ...
+    """
+    roots = list(_FREE_FREE_BETA_L) + [(2 * i + 1) * math.pi / 2 for i in range(len(_FREE_FREE_BETA_L) + 1, n_modes + 1)]
+    bl = np.array(roots[:n_modes])
+    ei = youngs_modulus_Pa * second_moment_of_area(diameter_m)
+    mu = mass_kg / length_m
+    return bl**2 / (2 * math.pi * length_m**2) * math.sqrt(ei / mu)
+
+
+def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int):
+    """A free rod as the robot builds it: free 6-dof root, then ``add_rod_chain``.
+
+    Returns (model, rod, keep): ``keep`` are the velocity indices of the rod's coordinates
+    without the crank-side universal joint, whose two rotations duplicate those of the free
+    root joint (there is no body between them) and are therefore locked.
+    """
+    from ..model import add_rod_chain
+
+    m = pin.Model()
+    m.gravity = pin.Motion.Zero()
+    jt = m.addJoint(0, pin.JointModelTranslation(), pin.SE3.Identity(), "root_xyz")
+    jr = m.addJoint(jt, pin.JointModelSphericalZYX(), pin.SE3.Identity(), "root_zyx")
+    rod = add_rod_chain(m, jr, pin.SE3.Identity(), rfe_element_lengths(length_m, segments), mass_kg,
+                        diameter_m / 2, "free")
+    iv = m.joints[rod.joint_ids[0]].idx_v
+    keep = np.setdiff1d(np.arange(m.nv), [iv, iv + 1])
+    return m, rod, keep
+
+
+def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                          segments: int, n_modes: int = 6, damping_ratio: float | None = None) -> np.ndarray:
+    """Bending frequencies [Hz] of a free-free rod discretised exactly as in the robot.
+
+    Linearised about the straight rod at rest (no gravity): M from Pinocchio's CRBA, K = E I / l
+    on the bending coordinates; the generalized eigenproblem K x = w^2 M x gives 6 rigid-body
+    modes (dropped) and the bending modes, which come in pairs (two bending planes). Returns the
+    lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs). With
+    ``damping_ratio`` the undamped values are still returned (damping does not enter).
+    """
+    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments)
+    data = m.createData()
+    M = pin.crba(m, data, pin.neutral(m))
+    M = np.triu(M) + np.triu(M, 1).T            # crba fills the upper triangle only
+    k = youngs_modulus_Pa * second_moment_of_area(diameter_m) * segments / length_m
+    K = np.zeros((m.nv, m.nv))
+    for sl in rod.bending_v:
+        K[sl, sl] = k * np.eye(2)
+    M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
+    w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
+    w2 = np.sort(w2)[6:]                        # the 6 rigid-body modes (x, y, z and three rotations)
+    f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
+    return f[:n_modes]
+
+
+@register
+class RodFlexibility(Effect):
+    name = "flexibility"
+    summary = "elastic rods 2 and 3: rigid finite elements with bending springs E I / l and stiffness-proportional damping"
+    order = 40                      # a pure state force: before the consumers of joint forces (friction)
+    parameters = (
+        Parameter("segments", "-", 1.0, 1000.0,
+                  doc="number n of spring-damper (bending) elements per rod; n + 1 rigid elements, ends half length"),
+        Parameter("damping_ratio", "-", 0.0, 1.0, lower_inclusive=False,
+                  doc="damping ratio of the rod's first free-free bending mode (stiffness-proportional damping)"),
+        Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
+                  doc="1: start with the rods in their static sag under gravity; 0: start straight"),
+    )
+
+    def _validate(self, where: str) -> None:
+        from ..errors import ConfigError
+
+        n = self.params["segments"]
+        if n != int(n):
+            raise ConfigError(f"{where}: 'segments' = {n} must be a whole number of spring elements")
+        self.params["segments"] = int(n)
+        s = self.params["start_in_static_equilibrium"]
+        if s not in (0.0, 1.0):
+            raise ConfigError(f"{where}: 'start_in_static_equilibrium' = {s} must be 0 or 1")
+
+    # -- structure -------------------------------------------------------------------------
+    def configure(self, spec) -> None:
+        robot = spec.robot
+        n = self.params["segments"]
+        L, dia = robot.rod_length_m, robot.rod_diameter_m
+        spec.rod_element_lengths_m = rfe_element_lengths(L, n)
+        self.EI = robot.youngs_modulus_Pa * second_moment_of_area(dia)
+        self.k = self.EI * n / L
+        f = free_free_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa, n, n_modes=2 * n)
+        omega1 = 2 * math.pi * f[0]
+        self.beta = 2 * self.params["damping_ratio"] / omega1
+        self.d = self.beta * self.k
+        self.stats.update({
+            "bending_stiffness_N_m_rad": self.k,
+            "bending_damping_N_m_s_rad": self.d,
+            "stiffness_proportional_beta_s": self.beta,
+            "element_lengths_m": list(spec.rod_element_lengths_m),
+            "free_free_frequencies_Hz": [float(x) for x in f[0:4:2]],
+            "damping_ratio_highest_rfe_mode": float(self.params["damping_ratio"] * f[-1] / f[0]),
+        })
+
+    def bind(self, model) -> None:
+        super().bind(model)
+        idx = [np.arange(sl.start, sl.stop) for rod in model.rods for sl in rod.bending_v]
+        self.bending_v = np.concatenate(idx) if idx else np.zeros(0, dtype=int)
+        self.stats["bending_coordinates"] = int(len(self.bending_v))
+
+    # -- forces ----------------------------------------------------------------------------
+    def generalized_force(self, state) -> np.ndarray:
+        f = np.zeros(len(state.v))
+        b = self.bending_v
+        f[b] = -self.k * state.q[b] - self.d * state.v[b]
+        return f
+
+    # -- start ------------------------------------------------------------------------------
+    def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
+        """The plant's start state with the rods in static equilibrium under gravity (if asked)."""
+        if not self.params["start_in_static_equilibrium"] or not len(self.bending_v) or not plant.dm.closures:
+            return y0               # (without loop closures - clearance - the rigid coordinates are free: no statics here)
+        dm = plant.dm
+        m = dm.model
+        data = m.createData()
+        uv, mv = dm.u_v, dm.motor_v
+        nu = len(uv)
+        q = np.zeros(m.nq)
+        q[mv] = dm.q_start[mv]
+        q[uv] = y0[:nu]
+        kb = np.zeros(m.nv)
+        kb[self.bending_v] = self.k
+        lwa = pin.LOCAL_WORLD_ALIGNED
+        # Newton on  f_el(q) - g(q) + Jc^T lam = 0 (u rows), closure(q) = 0, with the material
+        # stiffness as tangent (the geometric stiffness of the micrometre sag is left out, so the
+        # convergence is linear, and fast): [kb, -Jc^T; Jc, 0] [dq; lam] = [f_el - g; -err]
+        for _ in range(50):
+            g = pin.computeGeneralizedGravity(m, data, q)
+            pin.computeJointJacobians(m, data, q)
+            pin.updateFramePlacements(m, data)
+            Jc = np.vstack([(pin.getFrameJacobian(m, data, c.ball_frame, lwa)
+                             - pin.getFrameJacobian(m, data, c.socket_frame, lwa))[:3] for c in dm.closures]
+                           + [np.zeros((0, m.nv))])
+            err = np.concatenate([data.oMf[c.ball_frame].translation - data.oMf[c.socket_frame].translation
+                                  for c in dm.closures] + [np.zeros(0)])
+            nc = len(err)
+            A = np.block([[np.diag(kb[uv]), -Jc[:, uv].T], [Jc[:, uv], np.zeros((nc, nc))]])
+            dq = np.linalg.solve(A, np.concatenate([-kb[uv] * q[uv] - g[uv], -err]))[:nu]
+            q[uv] += dq
+            if np.max(np.abs(dq)) < 1e-14:
+                break
+        y = y0.copy()
+        y[:nu] = q[uv]
+        self.stats["static_sag_max_joint_angle_rad"] = float(np.max(np.abs(q[self.bending_v])))
+        return y

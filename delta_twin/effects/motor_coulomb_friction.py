@@ -1,0 +1,28 @@
+"""Coulomb friction on the motor side: torque -T_c sign(dq/dt) on each motor, smoothed by tanh.
+
+The regularisation speed keeps the torque a smooth function of the state (error-controlled
+integration) and is far below the motors' 5-11 rad/s.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Effect, Parameter, register
+
+
+@register
+class MotorCoulombFriction(Effect):
+    name = "motor_coulomb_friction"
+    summary = "Coulomb friction T_c sign(dq/dt) at each motor"
+    parameters = (
+        Parameter("coulomb_N_m", "N m", 0.0, doc="friction torque T_c, the same on the three motors"),
+        Parameter("regularisation_velocity_rad_s", "rad/s", 0.0, lower_inclusive=False,
+                  doc="speed below which the torque fades to zero (tanh)"),
+    )
+
+    def generalized_force(self, state) -> np.ndarray:
+        f = np.zeros(len(state.v))
+        mv = state.model.motor_v
+        p = self.params
+        f[mv] = -p["coulomb_N_m"] * np.tanh(state.v[mv] / p["regularisation_velocity_rad_s"])
+        return f

@@ -1,0 +1,23 @@
+"""Viscous friction on the motor side (bearings, gearbox oil): torque -b dq/dt on each motor.
+
+The motor must supply it, so the driving torque rises by b dq/dt; the motion is unchanged
+(the motion is prescribed).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Effect, Parameter, register
+
+
+@register
+class MotorViscousFriction(Effect):
+    name = "motor_viscous_friction"
+    summary = "viscous friction b dq/dt at each motor"
+    parameters = (Parameter("viscous_N_m_s", "N m s/rad", 0.0, doc="coefficient b, the same on the three motors"),)
+
+    def generalized_force(self, state) -> np.ndarray:
+        f = np.zeros(len(state.v))
+        mv = state.model.motor_v
+        f[mv] = -self.params["viscous_N_m_s"] * state.v[mv]
+        return f

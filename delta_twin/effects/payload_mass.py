@@ -1,0 +1,28 @@
+"""A payload mass error: the real payload is heavier (or lighter) than the nominal 5 kg.
+
+The first thing an engineer suspects when torques are off in proportion to acceleration and
+gravity: the plant carries ``mass_error_kg`` more on the platform (negative: less), at the
+payload's centre of mass. It changes the model, not the forces, so ``generalized_force`` is zero.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ConfigError
+from .base import Effect, Parameter, register
+
+
+@register
+class PayloadMassError(Effect):
+    name = "payload_mass"
+    summary = "payload mass differs from nominal by mass_error_kg"
+    parameters = (Parameter("mass_error_kg", "kg", -100.0, 100.0, doc="real minus nominal payload mass"),)
+
+    def configure(self, spec) -> None:
+        if spec.robot.payload_mass_kg + self.params["mass_error_kg"] <= 0:
+            raise ConfigError(f"effects.payload_mass: 'mass_error_kg' = {self.params['mass_error_kg']} leaves "
+                              f"no payload (nominal {spec.robot.payload_mass_kg} kg)")
+        spec.payload_mass_delta_kg += self.params["mass_error_kg"]
+
+    def generalized_force(self, state) -> np.ndarray:
+        return np.zeros(len(state.v))

@@ -1,0 +1,244 @@
+"""The paper's study: the reference and S1-S7, deviations, additivity, bags, report.
+
+Every scenario runs through the same Plant as the plant node, is recorded as a rosbag2 bag
+under ``DIR/bags/<name>/`` and compared with the reference on the same stamps:
+e_X = X_p - X for X in r_P, v_P, a_P (magnitudes, as the paper) and TA, TB, TC. For the
+combined scenarios the additive prediction is the sum of the single-effect deviations, and the
+report says how far the combined run is from it. Clearance scenarios run twice: as the paper
+states them (no preload) and with preloaded rod pairs (``*_preload``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import paper
+from .fileio import write_json, write_text
+from .records import write_run_bag
+from .results import CHANNELS, PlantResult
+from .runs import scenario_config, simulate_scenario
+from .summary import format_table, reference_summary, reference_table
+
+UNITS = {"r_P": "m", "v_P": "m/s", "a_P": "m/s^2", "TA": "N m", "TB": "N m", "TC": "N m"}
+
+
+@dataclass(frozen=True)
+class StudyCase:
+    name: str                       # scenario name = config/scenarios/<name>.yaml = summary.json key
+    components: tuple[str, ...] = ()    # single-effect scenarios whose deviations sum to the additive prediction
+    paper_key: str | None = None    # the paper's scenario this one reproduces
+
+
+CASES = (
+    StudyCase("S1", paper_key="S1"),
+    StudyCase("S2", paper_key="S2"),
+    StudyCase("S3", paper_key="S3"),
+    StudyCase("S3_preload", paper_key="S3"),
+    StudyCase("S4", ("S1", "S2"), "S4"),
+    StudyCase("S5", ("S1", "S3"), "S5"),
+    StudyCase("S5_preload", ("S1", "S3_preload"), "S5"),
+    StudyCase("S6", ("S2", "S3"), "S6"),
+    StudyCase("S6_preload", ("S2", "S3_preload"), "S6"),
+    StudyCase("S7", ("S1", "S2", "S3"), "S7"),
+    StudyCase("S7_preload", ("S1", "S2", "S3_preload"), "S7"),
+)
+
+
+def deviation_series(result: PlantResult, reference: PlantResult) -> dict[str, np.ndarray]:
+    """e_X(t) = X_p - X on the common stamps, X in the paper's six channels."""
+    if result.t.shape != reference.t.shape or np.max(np.abs(result.t - reference.t)) > 1e-9:
+        raise ValueError(f"{result.scenario}: stamps differ from the reference's; cannot form e_X sample by sample")
+    return {ch: result.channel(ch) - reference.channel(ch) for ch in CHANNELS}
+
+
+def _stats(series: dict[str, np.ndarray]) -> tuple[dict, dict]:
+    return ({ch: float(np.max(np.abs(e))) for ch, e in series.items()},
+            {ch: float(np.sqrt(np.mean(e * e))) for ch, e in series.items()})
+
+
+def select_cases(names: Sequence[str] | None) -> list[StudyCase]:
+    """The requested cases plus the single-effect cases their additive predictions need, in study order."""
+    if not names:
+        return list(CASES)
+    by_name = {c.name: c for c in CASES}
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        from .errors import ConfigError
+
+        raise ConfigError(f"--scenarios: unknown scenario '{unknown[0]}' (known: {', '.join(by_name)})")
+    wanted = set(names)
+    for n in names:
+        wanted.update(by_name[n].components)
+    return [c for c in CASES if c.name in wanted]
+
+
+def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, print_fn: Callable = print,
+              scenarios: Sequence[str] | None = None) -> dict:
+    from tqdm import tqdm
+
+    from .plots import plot_deviations, plot_reference
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plots").mkdir(exist_ok=True)
+    cases = select_cases(scenarios)
+    wall0 = time.perf_counter()
+    results: dict[str, PlantResult] = {}
+    bar = tqdm(["reference"] + [c.name for c in cases], desc="study", unit="run", disable=not progress)
+    for name in bar:
+        bar.set_postfix_str(name)
+        cfg = scenario_config(name, models)
+        result, trajectory = simulate_scenario(cfg, progress)
+        command = trajectory.sample(cfg["simulation"]["output_rate_hz"])
+        write_run_bag(out / "bags" / name, result, command, overwrite=True)
+        results[name] = result
+        print_fn(f"  {name:<11} {cfg['scenario'].get('description', '')}: {result.info['wall_time_s']:.1f} s wall, "
+                 f"{result.info['n_steps']} steps")
+    bar.close()
+    ref = results["reference"]
+    summary = {"reference": reference_summary(ref, trajectory), "scenarios": {},
+               "config_sources": scenario_config("reference", models)["sources"]}
+    plot_reference(ref, out / "plots" / "reference.png")
+    series = {}
+    for case in cases:
+        res = results[case.name]
+        series[case.name] = deviation_series(res, ref)
+        max_abs, rms = _stats(series[case.name])
+        entry = {
+            "description": res.info.get("description", ""),
+            "max_abs_deviation": max_abs,
+            "rms_deviation": rms,
+            "max_abs_vector_deviation": {
+                "r_P": float(np.max(np.linalg.norm(res.p - ref.p, axis=1))),
+                "v_P": float(np.max(np.linalg.norm(res.v - ref.v, axis=1))),
+                "a_P": float(np.max(np.linalg.norm(res.a - ref.a, axis=1))),
+            },
+            "start_offset_r_P_m": float(np.linalg.norm(res.p[0] - ref.p[0])),
+            "wall_time_s": float(res.info["wall_time_s"]),
+            "real_time_factor": float((ref.t[-1] - ref.t[0]) / res.info["wall_time_s"]),
+            "n_steps": int(res.info["n_steps"]),
+            "effects": res.info["effects"],
+        }
+        if case.paper_key:
+            entry["paper_max_abs_deviation"] = paper.SCENARIOS[case.paper_key]
+        if case.components:
+            additive = {ch: sum(series[c][ch] for c in case.components) for ch in CHANNELS}
+            add_max, add_rms = _stats(additive)
+            diff_max, _ = _stats({ch: series[case.name][ch] - additive[ch] for ch in CHANNELS})
+            entry["additive_max_abs_deviation"] = add_max
+            entry["additive_rms_deviation"] = add_rms
+            entry["combined_minus_additive_max_abs"] = diff_max
+            entry["combined_over_additive_max"] = {ch: (max_abs[ch] / add_max[ch] if add_max[ch] > 0 else None)
+                                                  for ch in CHANNELS}
+            plot_deviations(ref.t, series[case.name], out / "plots" / f"{case.name}_deviation.png",
+                            f"{case.name}: combined run vs. sum of {' + '.join(case.components)}", additive)
+        else:
+            plot_deviations(ref.t, series[case.name], out / "plots" / f"{case.name}_deviation.png",
+                            f"{case.name}: deviation from the ideal model")
+        summary["scenarios"][case.name] = entry
+    summary["study_wall_time_s"] = time.perf_counter() - wall0
+    write_json(out / "summary.json", summary)
+    write_text(out / "report.md", render_report(summary, cases))
+    print_fn("")
+    print_fn(format_table(reference_table(summary["reference"])))
+    print_fn("")
+    print_fn(scenario_table_text(summary, cases))
+    print_fn(f"\nstudy done in {summary['study_wall_time_s']:.0f} s: report at {out / 'report.md'}")
+    return summary
+
+
+def _fmt(x) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, str):
+        return x
+    return f"{x:.3g}"
+
+
+def scenario_rows(summary: dict, cases) -> list[list[str]]:
+    rows = []
+    for case in cases:
+        entry = summary["scenarios"][case.name]
+        ours, theirs = entry["max_abs_deviation"], entry.get("paper_max_abs_deviation", {})
+        for ch in CHANNELS:
+            p = theirs.get(ch)
+            ratio = ours[ch] / p if p else None
+            rows.append([case.name, f"e_{ch} [{UNITS[ch]}]", _fmt(ours[ch]), _fmt(entry["rms_deviation"][ch]),
+                         _fmt(p), _fmt(ratio),
+                         _fmt(entry.get("additive_max_abs_deviation", {}).get(ch))])
+    return rows
+
+
+SCENARIO_HEADERS = ["scenario", "channel", "ours max", "ours RMS", "paper max", "ratio", "additive max"]
+
+
+def scenario_table_text(summary, cases) -> str:
+    rows = [SCENARIO_HEADERS] + scenario_rows(summary, cases)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(SCENARIO_HEADERS))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _md_table(headers, rows) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def render_report(summary: dict, cases) -> str:
+    from .report_text import conclusions, differences, model_notes
+
+    ref_rows = [[q, u, _fmt(o), _fmt(p), _fmt(r)] for q, u, o, p, r in reference_table(summary["reference"])]
+    parts = [
+        "# delta_twin: the Delta robot study, reproduced",
+        "",
+        "Reference: the MDPI 2023 Delta SIAX D3-1600 study (shared/reference). Numbers below are ours "
+        "beside the paper's, with the ratio ours / paper. Deviations e_X = X_p - X from the ideal model; "
+        "r_P, v_P, a_P are magnitudes as in the paper. Maxima of clearance runs are dominated by impact "
+        "spikes of about 0.1 ms whose size depends on sampling, so RMS values are given as well.",
+        "",
+        model_notes(summary),
+        "",
+        "## Reference run (ideal rigid model)",
+        "",
+        _md_table(["quantity", "unit", "delta_twin", "paper", "ratio"], ref_rows),
+        "",
+        "![reference](plots/reference.png)",
+        "",
+        "## Scenarios: maximum absolute deviation from the ideal model",
+        "",
+        _md_table(SCENARIO_HEADERS, scenario_rows(summary, cases)),
+        "",
+        "## Combined versus additive",
+        "",
+        _md_table(["scenario", "channel", "combined max", "additive max", "combined / additive",
+                   "max |combined - additive|"],
+                  [[c.name, f"e_{ch}", _fmt(summary["scenarios"][c.name]["max_abs_deviation"][ch]),
+                    _fmt(summary["scenarios"][c.name]["additive_max_abs_deviation"][ch]),
+                    _fmt(summary["scenarios"][c.name]["combined_over_additive_max"][ch]),
+                    _fmt(summary["scenarios"][c.name]["combined_minus_additive_max_abs"][ch])]
+                   for c in cases if c.components for ch in CHANNELS]),
+        "",
+        conclusions(summary, cases),
+        "",
+        "## Where we differ from the paper, and why",
+        "",
+        differences(summary, cases),
+        "",
+        "## Deviation curves",
+        "",
+    ]
+    for case in cases:
+        parts += [f"### {case.name}", "", f"![{case.name}](plots/{case.name}_deviation.png)", ""]
+    parts += ["## Run times", "",
+              _md_table(["scenario", "wall time [s]", "real-time factor", "steps"],
+                        [[c.name, _fmt(summary["scenarios"][c.name]["wall_time_s"]),
+                          _fmt(summary["scenarios"][c.name]["real_time_factor"]),
+                          str(summary["scenarios"][c.name]["n_steps"])] for c in cases]),
+              "", f"Whole study: {summary['study_wall_time_s']:.0f} s on this machine.", ""]
+    return "\n".join(parts)
