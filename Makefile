@@ -27,7 +27,7 @@ test: venv
 	$(PY) -m pytest -q tests
 
 benchmark: venv
-	$(PY) scripts/benchmark.py
+	$(PY) -m delta_twin.benchmark --diagnose
 
 clean:
 	rm -rf $(VENV) build *.egg-info
