@@ -128,6 +128,7 @@ class Plant:
         self._joint_forces = np.zeros((len(self.dm.spherical), 3))
         self.n_evaluations = 0
         self._prepare_indices()
+        self._passes = 2
 
     # -- one evaluation of the equations of motion -------------------------------------------
     def _prepare_indices(self) -> None:
@@ -201,7 +202,7 @@ class Plant:
             lu = scipy.linalg.lu_factor(K, check_finite=False)
         else:
             chol = scipy.linalg.cho_factor(M_uu, check_finite=False)
-        passes = 2 if (self._needs_forces and closures) else 1
+        passes = self._passes if (self._needs_forces and closures) else 1
         for _ in range(passes):
             f = np.zeros(m.nv)
             for effect in self.effects:
