@@ -22,6 +22,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/config/variants", glob("config/variants/*.yaml")),
         (f"lib/{PACKAGE}", [f"scripts/{n}" for n in NODES]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "matplotlib", "mcap",

@@ -15,7 +15,10 @@ robot:
     diameter_m: 0.062                # paper T2 d1 (tube; inertia computed as a slender rod of this mass)
   rod:                               # elements 2 and 3 of each arm (the parallelogram)
     length_m: 1.106                  # paper T2 l2 = l3
-    mass_kg: 0.34                    # paper T2 m2 = m3 (the flexible body of paper Fig. 9 has 2.677 kg: see README)
+    mass_kg: 2.677                   # paper Fig. 9: the mass of the rod body the paper simulated (a solid steel
+                                     # 20 mm x 1.106 m rod has 2.73 kg). Table 2 says 0.34 kg; the paper's S1 and S2
+                                     # results are reproduced with 2.677 kg (ratios 0.8-1.4), not with 0.34 kg (0.04-0.7):
+                                     # see README. Table 2's value: --model config/variants/table2_rods.yaml
     diameter_m: 0.020                # paper T2 d2 = d3; solid section for the bending stiffness
     spacing_m: 0.106                 # CHOSEN: distance between the two rods of a parallelogram, read from paper T2 a1 = 106 mm
   platform:                          # element 4 (rigid); P is its characteristic point

@@ -55,7 +55,7 @@ def cmd_study(args) -> int:
     from .study import run_study
 
     run_study(Path(args.out), args.model, progress=not args.quiet, print_fn=print,
-              scenarios=args.scenarios.split(",") if args.scenarios else None)
+              scenarios=args.scenarios.split(",") if args.scenarios else None, jobs=args.jobs)
     return 0
 
 
@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "additive predictions, and write DIR/report.md, plots and DIR/summary.json.")
     common(p_study)
     p_study.add_argument("--scenarios", metavar="LIST", help="comma-separated subset, e.g. S1,S2,S4 (default: all)")
+    p_study.add_argument("--jobs", type=int, default=None, metavar="N",
+                         help="scenarios run in N worker processes (default: 2 or the number of CPUs if fewer)")
     p_study.set_defaults(func=cmd_study)
     try:
         from .twin_cli import add_compare_parser, add_diagnose_parser

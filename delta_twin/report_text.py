@@ -31,7 +31,8 @@ def model_notes(summary: dict) -> str:
         "clearance, as contact forces (no constraint forbids the gap). Driving torques are the motor rows of "
         "the constrained equations of motion.",
         "* Geometry and masses from config/robot.yaml: l0 = 125 mm read as R - r, cranks 0.5 m / 1.58 kg, "
-        "rods 1.106 m / 0.34 kg (Table 2), platform 2 kg (chosen) plus the 5 kg payload, P at the platform "
+        "rods 1.106 m / 2.677 kg (the paper's flexible rod body, Fig. 9; Table 2's 0.34 kg is the variant "
+        "config/variants/table2_rods.yaml), platform 2 kg (chosen) plus the 5 kg payload, P at the platform "
         "centre (chosen).",
         "* Friction: mu_s = 0.11, mu_k = 0.084 with a Stribeck transition, torque mu |F| r_ball against the "
         "relative rotation, |F| the joint's computed reaction; r_ball = 1 mm (ADAMS' default BALL_RADIUS, "
@@ -105,10 +106,12 @@ def differences(summary: dict, cases) -> str:
         "* **Joint B and C peaks:** the paper's printed 41 deg (B) and -36 deg (C) give 5918 deg/s^2 and "
         "337.5 deg/s / 5196 deg/s^2 for a quintic, not its 5124 deg/s^2 and 292 deg/s / 4500 deg/s^2 (which fit "
         "about 31.2 deg for C). We take the printed displacements as the definition.",
-        f"* **Torques** (T_A {ref['torque_max']['TA']:.0f} N m): within the paper's '< 750 N m' with the Table 2 rod mass "
-        "0.34 kg; the flexible body of the paper's Fig. 9 has 2.677 kg (a solid steel rod), which would give about "
-        "980 N m. The rod frequencies follow from the same inconsistency: with 0.34 kg and the solid 20 mm section the "
-        "rods are about 2.8 times stiffer per unit mass than the paper's body (see docs and the flexibility module).",
+        f"* **Torques** (T_A {ref['torque_max']['TA']:.0f} N m against the paper's 'of the order of 10^3 N m (< 750 N m)'): "
+        "the paper's rod mass is inconsistent, 0.34 kg in Table 2 and 2.677 kg for the flexible rod body of Fig. 9 "
+        "(a solid 20 mm steel rod). We use 2.677 kg: with it our S1 and S2 deviations match the paper's within "
+        "a factor 0.8-1.4, while with 0.34 kg (config/variants/table2_rods.yaml: peaks 560 / 240 / 490 N m, under "
+        "750) they come out 2-25 times smaller. Our reading: the paper's simulations used the CAD body's mass, "
+        "and Table 2's mass is a typo or refers to a hollow rod.",
     ]
     s1 = summary["scenarios"].get("S1")
     if s1:

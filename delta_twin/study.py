@@ -9,6 +9,7 @@ states them (no preload) and with preloaded rod pairs (``*_preload``).
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +23,7 @@ from .records import write_run_bag
 from .results import CHANNELS, PlantResult
 from .runs import scenario_config, simulate_scenario
 from .summary import format_table, reference_summary, reference_table
+from .trajectory import QuinticTrajectory
 
 UNITS = {"r_P": "m", "v_P": "m/s", "a_P": "m/s^2", "TA": "N m", "TB": "N m", "TC": "N m"}
 
@@ -76,29 +78,63 @@ def select_cases(names: Sequence[str] | None) -> list[StudyCase]:
     return [c for c in CASES if c.name in wanted]
 
 
-def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, print_fn: Callable = print,
-              scenarios: Sequence[str] | None = None) -> dict:
+def _simulate_worker(cfg: dict) -> PlantResult:
+    return simulate_scenario(cfg, progress=False)[0]
+
+
+def _run_all(configs: dict, jobs: int, progress: bool, print_fn: Callable) -> dict[str, PlantResult]:
+    """Run every scenario, in ``jobs`` worker processes (each run is deterministic: same result serially)."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     from tqdm import tqdm
 
+    results: dict[str, PlantResult] = {}
+    bar = tqdm(total=len(configs), desc="study", unit="run", disable=not progress)
+
+    def done(name, result):
+        results[name] = result
+        bar.update(1)
+        bar.set_postfix_str(name)
+        print_fn(f"  {name:<11} {configs[name]['scenario'].get('description', '')}: "
+                 f"{result.info['wall_time_s']:.1f} s wall, {result.info['n_steps']} steps")
+
+    # the longest runs (clearance with flexibility) first, so that the workers finish together
+    order = sorted(configs, key=lambda n: -(("clearance" in configs[n]["effects"]) * 2
+                                            + ("flexibility" in configs[n]["effects"])))
+    try:
+        if jobs <= 1:
+            for name in order:
+                done(name, _simulate_worker(configs[name]))
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futures = {pool.submit(_simulate_worker, configs[name]): name for name in order}
+                for future in as_completed(futures):
+                    done(futures[future], future.result())
+    finally:
+        bar.close()
+    return results
+
+
+def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, print_fn: Callable = print,
+              scenarios: Sequence[str] | None = None, jobs: int | None = None) -> dict:
     from .plots import plot_deviations, plot_reference
+
+    if jobs is None:
+        jobs = min(2, os.cpu_count() or 1)
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(exist_ok=True)
     cases = select_cases(scenarios)
     wall0 = time.perf_counter()
-    results: dict[str, PlantResult] = {}
-    bar = tqdm(["reference"] + [c.name for c in cases], desc="study", unit="run", disable=not progress)
-    for name in bar:
-        bar.set_postfix_str(name)
-        cfg = scenario_config(name, models)
-        result, trajectory = simulate_scenario(cfg, progress)
-        command = trajectory.sample(cfg["simulation"]["output_rate_hz"])
-        write_run_bag(out / "bags" / name, result, command, overwrite=True)
-        results[name] = result
-        print_fn(f"  {name:<11} {cfg['scenario'].get('description', '')}: {result.info['wall_time_s']:.1f} s wall, "
-                 f"{result.info['n_steps']} steps")
-    bar.close()
+    names = ["reference"] + [c.name for c in cases]
+    configs = {name: scenario_config(name, models) for name in names}   # every config checked before any run
+    results = _run_all(configs, jobs, progress, print_fn)
+    for name in names:
+        cfg = configs[name]
+        command = QuinticTrajectory.from_config(cfg).sample(cfg["simulation"]["output_rate_hz"])
+        write_run_bag(out / "bags" / name, results[name], command, overwrite=True)
+    trajectory = QuinticTrajectory.from_config(configs["reference"])
     ref = results["reference"]
     summary = {"reference": reference_summary(ref, trajectory), "scenarios": {},
                "config_sources": scenario_config("reference", models)["sources"]}
@@ -106,6 +142,7 @@ def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, prin
     series = {}
     for case in cases:
         res = results[case.name]
+        res.info["description"] = configs[case.name]["scenario"].get("description", "")
         series[case.name] = deviation_series(res, ref)
         max_abs, rms = _stats(series[case.name])
         entry = {

@@ -21,7 +21,7 @@ def test_mass_matrix_is_consistent_with_rnea(reference_cfg):
     g = pin.rnea(m, d, q, np.zeros(m.nv), np.zeros(m.nv)).copy()
     M_rnea = np.column_stack([pin.rnea(m, d, q, np.zeros(m.nv), e) - g for e in np.eye(m.nv)])
     np.testing.assert_allclose(M, M_rnea, atol=1e-10)
-    assert dm.total_mass_kg == pytest.approx(3 * 1.58 + 6 * 0.34 + 2.0 + 5.0)
+    assert dm.total_mass_kg == pytest.approx(3 * 1.58 + 6 * 2.677 + 2.0 + 5.0)
 
 
 def test_end_effector_motion_matches_closed_form(reference_run, reference_cfg):
@@ -43,11 +43,23 @@ def test_reference_figures_beside_the_paper(reference_run, reference_cfg):
     assert s["r_P_initial"] == pytest.approx(0.912, abs=0.001)
     assert s["r_P_final"] == pytest.approx(1.109, abs=0.001)
     tau = s["torque_max"]
-    # the paper: "< 750 N m", T_A the largest; an independent rigid inverse-dynamics check: 560, 240, 490
-    assert tau["TA"] < 750 and tau["TA"] > tau["TC"] > tau["TB"]
-    assert tau["TA"] == pytest.approx(560, rel=0.03)
-    assert tau["TB"] == pytest.approx(240, rel=0.03)
-    assert tau["TC"] == pytest.approx(490, rel=0.03)
+    # T_A the largest (paper); an independent rigid inverse-dynamics check with the 2.677 kg rods of the
+    # paper's Fig. 9 gives about 980, 430, 810 N m (the paper: "of the order of 10^3 N m (< 750 N m)")
+    assert tau["TA"] > tau["TC"] > tau["TB"]
+    assert tau["TA"] == pytest.approx(980, rel=0.03)
+    assert tau["TB"] == pytest.approx(430, rel=0.03)
+    assert tau["TC"] == pytest.approx(810, rel=0.03)
+
+
+def test_table2_rod_mass_variant(overlay):
+    """With Table 2's 0.34 kg rods the same check gives about 560, 240, 490 N m, under the paper's 750."""
+    from delta_twin.config import config_dir
+
+    run = simulate(load_config([config_dir() / "variants" / "table2_rods.yaml",
+                                overlay({"simulation": {"output_rate_hz": 1000.0}})]))
+    peaks = np.abs(run.tau).max(axis=0)
+    np.testing.assert_allclose(peaks, [560, 240, 490], rtol=0.03)
+    assert peaks.max() < 750
 
 
 def test_static_holding_torque(reference_run, reference_cfg):
