@@ -11,11 +11,19 @@ export MPLBACKEND ?= Agg
 
 .PHONY: study test benchmark venv clean
 
-$(VENV)/.installed: requirements.txt setup.py
+# the package is installed as a wheel, not editable: only a real install puts the executables in
+# <prefix>/lib/delta_twin and the ament index marker where `ros2 run` looks (data_files)
+PACKAGE_FILES := $(shell find delta_twin config scripts resource -type f -not -name '*.pyc') setup.py setup.cfg package.xml
+
+$(VENV)/.requirements: requirements.txt
 	python3 -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet --upgrade pip
 	$(VENV)/bin/pip install --quiet -r requirements.txt
-	$(VENV)/bin/pip install --quiet --no-deps -e .
+	touch $@
+
+$(VENV)/.installed: $(VENV)/.requirements $(PACKAGE_FILES)
+	$(VENV)/bin/pip install --quiet --no-deps --force-reinstall .
+	rm -rf build *.egg-info
 	touch $@
 
 venv: $(VENV)/.installed

@@ -3,6 +3,7 @@
 # (or <prefix>/lib/delta_twin/plant ...). Each section is keyed by the node name; a second
 # plant renamed with `-r __node:=plant_measured` reads the plant_measured section.
 # Units: SI throughout (s, Hz, m, m/s, m/s^2, N m); angles in the config YAMLs are in degrees.
+# Types are strict: write doubles with a decimal point (1000.0, not 1000).
 # config_files: YAML overlays on the built-in robot (config/robot.yaml), applied in order;
 # [] = the built-in robot as it is (e.g. ["config/scenarios/S1.yaml"] for a scenario).
 
