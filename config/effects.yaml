@@ -16,7 +16,7 @@ effects:
     contact_ball_radius_m: 0.010           # CHOSEN: a ball as wide as the 20 mm rod (paper T2 d2); gives K = 1.5e11 N/m^1.5 (notes)
     restitution: 0.9                       # notes: usual for lubricated steel
     reference_impact_velocity_m_s: 0.1     # CHOSEN: order of the speed at which a ball crosses a 0.2 mm gap in ~1 ms
-    preload_N: 0.0                         # paper: no preload mentioned; the *_preload scenarios use 300 N (see README)
+    preload_N: 0.0                         # paper: no preload mentioned; the *_preload scenarios use 1000 N (see them)
     impact_stiffness_N_m_e: 3.98e11        # ADAMS IMPACT default k = 1e5 N/mm^2.2, in SI: 1e5 * 1000^2.2 (adams_impact only)
     impact_exponent: 2.2                   # ADAMS IMPACT default e (adams_impact only)
     impact_damping_N_s_m: 1.0e4            # ADAMS IMPACT default c_max = 10 N s/mm (adams_impact only)

@@ -40,7 +40,7 @@ def model_notes(summary: dict) -> str:
         "* Flexibility: every rod a chain of rigid finite elements with bending springs E I / l (steel, "
         "E = 210 GPa, 20 mm solid section), stiffness-proportional damping (1 % at the first free-free mode).",
         "* Clearance: 0.1 mm radial in all 12 balls, steel Hertz contact (K = 1.5e11 N/m^1.5) with "
-        "Hunt-Crossley damping (e = 0.9); the *_preload variants add 300 N springs pressing each rod pair "
+        "Hunt-Crossley damping (e = 0.9); the *_preload variants add 1000 N springs pressing each rod pair "
         "together at both ends.",
         "* Integration: scipy solve_ivp (RK45, error-controlled); outputs at 10 kHz.",
     ])

@@ -1,9 +1,11 @@
 # Paper Scenario 3 with preloaded rod pairs: clearance, each parallelogram's rods pressed together
-# by springs of 300 N at both ends. CHOSEN: 300 N is the preload at which an independent engine
-# found every ball staying on its socket wall (shared/reference/modelling-notes.md); real Delta
-# robots preload their rod pairs with springs for this reason. The paper mentions no preload.
+# by springs of 1000 N at both ends. CHOSEN: with the 2.677 kg rods, 1000 N keeps every ball on its
+# socket wall over the whole motion (smallest joint force 670 N), while 300 N, the figure at which an
+# independent engine with lighter rods saw no separation (shared/reference/modelling-notes.md), still
+# lets balls leave their walls. Real Delta robots preload their rod pairs with springs for this
+# reason. The paper mentions no preload.
 scenario:
   name: S3_preload
-  description: clearance, rod pairs preloaded with 300 N springs
+  description: clearance, rod pairs preloaded with 1000 N springs
 effects:
-  clearance: {preload_N: 300.0}
+  clearance: {preload_N: 1000.0}

@@ -17,39 +17,47 @@ Why RFE and not a modal (floating-frame, ADAMS-MNF-like) body:
 * the geometric coupling of the large rigid motion with the bending (centrifugal stiffening,
   the axial rod force acting on the bent rod, Coriolis terms of the vibrating mass) comes out
   of the multibody equations exactly, with no linearisation about a reference shape;
-* its frequencies converge from below as n grows (tested against Euler-Bernoulli); the price
-  is 2 n extra coordinates per rod and RFE modes up to high frequency (cost grows with n, and
-  an explicit integrator's step is set by the highest, heavily damped, mode).
+* its frequencies converge as n grows, from below once n >= 4 (tested against Euler-Bernoulli:
+  4 segments give the first two pairs within 0.25 %); the price is 2 n extra coordinates per
+  rod and RFE modes up to high frequency: the cost grows with n (the RFE's highest mode sets
+  an explicit integrator's stable step once the tolerances are loose or E is large).
 
 Damping (stiffness-proportional)
 --------------------------------
 ``d = beta k`` on every bending joint, with ``beta = 2 zeta_1 / omega_1`` chosen so that the
 first free-free bending mode of the rod as built (its mass, its discretisation) has the
-damping ratio ``damping_ratio`` (default 1 %, ADAMS' default modal damping below 100 Hz, which
+damping ratio ``damping_ratio`` (default 1 %: ADAMS' default modal damping below 100 Hz, which
 the paper's 78.7 Hz first rod mode received). Mode i then has ``zeta_i = zeta_1 omega_i / omega_1``:
-the second pair about 2.8 zeta_1 and the high RFE modes much more, like ADAMS' 10 % / 100 %
-above 100 Hz / 1 kHz, so the discretisation's spurious high modes die out.
+the second pair about 2.75 zeta_1 (ADAMS would give 10 % there) and the highest RFE pair,
+a discretisation artefact, the most (6.6 zeta_1 with 4 segments), so spurious high modes die
+out. For the first mode the damping force is exactly that of a 1 % modal damper (D = beta K
+has modal coefficient beta omega_1^2 = 2 zeta_1 omega_1), so a mode of the assembled robot made
+of it, such as the rods' pinned-pinned bending at about 33 Hz, gets the same damping
+(zeta_1 omega / omega_1, about 0.44 %) as in a modal body.
 
 Torsion is rigid: the crank-side universal joint locks the rod's spin (an axisymmetric rod's
 spin carries no dynamics), the bending joints are universal joints without a spin axis, and
-the torsion modes of a 20 mm steel rod (free-free f = (n / 2L) sqrt(G / rho), about 1.4 kHz)
-lie far above the paper's 250 Hz cut-off. Axial stretching is rigid as well (first axial mode
-about 2.3 kHz).
+the first torsion mode of a 20 mm steel rod (free-free f = (1 / 2L) sqrt(G / rho), about
+1.4 kHz) lies far above the paper's 250 Hz cut-off. Axial stretching is rigid as well (first
+axial mode about 2.3 kHz).
 
 Rod mass (a consequence of the paper's inconsistent data)
 ---------------------------------------------------------
-The robot keeps the paper's Table 2 rod mass (0.34 kg, ``robot.rod.mass_kg``) so that S2
-differs from the reference by elasticity only, while EI is that of the stated solid 20 mm steel
-section (whose mass would be 2.73 kg; the paper's flexible body of Fig. 9 has 2.677 kg). The
-rods in the robot are therefore sqrt(2.73 / 0.34) ~ 2.8 times stiffer per unit mass than the
-paper's flexible body: their free-free bending frequencies are about 213 / 587 Hz instead of
-75 / 207 Hz (``free_free_frequencies(..., mass_kg=0.34, ...)``), and the rods' share of the
-torque oscillation is smaller than in the paper.
+The effect keeps the robot's rod mass (``robot.rod.mass_kg``: the built-in robot uses the
+2.677 kg of the paper's flexible body, Fig. 9; config/variants/table2_rods.yaml Table 2's
+0.34 kg), so that S2 differs from the reference by elasticity only, and it always takes EI
+from the stated solid 20 mm steel section, whose mass would be 2.73 kg. With 2.677 kg the rods'
+free-free bending pairs are at 75.9 / 209.0 Hz (4 segments; the paper's body: 78.7 / 216.4 Hz,
+Euler-Bernoulli for 2.73 kg: 75.3 / 207.5 Hz). With Table 2's 0.34 kg the same EI makes the rods
+sqrt(2.73 / 0.34) ~ 2.8 times stiffer per unit mass: 213 / 586 Hz, and the pinned-pinned mode
+that dominates S2 moves from about 33 Hz to 94 Hz. Neither pairing of mass and stiffness is
+the paper's own (its data do not fit together); this one keeps E and d as printed.
 
 Start: with ``start_in_static_equilibrium`` = 1 the rods start in their static sag under
-gravity at the start pose (about 35 um), as the rigid reference starts in equilibrium; with 0
-they start straight, and the sag sets off a small free vibration at t = 0 that is not caused
-by the motion.
+gravity at the start pose (0.15 mm at mid-span with 2.677 kg rods), as the rigid reference starts in
+equilibrium; with 0 they start straight, and the sag sets off a free vibration at t = 0 that
+the motion did not cause. (With clearance there are no loop constraints to hold the rigid
+coordinates and the start is left to the clearance effect: the rods then start straight.)
 """
 from __future__ import annotations
 
@@ -113,14 +121,14 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
 
 
 def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
-                          segments: int, n_modes: int = 6, damping_ratio: float | None = None) -> np.ndarray:
+                          segments: int, n_modes: int = 6) -> np.ndarray:
     """Bending frequencies [Hz] of a free-free rod discretised exactly as in the robot.
 
     Linearised about the straight rod at rest (no gravity): M from Pinocchio's CRBA, K = E I / l
     on the bending coordinates; the generalized eigenproblem K x = w^2 M x gives 6 rigid-body
     modes (dropped) and the bending modes, which come in pairs (two bending planes). Returns the
-    lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs). With
-    ``damping_ratio`` the undamped values are still returned (damping does not enter).
+    lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs; there are
+    2 ``segments`` in all). Damping does not enter: these are the undamped frequencies.
     """
     m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments)
     data = m.createData()
@@ -172,13 +180,13 @@ class RodFlexibility(Effect):
         self.k = self.EI * n / L
         f = free_free_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa, n, n_modes=2 * n)
         omega1 = 2 * math.pi * f[0]
-        self.beta = 2 * self.params["damping_ratio"] / omega1
+        self.beta = float(2 * self.params["damping_ratio"] / omega1)
         self.d = self.beta * self.k
         self.stats.update({
             "bending_stiffness_N_m_rad": self.k,
             "bending_damping_N_m_s_rad": self.d,
             "stiffness_proportional_beta_s": self.beta,
-            "element_lengths_m": list(spec.rod_element_lengths_m),
+            "element_lengths_m": [float(x) for x in spec.rod_element_lengths_m],
             "free_free_frequencies_Hz": [float(x) for x in f[0:4:2]],
             "damping_ratio_highest_rfe_mode": float(self.params["damping_ratio"] * f[-1] / f[0]),
         })
