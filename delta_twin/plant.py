@@ -125,10 +125,12 @@ class Plant:
         self._nu = len(self._uv)
         self._zeros = np.zeros(m.nv)
         self._needs_forces = any(getattr(e, "uses_joint_forces", False) for e in self.effects)
-        self._joint_forces = np.zeros((len(self.dm.spherical), 3))
         self.n_evaluations = 0
         self._prepare_indices()
-        self._passes = 2
+        # friction depends on the joint forces and they on friction: start from no joint force (the
+        # frictionless solve) and repeat twice; the loop gain is about 1e-3, so this converges to 1e-6,
+        # and the right-hand side stays a function of the state alone (no memory of earlier calls)
+        self._passes = 3
 
     # -- one evaluation of the equations of motion -------------------------------------------
     def _prepare_indices(self) -> None:
@@ -179,7 +181,7 @@ class Plant:
         pin.updateFramePlacements(m, d)
         n_sj = len(dm.spherical)
         pos, J = self._frame_jacobians(d)
-        state = PlantState(t, q, v, dm, J[:n_sj], J[n_sj:], pos[:n_sj], pos[n_sj:], self._joint_forces.copy())
+        state = PlantState(t, q, v, dm, J[:n_sj], J[n_sj:], pos[:n_sj], pos[n_sj:], np.zeros((n_sj, 3)))
         idx = self._closure_idx
         closures = len(idx) > 0
         M_uu, M_um = M[self._ix_uu], M[self._ix_um]
@@ -214,7 +216,6 @@ class Plant:
                 state.joint_forces = self._reactions(q, v, a_u, ddqm, lam, idx, all_joints=full)
             else:
                 a_u, lam = scipy.linalg.cho_solve(chol, rhs_u, check_finite=False), None
-        self._joint_forces = state.joint_forces
         self.n_evaluations += 1
         dy = np.concatenate([y[nu:], a_u])
         if not np.all(np.isfinite(dy)):
@@ -245,7 +246,7 @@ class Plant:
 
     def _reactions(self, q, v, a_u, ddqm, lam, idx, all_joints=False) -> np.ndarray:
         """Forces on the balls: lambda at the closed joints, the crank's force at the crank-side balls."""
-        forces = self._joint_forces.copy()
+        forces = np.zeros((len(self.dm.spherical), 3))
         sj = self.dm.spherical
         for i, f in zip(idx, lam):
             forces[i] = f
@@ -285,7 +286,7 @@ class Plant:
         nu = self._nu
         y0 = np.concatenate([self.dm.q_start[self._uv], np.zeros(nu)])
         for effect in self.effects:
-            y0 = getattr(effect, "initial_state", lambda y, plant: y)(y0, self)
+            y0 = effect.initial_state(y0, self)
         wall0 = time.perf_counter()
         self.n_evaluations = 0
 

@@ -8,6 +8,8 @@ A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
 2. ``configure(spec)`` - once, before the Pinocchio model is built: change the model's
    structure (split rods into elastic elements, free the balls in their sockets, change a mass).
 3. ``bind(model)`` - once, after the build: look up the joint and frame indices you need.
+   ``initial_state(y0, plant)`` - once, before integrating: adjust the start state (e.g. balls
+   resting on their socket walls, rods in their static sag); default: unchanged.
 4. ``generalized_force(state)`` - at every right-hand-side evaluation: the generalized force
    (length ``nv``, motors included) the effect adds to the equations of motion, from the
    state's positions, velocities, Jacobians and joint reaction forces. A force on a motor
@@ -103,6 +105,10 @@ class Effect(abc.ABC):
     def bind(self, model: "DeltaModel") -> None:
         """Cache indices into the built model (called once, after the build)."""
         self.model = model
+
+    def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
+        """Start state [q_u, v_u] of the free coordinates; most effects start where the ideal model does."""
+        return y0
 
     @abc.abstractmethod
     def generalized_force(self, state: "PlantState") -> np.ndarray:
