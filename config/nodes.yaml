@@ -28,7 +28,8 @@ plant:
     settle_s: 0.5               # [s] ... and this much later
     wait_timeout_s: 30.0        # [s] then publish anyway
     frame_id: "base"            # frame of /delta/ee_* (the measurement contract's `base`)
-    reference_topic: "/delta/joint_reference"   # where the command comes from
+    reference_topic: "/delta/joint_reference"   # where the command comes from; the live twin
+                                                # loop: "/measured/delta/joint_reference" (the played measurement)
 
 plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
   ros__parameters:
@@ -48,11 +49,16 @@ monitor:
     measured_prefix: "/measured"   # the measurement's: /measured/joint_states, /measured/delta/ee_*
     stamp_tolerance_s: 1.0e-6   # [s] stamps this close are the same sample
     match_window_s: 0.5         # [s] sim time after which a row missing channels goes out with NaN
+                                # (live twin loop: at least the bag's duration; see monitor_node.py)
     # max |e| per channel, order r_P [m], v_P [m/s], a_P [m/s^2], TA, TB, TC [N m]
     warn_thresholds: [0.0005, 0.01, 0.5, 2.0, 2.0, 2.0]
     error_thresholds: [0.002, 0.05, 2.0, 10.0, 10.0, 10.0]
     diagnostics_rate_hz: 1.0    # [Hz] /diagnostics per wall-clock second
     hardware_id: "delta_twin"
+    # a channel's window: the span around its max |e| where |e| >= its warn threshold (half its
+    # max |e| if below the threshold), bridging dips between samples this close [s] ...
+    window_gap_s: 0.01
+    window_history: 600000      # ... over the last this many pairs per channel (10 min at 1 kHz)
 
 recorder:
   ros__parameters:
@@ -70,6 +76,8 @@ player:
     topic_prefix: ""            # e.g. "/measured" to play a recorded robot as the measurement
     topics: []                  # [] = every topic in the bag
     publish_clock: true         # /clock from the log times
+    clock_topic: "/clock"       # not prefixed; "/measured/clock" (or publish_clock: false) in the
+                                # live twin loop, where the plant publishes /clock
     wait_for_subscribers: 0     # play only once this many subscribers on wait_topic matched ...
     wait_topic: "/joint_states" # (before the prefix)
     settle_s: 0.5               # [s] ... and this much later

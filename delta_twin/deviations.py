@@ -11,6 +11,11 @@ Batch use (the study): :func:`compute_deviations` on two PlantResult-like object
 any of ``p``, ``v``, ``a``, ``tau``; a missing array or NaN entries mean "not measured").
 Streaming use (the monitor node): :class:`DeviationMonitor` pairs samples as they arrive and
 assembles rows of all six channels.
+
+Where a channel stands out: :func:`stand_out_window` gives the time span [t_start, t_end] around
+a channel's largest |e| over which |e| stays at or above its warning threshold (or, when the
+channel never reaches that threshold, above half its maximum); the streaming monitor keeps the
+recent pairs per channel (:class:`SeriesHistory`) to give the same window live.
 """
 from __future__ import annotations
 
@@ -258,7 +263,8 @@ class DeviationMonitor:
     SIDES = ("model", "measured")
 
     def __init__(self, tolerance_s: float = DEFAULT_TOLERANCE_S, window_s: float = 0.1,
-                 channels: Sequence[str] = CHANNELS, max_pending: int = 100_000):
+                 channels: Sequence[str] = CHANNELS, max_pending: int = 100_000,
+                 history: int = 0):
         if not tolerance_s > 0:
             raise ValueError(f"tolerance_s = {tolerance_s} must be positive")
         if not window_s >= 0:
@@ -276,6 +282,8 @@ class DeviationMonitor:
         self._stats = {name: _RunningStats() for name in self.channels}
         self.newest_paired_t = -math.inf
         self.rows_out = 0
+        # the last `history` pairs (t, e) per channel, for stand_out_window (0: none kept)
+        self.history = SeriesHistory(self.channels, history) if history > 0 else None
 
     def _key(self, t: float) -> int:
         return int(round(t / self.tolerance_s))
@@ -312,6 +320,8 @@ class DeviationMonitor:
             t_model, x_model, x_meas = (t, x, x_other) if side == "model" else (t_other, x_other, x)
             e = float(x_meas) - float(x_model)
             self._stats[name].add(t_model, e)
+            if self.history is not None:
+                self.history.add(name, t_model, e)
             self.newest_paired_t = max(self.newest_paired_t, t_model)
             row_hit = self._lookup_row(t_model)
             if row_hit is None:
@@ -355,6 +365,13 @@ class DeviationMonitor:
         """Rows waiting for more channels."""
         return len(self._rows)
 
+    def window(self, name: str, warn: float, gap_s: float = 0.0) -> "Window | None":
+        """:func:`stand_out_window` of the channel's kept pairs (None without ``history``)."""
+        if self.history is None:
+            return None
+        t, e = self.history.series(name)
+        return stand_out_window(name, t, e, warn, gap_s)
+
 
 def values_from_sample(p=None, v=None, a=None, tau=None) -> dict:
     """{channel: X} from one sample's vectors (any may be None): magnitudes and torques."""
@@ -378,3 +395,122 @@ def thresholds(values: Iterable[float], what: str) -> dict:
     if bad:
         raise ValueError(f"{what} must all be positive and finite: {', '.join(bad)}")
     return dict(zip(CHANNELS, values))
+
+
+# -- where a channel stands out ---------------------------------------------------------------
+HALF_MAX = "half_max"
+WARN_THRESHOLD = "warn"
+
+
+@dataclass
+class Window:
+    """Where one channel's |e| stands out: [t_start_s, t_end_s] around its largest |e|.
+
+    ``level`` is the |e| the window was taken at and ``basis`` says which: WARN_THRESHOLD
+    ('warn', the channel's warning threshold) or HALF_MAX ('half_max', half its max |e|).
+    ``samples`` counts the samples in the window at or above the level; ``peak_t_s`` and
+    ``peak_abs`` are the largest |e| and when.
+    """
+
+    channel: str
+    t_start_s: float
+    t_end_s: float
+    level: float
+    basis: str
+    samples: int
+    peak_t_s: float
+    peak_abs: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+    def as_dict(self) -> dict:
+        return {"channel": self.channel, "t_start_s": self.t_start_s, "t_end_s": self.t_end_s,
+                "level": self.level, "basis": self.basis, "samples": self.samples,
+                "peak_t_s": self.peak_t_s, "peak_abs": self.peak_abs}
+
+
+def window_level(max_abs: float, warn: float) -> tuple[float, str]:
+    """The |e| level a window is taken at: the warn threshold if max |e| reaches it, else half max |e|."""
+    if math.isfinite(warn) and warn > 0 and max_abs >= warn:
+        return float(warn), WARN_THRESHOLD
+    return 0.5 * float(max_abs), HALF_MAX
+
+
+def stand_out_window(channel: str, t, e, warn: float, gap_s: float = 0.0) -> Window | None:
+    """The span around the largest |e| where |e| stays >= the level of :func:`window_level`.
+
+    Samples are taken in time order (NaN ignored). The window is the run of samples at or above
+    the level that contains the largest |e|; a dip below the level does not end it when the two
+    samples at or above the level on either side of the dip are at most ``gap_s`` apart (so
+    that noise near the level does not cut the window short; 0 = any dip ends it). The window
+    runs from the first to the last of its samples at or above the level. None when no finite
+    sample is there or max |e| is 0 (nothing stands out).
+    """
+    _check_channel(channel)
+    if not gap_s >= 0:
+        raise ValueError(f"gap_s = {gap_s} must not be negative")
+    t = np.asarray(t, dtype=float).ravel()
+    a = np.abs(np.asarray(e, dtype=float).ravel())
+    if t.shape != a.shape:
+        raise ValueError(f"{channel}: t and e differ in length ({t.size} vs {a.size})")
+    ok = np.isfinite(a) & np.isfinite(t)
+    t, a = t[ok], a[ok]
+    if t.size == 0:
+        return None
+    if not np.all(t[1:] >= t[:-1]):                    # pairs come mostly in order: sort only if not
+        order = np.argsort(t, kind="stable")
+        t, a = t[order], a[order]
+    k = int(np.argmax(a))
+    peak = float(a[k])
+    if not peak > 0:
+        return None
+    level, basis = window_level(peak, warn)
+    above = np.nonzero(a >= level)[0]                    # holds k
+    # a break between consecutive samples above the level: a sample below lies between them
+    # and they are more than gap_s apart
+    breaks = (np.diff(above) > 1) & (np.diff(t[above]) > gap_s)
+    episode = np.concatenate([[0], np.cumsum(breaks)])
+    mine = above[episode == episode[int(np.searchsorted(above, k))]]
+    return Window(channel, float(t[mine[0]]), float(t[mine[-1]]), level, basis, int(mine.size),
+                  float(t[k]), peak)
+
+
+class SeriesHistory:
+    """The last ``limit`` deviation pairs (t, e) of each channel, kept compactly (float arrays).
+
+    Appending is O(1) amortised; past the limit the oldest pairs are dropped (in chunks, so
+    that up to a quarter more than ``limit`` may be kept for a while).
+    """
+
+    def __init__(self, channels: Sequence[str], limit: int):
+        from array import array
+
+        if int(limit) < 1:
+            raise ValueError(f"limit = {limit} must be at least 1")
+        self.limit = int(limit)
+        self._t = {name: array("d") for name in channels}
+        self._e = {name: array("d") for name in channels}
+
+    def add(self, name: str, t: float, e: float) -> None:
+        ts, es = self._t[name], self._e[name]
+        ts.append(t)
+        es.append(e)
+        if len(ts) > self.limit + max(1, self.limit // 4):
+            cut = len(ts) - self.limit
+            del ts[:cut]
+            del es[:cut]
+
+    def series(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(t, e) copies, at most the last ``limit`` pairs, in arrival order.
+
+        (Slicing copies first, so no view of the growing arrays is ever handed out.)
+        """
+        ts, es = self._t[name], self._e[name]
+        n = min(len(ts), len(es), self.limit)
+        return (np.frombuffer(ts[len(ts) - n:], dtype=float),
+                np.frombuffer(es[len(es) - n:], dtype=float))
+
+    def __len__(self) -> int:
+        return max((len(v) for v in self._t.values()), default=0)

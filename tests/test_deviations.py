@@ -130,3 +130,73 @@ def test_node_env_for_children():
     env = node_env(47, {BOOTSTRAP_FLAG: "1"})
     assert BOOTSTRAP_FLAG not in env
     assert base[BOOTSTRAP_FLAG] == "1" and "ROS_DOMAIN_ID" not in base  # base untouched
+
+
+def test_stand_out_window_at_the_warn_threshold_or_half_the_max():
+    t = np.arange(12) * 0.01
+    e = np.array([0.0, 1.0, 3.0, 1.5, 3.0, -5.0, 3.0, 0.5, 0.2, 4.0, 0.0, 0.0])
+    # max |e| 5 reaches warn 2: the run around the peak at or above 2 (a dip ends it)
+    w = dv.stand_out_window("TA", t, e, 2.0)
+    assert (w.t_start_s, w.t_end_s) == (pytest.approx(0.04), pytest.approx(0.06))
+    assert w.basis == dv.WARN_THRESHOLD == "warn" and w.level == 2.0 and w.samples == 3
+    assert w.peak_abs == 5.0 and w.peak_t_s == pytest.approx(0.05)
+    # a one-sample dip between samples 0.02 s apart is bridged with gap_s 0.025, the
+    # 0.04 s gap before t = 0.09 is not
+    w = dv.stand_out_window("TA", t, e, 2.0, gap_s=0.025)
+    assert (w.t_start_s, w.t_end_s, w.samples) == (pytest.approx(0.02), pytest.approx(0.06), 4)
+    assert dv.stand_out_window("TA", t, e, 2.0, gap_s=0.05).t_end_s == pytest.approx(0.09)
+    # below the warn threshold: half the max, 2.5
+    w = dv.stand_out_window("TA", t, e, 20.0)
+    assert w.basis == dv.HALF_MAX and w.level == 2.5 and (w.t_start_s, w.t_end_s) == (
+        pytest.approx(0.04), pytest.approx(0.06))
+    assert dv.window_level(5.0, 2.0) == (2.0, "warn") and dv.window_level(1.0, 2.0) == (0.5, "half_max")
+    # order of the samples does not matter; NaN is no sample: without the dip sample at 0.03
+    # (not compared) nothing below the level lies between 0.02 and 0.04
+    perm = np.random.default_rng(0).permutation(t.size)
+    e_nan = e.copy()
+    e_nan[3] = np.nan
+    assert dv.stand_out_window("TA", t[perm], e[perm], 2.0) == dv.stand_out_window("TA", t, e, 2.0)
+    assert dv.stand_out_window("TA", t, e_nan, 2.0).t_start_s == pytest.approx(0.02)
+    # nothing stands out
+    assert dv.stand_out_window("TA", t, np.zeros(t.size), 2.0) is None
+    assert dv.stand_out_window("TA", [], [], 2.0) is None
+    assert dv.stand_out_window("TA", [0.0], [np.nan], 2.0) is None
+    with pytest.raises(ValueError, match="differ in length"):
+        dv.stand_out_window("TA", t, e[:-1], 2.0)
+    with pytest.raises(KeyError):
+        dv.stand_out_window("TX", t, e, 2.0)
+
+
+def test_stand_out_window_of_a_smooth_hump_with_noise():
+    """A hump b*dq-like under noise: the window is where the hump is above the threshold."""
+    t = np.arange(201) * 1e-3
+    hump = 6.0 * np.sin(np.pi * t / 0.2) ** 2          # 6 at t = 0.1; >= 2 for |t - 0.1| <= 0.0608
+    e = hump + np.random.default_rng(1).normal(0.0, 0.2, t.size)
+    w = dv.stand_out_window("TB", t, e, 2.0, gap_s=0.01)
+    edge = 0.2 / np.pi * np.arcsin(np.sqrt(2.0 / 6.0))
+    assert w.t_start_s == pytest.approx(edge, abs=0.006) and w.t_end_s == pytest.approx(0.2 - edge, abs=0.006)
+
+
+def test_series_history_keeps_the_last_pairs_and_the_monitor_gives_windows():
+    h = dv.SeriesHistory(["TA"], limit=8)
+    for k in range(30):
+        h.add("TA", k * 0.1, float(k))
+        t, e = h.series("TA")
+        assert t.size == min(k + 1, 8) and e[-1] == float(k) and t[-1] == pytest.approx(k * 0.1)
+    assert h.series("TA")[1].tolist() == [float(k) for k in range(22, 30)]
+    with pytest.raises(ValueError):
+        dv.SeriesHistory(["TA"], limit=0)
+
+    assert dv.DeviationMonitor().window("TA", 2.0) is None          # no history kept by default
+    mon = dv.DeviationMonitor(tolerance_s=1e-6, window_s=1.0, history=100)
+    e = [0.0, 1.0, 3.0, 4.0, 2.5, 0.5]
+    for k, x in enumerate(e):
+        mon.add("model", k * 0.01, {"TA": 10.0, "TB": 0.0})
+    for k, x in enumerate(e):
+        mon.add("measured", k * 0.01, {"TA": 10.0 + x, "TB": 0.1 * x})
+    w = mon.window("TA", 2.0)
+    assert (w.t_start_s, w.t_end_s, w.basis) == (pytest.approx(0.02), pytest.approx(0.04), "warn")
+    np.testing.assert_allclose(mon.history.series("TA")[1], e)
+    wb = mon.window("TB", 2.0)                                      # 0.4 max: half of it, 0.2
+    assert wb.basis == "half_max" and (wb.t_start_s, wb.t_end_s) == (pytest.approx(0.02), pytest.approx(0.04))
+    assert mon.window("r_P", 1e-3) is None                          # never paired

@@ -24,8 +24,24 @@ seconds: one status per channel (``delta_twin/monitor/<channel>``: OK, WARN or E
 max |e| reaches ``warn_thresholds`` / ``error_thresholds``, six values in SI in the channel
 order; STALE while not compared) with max |e|, its time, RMS and the sample count as values; and
 a summary ``delta_twin/monitor`` at the worst level whose message names the worst channel (the
-largest max |e| relative to its warning threshold) and the time of its largest deviation, and
-lists what could not be compared.
+largest max |e| relative to its warning threshold), the time of its largest deviation and its
+window, and lists what could not be compared.
+
+The window (delta_twin.deviations.stand_out_window) is the span [t_start, t_end] of sim time
+(the samples' stamps, in seconds) around the channel's largest |e| over which |e| stays at or
+above the channel's warning threshold; for a channel that never reached its warning threshold
+(OK), at or above half its max |e|. Dips below that level between two samples at most
+``window_gap_s`` apart do not end it; it is taken over the last ``window_history`` pairs of the
+channel. Values: per channel ``window_start_s``, ``window_end_s``, ``window_level``,
+``window_basis`` ('warn' or 'half_max'); in the summary the same for the worst channel as
+``worst_window_start_s``, ``worst_window_end_s``, ``worst_window_level``, ``worst_window_basis``
+('nan' / '' while there is none), and the message says e.g. "... |e| >= warn threshold 2 N m
+from t = 0.036000 to 0.162000 s".
+
+In the live twin loop (a ``player`` playing a measurement under /measured, a ``plant`` driven
+by the played reference) the twin's samples come only once the plant has simulated the whole
+command, after the measured ones: ``match_window_s`` must then cover the bag's duration, so that
+the measured samples wait for their twin (tests/test_live_twin.py).
 
 Malformed input (joint names without motor_a/b/c, missing effort, arrays of the wrong length)
 is logged as an error naming the topic and field (once per topic and kind, then counted in
@@ -43,8 +59,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from ..deviations import (DEFAULT_TOLERANCE_S, LEVEL_NAMES, UNITS, DeviationMonitor, assess,
-                          thresholds, values_from_sample)
+from ..deviations import (DEFAULT_TOLERANCE_S, LEVEL_NAMES, UNITS, WARN_THRESHOLD,
+                          DeviationMonitor, assess, thresholds, values_from_sample)
 from ..results import CHANNELS
 from . import STREAM_QOS, SUBSCRIBE_QOS, declare, run_node
 from .msgconv import MessageError, joint_state_fields, vector_of
@@ -90,13 +106,17 @@ class MonitorNode(Node):
         rate = declare(self, "diagnostics_rate_hz", 1.0, "diagnostics per wall-clock second [Hz]",
                        minimum=1e-3, maximum=1000.0)
         self.hardware_id = declare(self, "hardware_id", "delta_twin", "hardware_id of the diagnostics")
+        self.window_gap_s = declare(self, "window_gap_s", 0.01, "a channel's window bridges dips "
+                                    "below its level between samples this close [s]", minimum=0.0)
+        history = declare(self, "window_history", 600_000, "pairs kept per channel for its window "
+                          "(600000 = 10 min at 1 kHz)", minimum=1)
         self.warn = thresholds(warn, "warn_thresholds")
         self.error = thresholds(error, "error_thresholds")
         low = [c for c in CHANNELS if self.error[c] < self.warn[c]]
         if low:
             raise ValueError(f"error_thresholds below warn_thresholds for {', '.join(low)}")
 
-        self.core = DeviationMonitor(tolerance_s=tol, window_s=window)
+        self.core = DeviationMonitor(tolerance_s=tol, window_s=window, history=history)
         self.dev_pub = self.create_publisher(Float64MultiArray, DEVIATION_TOPIC, STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.topics = {"model": {}, "measured": {}}
@@ -165,8 +185,11 @@ class MonitorNode(Node):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         not_compared = []
+        windows = {name: self.core.window(name, self.warn[name], self.window_gap_s)
+                   for name in CHANNELS if stats[name].n}
         for name in CHANNELS:
             s = stats[name]
+            w = windows.get(name)
             unit = UNITS[name]
             st = DiagnosticStatus(name=f"delta_twin/monitor/{name}", hardware_id=self.hardware_id)
             st.level = bytes([levels[name]])
@@ -177,11 +200,13 @@ class MonitorNode(Node):
                               f"and {self.topics['measured'][topic]}")
             else:
                 st.message = (f"{LEVEL_NAMES[levels[name]]}: max |e| = {s.max_abs:.4g} {unit} at "
-                              f"t = {s.t_max_s:.6f} s, rms {s.rms:.4g} {unit} over {s.n} samples")
+                              f"t = {s.t_max_s:.6f} s, rms {s.rms:.4g} {unit} over {s.n} samples"
+                              + _window_text(w))
             st.values = [KeyValue(key=k, value=v) for k, v in (
                 ("max_abs", _num(s.max_abs)), ("t_max_s", _num(s.t_max_s)), ("rms", _num(s.rms)),
                 ("mean", _num(s.mean)), ("samples", str(s.n)), ("unit", unit),
-                ("warn_threshold", _num(self.warn[name])), ("error_threshold", _num(self.error[name])))]
+                ("warn_threshold", _num(self.warn[name])), ("error_threshold", _num(self.error[name])),
+                *_window_values(w))]
             arr.status.append(st)
         summary = DiagnosticStatus(name="delta_twin/monitor", hardware_id=self.hardware_id)
         summary.level = bytes([overall])
@@ -191,11 +216,14 @@ class MonitorNode(Node):
             s = stats[worst]
             summary.message = (f"{LEVEL_NAMES[overall]}: worst channel {worst}, max |e| = {s.max_abs:.4g} "
                                f"{UNITS[worst]} at t = {s.t_max_s:.6f} s "
-                               f"({s.max_abs / self.warn[worst]:.3g} x warn threshold)")
+                               f"({s.max_abs / self.warn[worst]:.3g} x warn threshold)"
+                               + _window_text(windows.get(worst)))
             if not_compared:
                 summary.message += f"; not compared: {', '.join(not_compared)}"
         summary.values = [
             KeyValue(key="worst_channel", value=worst or ""),
+            *(KeyValue(key=k, value=v) for k, v in
+              _window_values(windows.get(worst) if worst else None, "worst_")),
             KeyValue(key="not_compared", value=",".join(not_compared)),
             KeyValue(key="deviation_rows", value=str(self.deviations_published)),
             KeyValue(key="pending_rows", value=str(self.core.pending())),
@@ -209,6 +237,24 @@ class MonitorNode(Node):
 
 def _num(x: float) -> str:
     return "nan" if not math.isfinite(x) else repr(float(x))
+
+
+def _window_values(w, prefix: str = "") -> list:
+    """(key, value) pairs of a window (delta_twin.deviations.Window; None: 'nan' and '')."""
+    nan = math.nan
+    return [(prefix + k, v) for k, v in (
+        ("window_start_s", _num(w.t_start_s if w else nan)),
+        ("window_end_s", _num(w.t_end_s if w else nan)),
+        ("window_level", _num(w.level if w else nan)),
+        ("window_basis", w.basis if w else ""))]
+
+
+def _window_text(w) -> str:
+    if w is None:
+        return ""
+    what = "warn threshold" if w.basis == WARN_THRESHOLD else "half its max"
+    return (f"; |e| >= {what} {w.level:.4g} {UNITS[w.channel]} from t = {w.t_start_s:.6f} "
+            f"to {w.t_end_s:.6f} s")
 
 
 def main(args=None) -> int:

@@ -3,7 +3,10 @@
 Subscribes ``/delta/joint_reference`` (trajectory_msgs/JointTrajectory, latched QoS; parameter
 ``reference_topic``). For each command received it runs the plant over the whole command, in a
 background thread, and then publishes the result tick by tick in sim time, the stamps being
-the command's own sample times (from 0 for the ``trajectory`` node's command). Topics, each
+the command's start (its ``header.stamp``) plus its own sample times (``time_from_start``), in
+integer nanoseconds: from 0 for the ``trajectory`` node's command (stamp zero); a command replayed
+from a recording (stamped with the recording's start) gives stamps in the recording's time base,
+so the twin's samples pair with the measured ones on equal stamps. Topics, each
 under ``topic_prefix`` (default '', e.g. '/measured' for a second plant acting as the
 measurement):
 
@@ -36,8 +39,8 @@ from ..errors import DeltaTwinError
 from ..plant import simulate
 from . import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, declare, run_node,
                wait_for_readers)
-from .msgconv import (BASE_FRAME, MessageError, clock, joint_state, point_stamped,
-                      trajectory_to_command, vector3_stamped)
+from .msgconv import (BASE_FRAME, MessageError, joint_state, point_stamped, stamp_ns,
+                      time_msg_ns, to_ns, trajectory_to_command, vector3_stamped)
 
 REFERENCE_TOPIC = "/delta/joint_reference"
 TOPICS = {
@@ -101,10 +104,11 @@ class PlantNode(Node):
             self._error(f"rejected command: {exc}")
             return
         self.received += 1
-        if not self._worker.submit(command):
+        if not self._worker.submit((command, stamp_ns(msg.header.stamp))):
             self.get_logger().warning("a newer command replaced one still waiting")
 
-    def _run(self, command, stop) -> None:
+    def _run(self, job, stop) -> None:
+        command, start_ns = job
         log = self.get_logger()
         log.info(f"simulating {len(command.t)} samples over {command.duration_s:.3f} s")
         wall0 = time.perf_counter()
@@ -126,12 +130,15 @@ class PlantNode(Node):
         for i, t in enumerate(result.t):
             if not ticks.tick():
                 return
+            stamp = time_msg_ns(start_ns + to_ns(t))
+            msgs = (joint_state(t, result.q[i], result.dq[i], result.tau[i]),
+                    point_stamped(t, result.p[i], frame), vector3_stamped(t, result.v[i], frame),
+                    vector3_stamped(t, result.a[i], frame))
             if self.clock_pub is not None:
-                ticks.publish(self.clock_pub, clock(t))
-            ticks.publish(self.joint_pub, joint_state(t, result.q[i], result.dq[i], result.tau[i]))
-            ticks.publish(self.pos_pub, point_stamped(t, result.p[i], frame))
-            ticks.publish(self.vel_pub, vector3_stamped(t, result.v[i], frame))
-            ticks.publish(self.acc_pub, vector3_stamped(t, result.a[i], frame))
+                ticks.publish(self.clock_pub, Clock(clock=stamp))
+            for pub, msg in zip((self.joint_pub, self.pos_pub, self.vel_pub, self.acc_pub), msgs):
+                msg.header.stamp = stamp
+                ticks.publish(pub, msg)
             self.ticks_published += 1
         self.runs_published += 1
         log.info(f"published {len(result.t)} ticks of '{result.scenario}' on "

@@ -5,9 +5,16 @@ Messages are published raw (the bag's CDR bytes, not re-encoded), in log-time or
 the monitor's measurement). Topics recorded as latched (TRANSIENT_LOCAL, e.g. the command on
 /delta/joint_reference) are replayed latched, the others reliable and volatile.
 
-With ``publish_clock`` (default) the player publishes rosgraph_msgs/Clock on ``/clock``
-(not prefixed) with each new log time before that time's messages, so nodes with
-``use_sim_time`` follow the bag; a recorded /clock topic is then not replayed.
+With ``publish_clock`` (default) the player publishes rosgraph_msgs/Clock on ``clock_topic``
+(default ``/clock``, not prefixed) with each new log time before that time's messages, so nodes
+with ``use_sim_time`` follow the bag; a recorded /clock topic is then not replayed.
+
+The live twin loop (player + plant + monitor, tests/test_live_twin.py): the player plays the
+measurement with ``topic_prefix`` '/measured', the plant takes its command from the replayed
+reference (``reference_topic`` '/measured/delta/joint_reference') and publishes the twin's
+streams and /clock in the recording's time base, the monitor compares the two. The plant is
+then the one source of /clock: give the player ``clock_topic`` '/measured/clock' (the
+measurement's own clock, beside the twin's) or ``publish_clock`` false.
 
 Pacing: ``rate`` is the speed relative to the bag's time (1 = as recorded, 2 = twice as fast);
 0 plays as fast as the subscribers acknowledge. Before playing, the player can wait for
@@ -67,6 +74,8 @@ class PlayerNode(Node):
         prefix = declare(self, "topic_prefix", "", "prefix for every replayed topic, e.g. /measured")
         selected = declare(self, "topics", [], "topics to play (default: all in the bag)", array_of=str)
         self.publish_clock = declare(self, "publish_clock", True, "publish /clock from the log times")
+        clock_topic = declare(self, "clock_topic", CLOCK_TOPIC, "where the clock goes (not prefixed), "
+                              "e.g. /measured/clock beside a plant that publishes /clock")
         self.wait_for_subscribers = declare(self, "wait_for_subscribers", 0, "before playing, wait "
                                             "for this many subscribers on wait_topic", minimum=0)
         wait_topic = declare(self, "wait_topic", "/joint_states", "topic (before the prefix) whose "
@@ -98,7 +107,7 @@ class PlayerNode(Node):
                 continue
             qos = LATCHED_QOS if topic in latched else STREAM_QOS
             self.pubs[topic] = self.create_publisher(cls, prefix + topic, qos)
-        self.clock_pub = (self.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+        self.clock_pub = (self.create_publisher(Clock, clock_topic, CLOCK_QOS)
                           if self.publish_clock else None)
         self.wait_pub = self.pubs.get(wait_topic)
         if self.wait_for_subscribers and self.wait_pub is None:
