@@ -17,6 +17,9 @@ examples:
   delta-twin run S3 --out results/s3              one scenario of the study (reference, S1..S7)
   delta-twin run my_scenario.yaml --out out/      any scenario file (an overlay of config/robot.yaml)
   delta-twin study --out results                  reference and S1-S7, deviations, additivity, report.md
+  delta-twin compare robot_bag/ --out cmp/        where the model fails, per channel and phase of the motion
+  delta-twin diagnose robot_bag/ --out diag/ --apply fitted.yaml
+                                                  which effect is missing, its parameters, an overlay to add it
 
 Config files stack: the built-in robot (config/robot.yaml) and effect defaults
 (config/effects.yaml) first, then every --model file in order, then the scenario.
@@ -89,13 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_study.add_argument("--jobs", type=int, default=None, metavar="N",
                          help="scenarios run in N worker processes (default: 2 or the number of CPUs if fewer)")
     p_study.set_defaults(func=cmd_study)
-    try:
-        from .twin_cli import add_compare_parser, add_diagnose_parser
-    except ImportError:  # the twin commands ship with delta_twin.twin_cli
-        pass
-    else:
-        add_compare_parser(sub)
-        add_diagnose_parser(sub)
+    from .twin_cli import add_compare_parser, add_diagnose_parser
+
+    add_compare_parser(sub)
+    add_diagnose_parser(sub)
     return parser
 
 

@@ -204,6 +204,19 @@ class DeltaModel:
         return np.concatenate([self.data.oMf[sj.ball_frame].translation - self.data.oMf[sj.socket_frame].translation
                                for sj in joints])
 
+    def consistent_velocity(self, q: np.ndarray, dq_motor: np.ndarray) -> np.ndarray:
+        """Rates of the free coordinates [v_u] that keep every closed loop closed for motor rates dq_motor."""
+        dq_motor = np.asarray(dq_motor, dtype=float)
+        v_u = np.zeros(len(self.u_v))
+        if not self.closures or not np.any(dq_motor):
+            return v_u
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        J = np.vstack([(pin.getFrameJacobian(self.model, self.data, c.ball_frame, pin.LOCAL_WORLD_ALIGNED)
+                        - pin.getFrameJacobian(self.model, self.data, c.socket_frame, pin.LOCAL_WORLD_ALIGNED))[:3]
+                       for c in self.closures])
+        return np.linalg.lstsq(J[:, self.u_v], -J[:, self.motor_v] @ dq_motor, rcond=None)[0]
+
     def assemble(self, q_motor: np.ndarray, tol: float = 1e-12, q_init: np.ndarray | None = None,
                  offsets: np.ndarray | None = None) -> np.ndarray:
         """Configuration with the given motor angles and the platform-side balls at ``offsets``

@@ -284,7 +284,12 @@ class Plant:
             t_out = np.linspace(t_start, t_end, n)
         t_out = np.asarray(t_out, dtype=float)
         nu = self._nu
-        y0 = np.concatenate([self.dm.q_start[self._uv], np.zeros(nu)])
+        # start where the command starts: assemble the robot at its first motor angles, at rest
+        # or moving with the command's first rates (loop-consistent rod and platform rates)
+        q0_motor, dq0_motor, _ = command.evaluate(t_start - self.settle_s)
+        if not np.allclose(q0_motor, self.dm.q_start[self._mv], rtol=0.0, atol=1e-12):
+            self.dm.q_start = self.dm.assemble(np.asarray(q0_motor, dtype=float))
+        y0 = np.concatenate([self.dm.q_start[self._uv], self.dm.consistent_velocity(self.dm.q_start, dq0_motor)])
         for effect in self.effects:
             y0 = effect.initial_state(y0, self)
         wall0 = time.perf_counter()

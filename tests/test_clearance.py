@@ -40,6 +40,7 @@ def test_hertz_stiffness_of_a_10mm_steel_ball_with_0p1mm_clearance(reference_cfg
     assert effect.contact_force(1e-6, -1e3) == 0.0          # never pulls
 
 
+@pytest.mark.slow
 def test_no_preload_balls_cross_their_gaps(overlay, reference_2k):
     run = simulate(_cfg("S3", overlay))
     e = deviation_series(run, reference_2k)
@@ -53,6 +54,7 @@ def test_no_preload_balls_cross_their_gaps(overlay, reference_2k):
     assert 5e-5 < np.abs(e["r_P"]).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
     run = simulate(_cfg("S3_preload", overlay))
     e = deviation_series(run, reference_2k)
@@ -64,6 +66,7 @@ def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
     assert forces.min() > 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["S7_preload"])
 def test_s7_maxima_converge_when_the_tolerance_is_tightened_tenfold(overlay, reference_2k, name):
     coarse = simulate(_cfg(name, overlay, rtol=1e-5, atol=1e-8))

@@ -84,3 +84,19 @@ def test_step_refinement_converges(reference_cfg, overlay):
     a, b = simulate(tight), simulate(loose)
     rel = np.abs(a.tau - b.tau).max() / np.abs(a.tau).max()
     assert rel < 1e-4
+
+
+def test_run_starts_where_a_sampled_command_starts(reference_cfg):
+    """A command that starts away from the config's start pose, and moving: the plant assembles there."""
+    from delta_twin.kinematics import DeltaKinematics
+    from delta_twin.trajectory import JointCommand, QuinticTrajectory
+
+    tr = QuinticTrajectory.from_config(reference_cfg)
+    full = tr.sample(2000)
+    part = slice(100, None)                  # from t = 0.05 s: the robot is already at speed
+    cmd = JointCommand(full.t[part], full.q[part], full.dq[part], full.ddq[part])
+    run = simulate(reference_cfg, cmd)
+    kin = DeltaKinematics(RobotParams.from_config(reference_cfg))
+    P, V, _ = kin.motion(run.q, run.dq, run.ddq)
+    np.testing.assert_allclose(run.p, P, atol=1e-8)
+    np.testing.assert_allclose(run.v, V, atol=1e-5)

@@ -134,6 +134,7 @@ class SphericalJointClearance(Effect):
         ideal_cfg = {k: v for k, v in plant.cfg.items() if k != "effects"}
         ideal_cfg["effects"] = {}
         ideal = Plant(ideal_cfg)
+        ideal.dm.q_start = ideal.dm.assemble(plant.dm.q_start[plant.dm.motor_v])   # the run's start pose
         y_ideal = np.concatenate([ideal.dm.q_start[ideal.dm.u_v], np.zeros(len(ideal.dm.u_v))])
         command = _Hold(ideal.dm.q_start[ideal.dm.motor_v])
         _, out = ideal._evaluate(0.0, y_ideal, command, full=True)
