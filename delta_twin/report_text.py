@@ -132,7 +132,18 @@ def differences(summary: dict, cases) -> str:
             "and heavily damped, and still gives tens of N m RMS. Our reading: the paper's clearance joints were "
             "held closed (e.g. clearance only along a direction, or joints with preloaded contact), which the paper "
             "does not describe. The start offset of P (paper 0.2 mm) we do reproduce.")
+    combined = []
+    for name, key in (("S6_preload", "S6"), ("S7_preload", "S7")):
+        entry = summary["scenarios"].get(name)
+        if entry:
+            ours = entry["max_abs_deviation"]
+            theirs = paper.SCENARIOS[key]
+            combined.append(f"{name} {_f(ours['TA'])} / {_f(ours['TB'])} / {_f(ours['TC'])} N m against the paper's "
+                            f"{key} {_f(theirs['TA'])} / {_f(theirs['TB'])} / {_f(theirs['TC'])} N m")
     lines.append("* **Combined scenarios:** the paper's S6/S7 torques (50-120 N m) exceed its sums (10-22 N m) by "
-                 "2-12 times; ours are dominated by the clearance impacts, larger in absolute terms, and non-additive "
-                 "as well.")
+                 "2-12 times, which it reads as a strong coupling of clearance and flexibility. With preloaded rod "
+                 "pairs our combined runs land at the paper's level (" + "; ".join(combined or ["not run"]) + "), "
+                 "but below the sum of our single effects: elastic rods soften the ball-socket contacts and damp "
+                 "what the stiff clearance run excites, so the coupling is strong in both studies but of opposite "
+                 "sign with respect to the sum. Without preload the impacts dominate every combination.")
     return "\n".join(lines)
