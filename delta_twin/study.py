@@ -177,6 +177,7 @@ def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, prin
             plot_deviations(ref.t, series[case.name], out / "plots" / f"{case.name}_deviation.png",
                             f"{case.name}: deviation from the ideal model")
         summary["scenarios"][case.name] = entry
+    summary["verification"] = verification(ref, configs["reference"], results, configs, progress)
     summary["study_wall_time_s"] = time.perf_counter() - wall0
     write_json(out / "summary.json", summary)
     write_text(out / "report.md", render_report(summary, cases))
@@ -186,6 +187,48 @@ def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, prin
     print_fn(scenario_table_text(summary, cases))
     print_fn(f"\nstudy done in {summary['study_wall_time_s']:.0f} s: report at {out / 'report.md'}")
     return summary
+
+
+def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, progress: bool) -> dict:
+    """Checks against analytic cases and under step refinement, recorded beside the results."""
+    from .config import RobotParams
+    from .effects.flexibility import euler_bernoulli_free_free, free_free_frequencies
+    from .kinematics import DeltaKinematics
+    from .plant import energy_balance_rel_error
+
+    robot = RobotParams.from_config(ref_cfg)
+    kin = DeltaKinematics(robot)
+    P, V, A = kin.motion(ref.q, ref.dq, ref.ddq)
+    steel = dict(length_m=robot.rod_length_m, diameter_m=robot.rod_diameter_m,
+                 mass_kg=robot.density_kg_m3 * np.pi * robot.rod_diameter_m**2 / 4 * robot.rod_length_m,
+                 youngs_modulus_Pa=robot.youngs_modulus_Pa)
+    segments = int(ref_cfg["effect_defaults"]["flexibility"]["segments"])
+    rfe = free_free_frequencies(segments=segments, n_modes=4, **steel)[::2]
+    out = {
+        "energy_balance_rel_error": energy_balance_rel_error(ref),
+        "closed_form_max_error": {"r_P_m": float(np.abs(ref.p - P).max()), "v_P_m_s": float(np.abs(ref.v - V).max()),
+                                  "a_P_m_s2": float(np.abs(ref.a - A).max())},
+        "free_free_rod_Hz": {"rfe": [float(f) for f in rfe],
+                             "euler_bernoulli": [float(f) for f in euler_bernoulli_free_free(n_modes=2, **steel)],
+                             "paper_adams": [78.68, 216.4], "segments": segments},
+        "refinement": {},
+    }
+    # the smooth scenarios once more with the tolerance tightened tenfold: how much every maximum moves
+    # (the clearance runs' convergence is asserted by tests/test_clearance.py, S7_preload)
+    for name in ("S1", "S2"):
+        if name not in results:
+            continue
+        cfg = dict(configs[name])
+        cfg["simulation"] = {**cfg["simulation"], "rtol": cfg["simulation"]["rtol"] / 10,
+                             "atol": cfg["simulation"]["atol"] / 10}
+        tight = simulate_scenario(cfg, progress)[0]
+        base = _stats(deviation_series(results[name], ref))[0]
+        fine = _stats(deviation_series(tight, ref))[0]
+        # a deviation below 1e-6 of the channel's own size is at the integration error: numerical zero (friction leaves the motion
+        # untouched): it has no maximum to converge
+        significant = {ch: fine[ch] > 1e-6 * np.max(np.abs(ref.channel(ch))) for ch in CHANNELS}
+        out["refinement"][name] = {ch: abs(base[ch] - fine[ch]) / fine[ch] for ch in CHANNELS if significant[ch]}
+    return out
 
 
 def _fmt(x) -> str:
@@ -218,6 +261,29 @@ def scenario_table_text(summary, cases) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(SCENARIO_HEADERS))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def verification_text(ver: dict | None) -> str:
+    if not ver:
+        return ""
+    ff = ver["free_free_rod_Hz"]
+    lines = ["## Verification", "",
+             f"* Energy balance of the ideal model (work of the motors against the change of kinetic plus potential "
+             f"energy): relative error {ver['energy_balance_rel_error']:.2g} (required < 1e-3).",
+             f"* Plant against the closed-form kinematics: max |error| {ver['closed_form_max_error']['r_P_m']:.2g} m, "
+             f"{ver['closed_form_max_error']['v_P_m_s']:.2g} m/s, {ver['closed_form_max_error']['a_P_m_s2']:.2g} m/s^2.",
+             f"* Free-free steel rod 20 mm x 1.106 m, first two bending pairs: ours ({ff['segments']} rigid-finite-element "
+             f"springs) {ff['rfe'][0]:.1f} / {ff['rfe'][1]:.1f} Hz, Euler-Bernoulli {ff['euler_bernoulli'][0]:.1f} / "
+             f"{ff['euler_bernoulli'][1]:.1f} Hz, the paper's ADAMS body {ff['paper_adams'][0]} / {ff['paper_adams'][1]} Hz "
+             "(about 4.5 % above Euler-Bernoulli for the stated size)."]
+    for name, rel in ver.get("refinement", {}).items():
+        worst = max(rel, key=rel.get)
+        lines.append(f"* {name} with the tolerance tightened tenfold: every maximum moves by at most {100 * rel[worst]:.2g} % "
+                     f"({worst}).")
+    lines.append("* Clearance with preload (S7_preload): the test suite asserts that every maximum moves by less than 2 % "
+                 "when the tolerance is tightened tenfold. Without preload the impacts are chaotic: their maxima change "
+                 "with the step, which is why RMS values are reported too.")
     return "\n".join(lines)
 
 
@@ -266,6 +332,8 @@ def render_report(summary: dict, cases) -> str:
         "## Where we differ from the paper, and why",
         "",
         differences(summary, cases),
+        "",
+        verification_text(summary.get("verification")),
         "",
         "## Deviation curves",
         "",
