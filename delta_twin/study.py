@@ -224,8 +224,8 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
         tight = simulate_scenario(cfg, progress)[0]
         base = _stats(deviation_series(results[name], ref))[0]
         fine = _stats(deviation_series(tight, ref))[0]
-        # a deviation below 1e-6 of the channel's own size is at the integration error: numerical zero (friction leaves the motion
-        # untouched): it has no maximum to converge
+        # a deviation below 1e-6 of the channel's own size is at the integration error, numerically
+        # zero (friction leaves the motion untouched): it has no maximum to converge
         significant = {ch: fine[ch] > 1e-6 * np.max(np.abs(ref.channel(ch))) for ch in CHANNELS}
         out["refinement"][name] = {ch: abs(base[ch] - fine[ch]) / fine[ch] for ch in CHANNELS if significant[ch]}
     return out
