@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -36,18 +37,24 @@ _Loader.add_implicit_resolver(
 
 
 def config_dir() -> Path:
-    """The folder holding robot.yaml, effects.yaml and scenarios/ (source tree or installed share)."""
-    if (_REPO_CONFIG / "robot.yaml").is_file():
-        return _REPO_CONFIG
+    """The folder holding robot.yaml, effects.yaml and scenarios/.
+
+    In order: the source tree (running from a checkout), the installed share folder of this
+    interpreter's prefix (``pip install .`` puts it in <prefix>/share/delta_twin/config), the
+    ament index (a colcon install on AMENT_PREFIX_PATH).
+    """
+    candidates = [_REPO_CONFIG, Path(sys.prefix) / "share" / "delta_twin" / "config"]
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        share = Path(get_package_share_directory("delta_twin")) / "config"
-        if (share / "robot.yaml").is_file():
-            return share
-    except Exception:  # noqa: BLE001 - no ament index: fall through to the error below
+        candidates.append(Path(get_package_share_directory("delta_twin")) / "config")
+    except Exception:  # noqa: BLE001 - no ament index (or not on it): the other places still count
         pass
-    raise ConfigError(f"cannot find delta_twin's config folder (looked in {_REPO_CONFIG} and the ament index)")
+    for folder in candidates:
+        if (folder / "robot.yaml").is_file():
+            return folder
+    raise ConfigError("cannot find delta_twin's config folder (looked in "
+                      + ", ".join(str(c) for c in candidates) + ")")
 
 
 def load_yaml(path: str | Path) -> dict:

@@ -283,7 +283,6 @@ class Plant:
             n = int(round((t_end - t_start) * self.output_rate_hz)) + 1
             t_out = np.linspace(t_start, t_end, n)
         t_out = np.asarray(t_out, dtype=float)
-        nu = self._nu
         # start where the command starts: assemble the robot at its first motor angles, at rest
         # or moving with the command's first rates (loop-consistent rod and platform rates)
         q0_motor, dq0_motor, _ = command.evaluate(t_start - self.settle_s)

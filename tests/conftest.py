@@ -38,3 +38,7 @@ def overlay(tmp_path):
         return path
 
     return make
+
+
+# the node tests' harness (rclpy Context, executor thread) and its fixture `harness_factory`
+pytest_plugins = ["ros_harness"]

@@ -49,3 +49,22 @@ def test_bad_input_is_an_error_and_keeps_earlier_output(tmp_path, overlay, capsy
     assert err.startswith("ERROR:") and "robot.rod.length_m" in err
     assert (out / "summary.json").read_bytes() == before
     assert not list(out.glob("*.partial"))
+
+
+def test_installed_command_finds_its_config_outside_the_source_tree(tmp_path):
+    """The installed delta-twin (no PYTHONPATH, another folder) reads the config it was installed with."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    exe = Path(sys.prefix) / "bin" / "delta-twin"
+    if not exe.is_file():
+        exe = shutil.which("delta-twin")
+    assert exe, "delta-twin is not installed in this environment (make test installs it)"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run([str(exe), "run", "reference", "--out", str(tmp_path / "out"), "--quiet"], cwd=tmp_path,
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    installed = Path(sys.prefix) / "share" / "delta_twin" / "config" / "robot.yaml"
+    assert Path(summary["config_sources"][0]) == installed

@@ -42,11 +42,8 @@ from delta_twin.ros_env import confine_dds_to_loopback, node_env
 
 confine_dds_to_loopback()
 
-import rclpy  # noqa: E402  (after the DDS environment is set)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
@@ -59,6 +56,7 @@ from delta_twin.nodes.player_node import PlayerNode  # noqa: E402
 from delta_twin.plant import simulate  # noqa: E402
 from delta_twin.results import CHANNELS  # noqa: E402
 from delta_twin.synthetic import config_with, make_measurement, write_bag  # noqa: E402
+
 
 RATE_HZ = 1000.0
 VISCOUS_N_M_S = 0.5          # the hidden effect: motor viscous friction
@@ -135,70 +133,6 @@ class Collector(Node):
     def last(self, topic):
         with self._lock:
             return self.msgs[topic][-1] if self.msgs[topic] else None
-
-
-class Harness:
-    """One Context on one domain, one executor in a thread; a callback's exception fails the test."""
-
-    def __init__(self, domain_id: int):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.nodes = []
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception as exc:  # noqa: BLE001 - kept for the test thread (shutdown ends spin too)
-            if self.context.ok():
-                self.error = exc
-
-    def kw(self, **params):
-        return {"context": self.context,
-                "parameter_overrides": [Parameter(k, value=v) for k, v in params.items()]}
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        self.executor.wake()
-        return node
-
-    def wait_for(self, predicate, timeout=TIMEOUT_S, what="condition", on_fail=lambda: ""):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.error is not None:
-                raise AssertionError(f"a callback failed while waiting for {what}: "
-                                     f"{type(self.error).__name__}: {self.error}")
-            if predicate():
-                return
-            time.sleep(0.01)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}{on_fail()}")
-
-    def close(self):
-        self.executor.shutdown()
-        self._thread.join(10)
-        for node in reversed(self.nodes):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        self.nodes.clear()
-        rclpy.shutdown(context=self.context)
-
-
-@pytest.fixture
-def harness_factory():
-    made = []
-
-    def make(domain_id):
-        h = Harness(domain_id)
-        made.append(h)
-        return h
-
-    yield make
-    for h in made:
-        h.close()
 
 
 def _summary(diag: DiagnosticArray):

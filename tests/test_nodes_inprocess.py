@@ -18,9 +18,7 @@ confine_dds_to_loopback()
 import rclpy  # noqa: E402  (after the DDS environment is set)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
@@ -35,6 +33,7 @@ from delta_twin.nodes.plant_node import PlantNode  # noqa: E402
 from delta_twin.nodes.trajectory_node import TrajectoryNode  # noqa: E402
 from delta_twin.plant import simulate  # noqa: E402
 from delta_twin.trajectory import QuinticTrajectory  # noqa: E402
+
 
 RATE_HZ = 1000.0
 TIMEOUT_S = 30.0
@@ -81,71 +80,6 @@ class Collector(Node):
     def count(self, topic) -> int:
         with self._lock:
             return len(self.msgs[topic])
-
-
-class RosHarness:
-    """One Context on one domain, one executor spinning in a thread; everything ended in close()."""
-
-    def __init__(self, domain_id: int):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.nodes = []
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - shutdown races end the spin
-            pass
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        self.executor.wake()
-        return node
-
-    def kw(self, **params):
-        """Constructor arguments for a node in this context with these parameters."""
-        return {"context": self.context,
-                "parameter_overrides": [Parameter(k, value=v) for k, v in params.items()]}
-
-    def remove(self, node):
-        self.executor.remove_node(node)
-        self.nodes.remove(node)
-        node.destroy_node()
-
-    def wait_for(self, predicate, timeout=TIMEOUT_S, what="condition"):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return
-            time.sleep(0.01)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-    def close(self):
-        self.executor.shutdown()
-        self._thread.join(10)
-        for node in reversed(self.nodes):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        self.nodes.clear()
-        rclpy.shutdown(context=self.context)
-
-
-@pytest.fixture
-def harness_factory():
-    made = []
-
-    def make(domain_id):
-        h = RosHarness(domain_id)
-        made.append(h)
-        return h
-
-    yield make
-    for h in made:
-        h.close()
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ from delta_twin.ros_env import confine_dds_to_loopback, node_env
 
 confine_dds_to_loopback()
 
-from test_nodes_inprocess import Collector, RosHarness, _summary  # noqa: E402
+
+from test_nodes_inprocess import Collector, _summary  # noqa: E402
 
 NODES = ("trajectory", "plant", "monitor", "recorder", "player")
 PIPELINE_RATE_HZ = 5000.0  # 1001 ticks of the built-in 0.2 s motion: a burst of 5 x 1001 messages per plant
@@ -107,20 +108,6 @@ def procs(tmp_path):
     p = Processes(tmp_path)
     yield p
     p.stop_all()
-
-
-@pytest.fixture
-def harness_factory():
-    made = []
-
-    def make(domain_id):
-        h = RosHarness(domain_id)
-        made.append(h)
-        return h
-
-    yield make
-    for h in made:
-        h.close()
 
 
 def test_ros2_run_finds_the_executables():

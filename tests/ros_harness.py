@@ -1,0 +1,92 @@
+"""What the node tests share: one rclpy Context on its own domain, one executor in a thread.
+
+DDS is confined to loopback before rclpy is imported. A callback's exception fails the test
+that waits (instead of vanishing in the executor thread). Everything started is ended in close().
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from delta_twin.ros_env import confine_dds_to_loopback
+
+confine_dds_to_loopback()
+
+import rclpy  # noqa: E402  (after the DDS environment is set)
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+TIMEOUT_S = 30.0
+
+
+class RosHarness:
+    """One Context on one domain, one executor spinning in a thread; everything ended in close()."""
+
+    def __init__(self, domain_id: int):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception as exc:  # noqa: BLE001 - kept for the test thread (shutdown ends spin too)
+            if self.context.ok():
+                self.error = exc
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        self.executor.wake()
+        return node
+
+    def kw(self, **params):
+        """Constructor arguments for a node in this context with these parameters."""
+        return {"context": self.context,
+                "parameter_overrides": [Parameter(k, value=v) for k, v in params.items()]}
+
+    def remove(self, node):
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        node.destroy_node()
+
+    def wait_for(self, predicate, timeout=TIMEOUT_S, what="condition", on_fail=lambda: ""):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.error is not None:
+                raise AssertionError(f"a callback failed while waiting for {what}: "
+                                     f"{type(self.error).__name__}: {self.error}")
+            if predicate():
+                return
+            time.sleep(0.01)
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}{on_fail()}")
+
+    def close(self):
+        self.executor.shutdown()
+        self._thread.join(10)
+        for node in reversed(self.nodes):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.nodes.clear()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def harness_factory():
+    """make(domain_id) -> RosHarness; every harness made is closed after the test."""
+    made = []
+
+    def make(domain_id):
+        h = RosHarness(domain_id)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
