@@ -134,34 +134,21 @@ class Plant:
 
     # -- one evaluation of the equations of motion -------------------------------------------
     def _prepare_indices(self) -> None:
-        """Index arrays computed once: joint supports of the 24 ball and socket frames, KKT blocks."""
+        """Index arrays computed once: the 24 ball and socket frames, the KKT blocks."""
         m, dm = self.dm.model, self.dm
         frames = [sj.ball_frame for sj in dm.spherical] + [sj.socket_frame for sj in dm.spherical]
-        masks = np.zeros((len(frames), m.nv))
-        for row, fid in enumerate(frames):
-            joint = m.frames[fid].parentJoint
-            for j in m.supports[joint]:
-                if j > 0:
-                    jm = m.joints[j]
-                    masks[row, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+        self._lower = np.tril_indices(m.nv, -1)
         self._frames = frames
-        self._masks = masks[:, None, :]
         self._closure_idx = np.array([dm.spherical.index(c) for c in dm.closures], dtype=int)
         uv, mv = self._uv, self._mv
         self._ix_uu, self._ix_um = np.ix_(uv, uv), np.ix_(uv, mv)
         self._ix_mu, self._ix_mm = np.ix_(mv, uv), np.ix_(mv, mv)
 
     def _frame_jacobians(self, d) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, 3) and LOCAL_WORLD_ALIGNED Jacobians (n, 6, nv) of the ball and socket frames.
-
-        From the world-frame joint Jacobian data.J (spatial velocity at the world origin): the
-        point p moves with v + w x p, so J_lin = J_v - [p]x J_w, restricted to the frame's supports.
-        """
+        """Positions (n, 3) and LOCAL_WORLD_ALIGNED Jacobians (n, 6, nv) of the ball and socket frames."""
+        m = self.dm.model
         pos = np.array([d.oMf[f].translation for f in self._frames])
-        Jv, Jw = d.J[:3], d.J[3:]
-        px, py, pz = pos[:, 0, None], pos[:, 1, None], pos[:, 2, None]
-        cross = np.stack([py * Jw[2] - pz * Jw[1], pz * Jw[0] - px * Jw[2], px * Jw[1] - py * Jw[0]], axis=1)
-        J = np.concatenate([Jv[None] - cross, np.broadcast_to(Jw, cross.shape)], axis=1) * self._masks
+        J = np.array([pin.getFrameJacobian(m, d, f, LWA) for f in self._frames])
         return pos, J
 
     def _evaluate(self, t: float, y: np.ndarray, command: MotorCommand, full: bool = False):
@@ -173,8 +160,8 @@ class Plant:
         q[mv], v[mv] = qm, dqm
         q[uv], v[uv] = y[:nu], y[nu:]
         # crba and nle overwrite kinematic quantities in data: call them before the kinematics
-        M = pin.crba(m, d, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = pin.crba(m, d, q).copy()
+        M[self._lower] = M.T[self._lower]          # crba fills the upper triangle only
         h = pin.nonLinearEffects(m, d, q, v).copy()
         pin.forwardKinematics(m, d, q, v, self._zeros)
         pin.computeJointJacobians(m, d)
