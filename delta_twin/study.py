@@ -91,12 +91,17 @@ def _run_all(configs: dict, jobs: int, progress: bool, print_fn: Callable) -> di
     results: dict[str, PlantResult] = {}
     bar = tqdm(total=len(configs), desc="study", unit="run", disable=not progress)
 
+    say = bar.write if progress else print_fn      # lines above the bar, not through it
+
     def done(name, result):
         results[name] = result
         bar.update(1)
-        bar.set_postfix_str(name)
-        print_fn(f"  {name:<11} {configs[name]['scenario'].get('description', '')}: "
-                 f"{result.info['wall_time_s']:.1f} s wall, {result.info['n_steps']} steps")
+        bar.set_postfix_str(f"last: {name}")
+        say(f"  {name:<11} {configs[name]['scenario'].get('description', '')}: "
+            f"{result.info['wall_time_s']:.1f} s wall, {result.info['n_steps']} steps")
+
+    say(f"study: {len(configs)} runs in {max(jobs, 1)} worker process(es), the clearance runs first "
+        "(each takes about a minute)")
 
     # the longest runs (clearance with flexibility) first, so that the workers finish together
     order = sorted(configs, key=lambda n: -(("clearance" in configs[n]["effects"]) * 2
