@@ -61,6 +61,11 @@ def conclusions(summary: dict, cases) -> str:
                      f"(T_A) and acceleration deviations up to {_f(s2['max_abs_deviation']['a_P'], 'm/s^2')} with "
                      f"position deviations of {_f(s2['max_abs_deviation']['r_P'], 'm')}: elasticity matters for "
                      "acceleration and torque, hardly for position, as in the paper.")
+        f_ta = s2.get("dominant_frequency_Hz", {}).get("TA")
+        if f_ta:
+            lines.append(f"  The torque deviation oscillates at {_f(f_ta, 'Hz')} (T_A), a period of {_f(1.0 / f_ta, 's')}: "
+                         f"about {0.2 * f_ta:.0f} periods over the motion (paper: seven of about 0.025 s), the rods' "
+                         "pinned-pinned bending in the assembled robot (33.5 Hz linearised at rest).")
     s3, s3p = summary["scenarios"].get("S3"), summary["scenarios"].get("S3_preload")
     if s3:
         lines.append(f"* **Clearance (S3)** dominates the position error: start offset {_f(s3['start_offset_r_P_m'], 'm')} "

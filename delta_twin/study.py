@@ -57,6 +57,14 @@ def deviation_series(result: PlantResult, reference: PlantResult) -> dict[str, n
     return {ch: result.channel(ch) - reference.channel(ch) for ch in CHANNELS}
 
 
+def dominant_frequency(t: np.ndarray, e: np.ndarray) -> float:
+    """Frequency [Hz] of the largest peak of the deviation's spectrum (mean and linear trend removed)."""
+    x = e - np.polyval(np.polyfit(t, e, 1), t)
+    spectrum = np.abs(np.fft.rfft(x * np.hanning(len(x))))
+    freqs = np.fft.rfftfreq(len(x), d=float(np.mean(np.diff(t))))
+    return float(freqs[1 + int(np.argmax(spectrum[1:]))])
+
+
 def _stats(series: dict[str, np.ndarray]) -> tuple[dict, dict]:
     return ({ch: float(np.max(np.abs(e))) for ch, e in series.items()},
             {ch: float(np.sqrt(np.mean(e * e))) for ch, e in series.items()})
@@ -160,6 +168,7 @@ def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, prin
                 "a_P": float(np.max(np.linalg.norm(res.a - ref.a, axis=1))),
             },
             "start_offset_r_P_m": float(np.linalg.norm(res.p[0] - ref.p[0])),
+            "dominant_frequency_Hz": {ch: dominant_frequency(ref.t, series[case.name][ch]) for ch in ("TA", "TB", "TC")},
             "wall_time_s": float(res.info["wall_time_s"]),
             "real_time_factor": float((ref.t[-1] - ref.t[0]) / res.info["wall_time_s"]),
             "n_steps": int(res.info["n_steps"]),
