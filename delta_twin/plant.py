@@ -14,8 +14,13 @@ T = M_mu a_u + M_mm a_m + h_m - f_m - J_m^T lambda.  Without loop constraints (c
 KKT system reduces to M_uu a_u = f_u - h_u - M_um a_m.  Joint reaction forces (for friction)
 are lambda at the platform-side balls and the force the crank transmits at the crank-side
 balls (Pinocchio's RNEA with lambda as external forces); friction depends on them and they on
-friction, so the solve is repeated once with updated forces (friction torques are about
-1e-4 of the loads, so one repetition converges).
+friction, so the solve runs three times: without joint forces, then twice with the forces of
+the previous pass (the loop gain is about 1e-3: converged to 1e-6, and the right-hand side
+depends on the state alone).
+
+Why not Pinocchio's ``constraintDynamics``: the motors' motion is prescribed (as in the
+paper), so the motor coordinates leave the unknowns and their torques become outputs; the
+partitioned KKT system above does that with Pinocchio's CRBA, RNEA and frame Jacobians.
 
 The state [q_u, v_u] is integrated by scipy's ``solve_ivp`` (error-controlled; method, rtol,
 atol and max_step from ``simulation`` in config). Outputs are evaluated at the output times
