@@ -5,6 +5,8 @@ that waits (instead of vanishing in the executor thread). Everything started is 
 """
 from __future__ import annotations
 
+import signal
+import subprocess
 import threading
 import time
 
@@ -16,9 +18,53 @@ confine_dds_to_loopback()
 
 import rclpy  # noqa: E402  (after the DDS environment is set)
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+from delta_twin.nodes import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
+
 TIMEOUT_S = 30.0
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT (clean shutdown), then SIGTERM, then SIGKILL; always waited for. Returns the exit code."""
+    for sig, wait_s in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
+        if proc.poll() is not None:
+            break
+        proc.send_signal(sig)
+        try:
+            proc.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            continue
+    return proc.wait()
+
+
+class MessageCollector(Node):
+    """Keeps every message of the given topics ({topic: type}; KEEP_ALL reliable, or latched)."""
+
+    def __init__(self, name: str, reliable: dict, latched: dict | None = None, **kwargs):
+        super().__init__(name, **kwargs)
+        latched = latched or {}
+        self.msgs = {t: [] for t in [*reliable, *latched]}
+        self._lock = threading.Lock()
+        for topic, msg_type in reliable.items():
+            self.create_subscription(msg_type, topic, self._keep(topic), SUBSCRIBE_QOS)
+        for topic, msg_type in latched.items():
+            self.create_subscription(msg_type, topic, self._keep(topic), LATCHED_QOS)
+
+    def _keep(self, topic):
+        def cb(msg):
+            with self._lock:
+                self.msgs[topic].append(msg)
+        return cb
+
+    def count(self, topic) -> int:
+        with self._lock:
+            return len(self.msgs[topic])
+
+    def last(self, topic):
+        with self._lock:
+            return self.msgs[topic][-1] if self.msgs[topic] else None
 
 
 class RosHarness:

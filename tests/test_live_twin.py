@@ -27,10 +27,8 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -43,12 +41,10 @@ from delta_twin.ros_env import confine_dds_to_loopback, node_env
 confine_dds_to_loopback()
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from delta_twin import deviations as dv  # noqa: E402
-from delta_twin.nodes import SUBSCRIBE_QOS  # noqa: E402
 from delta_twin.nodes.monitor_node import DEFAULT_ERROR, DEFAULT_WARN, MonitorNode  # noqa: E402
 from delta_twin.nodes.msgconv import stamp_ns  # noqa: E402
 from delta_twin.nodes.plant_node import PlantNode  # noqa: E402
@@ -56,6 +52,7 @@ from delta_twin.nodes.player_node import PlayerNode  # noqa: E402
 from delta_twin.plant import simulate  # noqa: E402
 from delta_twin.results import CHANNELS  # noqa: E402
 from delta_twin.synthetic import config_with, make_measurement, write_bag  # noqa: E402
+from ros_harness import MessageCollector, stop_process  # noqa: E402
 
 
 RATE_HZ = 1000.0
@@ -107,32 +104,14 @@ def test_offline_case_is_what_the_live_test_expects(live_case):
 
 
 # -- in-process harness -------------------------------------------------------------------------
-class Collector(Node):
+class Collector(MessageCollector):
     """Keeps every message of some topics (KEEP_ALL, reliable)."""
 
     TYPES = {"/delta/deviation": Float64MultiArray, "/diagnostics": DiagnosticArray,
              "/clock": Clock, PREFIX + "/clock": Clock}
 
     def __init__(self, topics, **kwargs):
-        super().__init__("live_collector", **kwargs)
-        self._lock = threading.Lock()
-        self.msgs = {t: [] for t in topics}
-        for topic in topics:
-            self.create_subscription(self.TYPES[topic], topic, self._keep(topic), SUBSCRIBE_QOS)
-
-    def _keep(self, topic):
-        def cb(msg):
-            with self._lock:
-                self.msgs[topic].append(msg)
-        return cb
-
-    def count(self, topic) -> int:
-        with self._lock:
-            return len(self.msgs[topic])
-
-    def last(self, topic):
-        with self._lock:
-            return self.msgs[topic][-1] if self.msgs[topic] else None
+        super().__init__("live_collector", {t: self.TYPES[t] for t in topics}, **kwargs)
 
 
 def _summary(diag: DiagnosticArray):
@@ -277,16 +256,7 @@ def processes(tmp_path):
         started.append((name, proc))
         return proc
 
-    def stop(proc, timeout=10.0):
-        for sig, wait_s in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
-            if proc.poll() is not None:
-                break
-            proc.send_signal(sig)
-            try:
-                proc.wait(wait_s)
-            except subprocess.TimeoutExpired:
-                continue
-        return proc.wait()
+    stop = stop_process
 
     def logs():
         return "\n".join(f"--- {name}\n{log(name)[-2000:]}" for name, _p in started)

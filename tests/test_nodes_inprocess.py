@@ -5,7 +5,6 @@ uses its own ROS_DOMAIN_ID (41-49 here) so tests never see each other's traffic.
 """
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -18,7 +17,6 @@ confine_dds_to_loopback()
 import rclpy  # noqa: E402  (after the DDS environment is set)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: E402
-from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
@@ -26,13 +24,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E
 
 from delta_twin.config import RobotParams, load_config  # noqa: E402
 from delta_twin.kinematics import DeltaKinematics  # noqa: E402
-from delta_twin.nodes import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
+from delta_twin.nodes import LATCHED_QOS  # noqa: E402
 from delta_twin.nodes.monitor_node import LAYOUT_LABEL, MonitorNode  # noqa: E402
 from delta_twin.nodes.msgconv import command_to_trajectory, duration_msg, stamp_ns  # noqa: E402
 from delta_twin.nodes.plant_node import PlantNode  # noqa: E402
 from delta_twin.nodes.trajectory_node import TrajectoryNode  # noqa: E402
 from delta_twin.plant import simulate  # noqa: E402
 from delta_twin.trajectory import QuinticTrajectory  # noqa: E402
+from ros_harness import MessageCollector  # noqa: E402
 
 
 RATE_HZ = 1000.0
@@ -58,28 +57,13 @@ TOPIC_TYPES = {
 }
 
 
-class Collector(Node):
+class Collector(MessageCollector):
     """Keeps every message of the given topics (KEEP_ALL, reliable; the reference latched)."""
 
     def __init__(self, topics, reference=False, latched=(), **kwargs):
-        super().__init__("collector", **kwargs)
         latched = list(latched) + (["/delta/joint_reference"] if reference else [])
-        self.msgs = {t: [] for t in list(topics) + latched}
-        self._lock = threading.Lock()
-        for topic in topics:
-            self.create_subscription(TOPIC_TYPES[topic], topic, self._keep(topic), SUBSCRIBE_QOS)
-        for topic in latched:
-            self.create_subscription(TOPIC_TYPES[topic], topic, self._keep(topic), LATCHED_QOS)
-
-    def _keep(self, topic):
-        def cb(msg):
-            with self._lock:
-                self.msgs[topic].append(msg)
-        return cb
-
-    def count(self, topic) -> int:
-        with self._lock:
-            return len(self.msgs[topic])
+        super().__init__("collector", {t: TOPIC_TYPES[t] for t in topics}, {t: TOPIC_TYPES[t] for t in latched},
+                         **kwargs)
 
 
 @pytest.fixture(scope="module")

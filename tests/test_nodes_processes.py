@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -24,6 +23,7 @@ from delta_twin.ros_env import confine_dds_to_loopback, node_env
 confine_dds_to_loopback()
 
 
+from ros_harness import stop_process  # noqa: E402
 from test_nodes_inprocess import Collector, _summary  # noqa: E402
 
 NODES = ("trajectory", "plant", "monitor", "recorder", "player")
@@ -87,16 +87,7 @@ class Processes:
         return (self.log_dir / f"{name}.log").read_text(errors="replace")
 
     def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> int:
-        """SIGINT (clean shutdown), then SIGTERM, then SIGKILL; always waited for."""
-        for sig, wait_s in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
-            if proc.poll() is not None:
-                break
-            proc.send_signal(sig)
-            try:
-                proc.wait(wait_s)
-            except subprocess.TimeoutExpired:
-                continue
-        return proc.wait()
+        return stop_process(proc, timeout)
 
     def stop_all(self):
         for _name, proc in reversed(self.procs):
