@@ -476,6 +476,15 @@ def _read_bag(path: Path):
     return channels, reference, t0 / _NS, f"no position in {_JOINT_STATES}"
 
 
+def _motor_columns(names: list, where: str) -> list[int]:
+    """Indices of motor_a, motor_b, motor_c in a message's joint names; MeasurementError naming the sample."""
+    missing = [j for j in MOTOR_NAMES if j not in names]
+    if missing:
+        raise MeasurementError(f"{where}: joint names {names} lack {', '.join(missing)} "
+                               f"(the contract names the motors {', '.join(MOTOR_NAMES)})")
+    return [names.index(j) for j in MOTOR_NAMES]
+
+
 def _bag_joint_states(msgs, ts, t0, where) -> dict[str, Channel]:
     _check_stamps(ts, where)
     n = len(msgs)
@@ -483,11 +492,7 @@ def _bag_joint_states(msgs, ts, t0, where) -> dict[str, Channel]:
               "effort": np.full((n, 3), np.nan)}
     for i, m in enumerate(msgs):
         names = list(m.name)
-        missing = [j for j in MOTOR_NAMES if j not in names]
-        if missing:
-            raise MeasurementError(f"{where(i)}: joint names {names} lack {', '.join(missing)} "
-                                   f"(the contract names the motors {', '.join(MOTOR_NAMES)})")
-        cols = [names.index(j) for j in MOTOR_NAMES]
+        cols = _motor_columns(names, where(i))
         for key, arr in fields.items():
             values = list(getattr(m, key))
             if not values:
@@ -519,11 +524,7 @@ def _bag_reference(path: Path, msgs, t0) -> JointCommand:
     for i, m in enumerate(msgs):
         start = stamp_ns(m.header.stamp)
         names = list(m.joint_names)
-        missing = [j for j in MOTOR_NAMES if j not in names]
-        if missing:
-            raise MeasurementError(f"{path}: {_REFERENCE} message {i}: joint names {names} lack {', '.join(missing)} "
-                                   f"(the contract names the motors {', '.join(MOTOR_NAMES)})")
-        cols = [names.index(j) for j in MOTOR_NAMES]
+        cols = _motor_columns(names, f"{path}: {_REFERENCE} message {i}")
         for k, p in enumerate(m.points):
             stamp = start + stamp_ns(p.time_from_start)
             where = f"{path}: {_REFERENCE} message {i} point {k} (t = {(stamp - t0) / _NS:.6f} s)"
