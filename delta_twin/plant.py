@@ -129,7 +129,7 @@ class Plant:
         self._mv, self._uv = self.dm.motor_v, self.dm.u_v
         self._nu = len(self._uv)
         self._zeros = np.zeros(m.nv)
-        self._needs_forces = any(getattr(e, "uses_joint_forces", False) for e in self.effects)
+        self._needs_forces = any(e.uses_joint_forces for e in self.effects)
         self.n_evaluations = 0
         self._prepare_indices()
         # friction depends on the joint forces and they on friction: start from no joint force (the

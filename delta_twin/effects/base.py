@@ -81,6 +81,8 @@ class Effect(abc.ABC):
     order: ClassVar[int] = 50
     #: one line for reports and for diagnose's ranking
     summary: ClassVar[str] = ""
+    #: reads ``state.joint_forces``: the plant then computes every joint's reaction force first
+    uses_joint_forces: ClassVar[bool] = False
 
     def __init__(self, params: Mapping | None = None, *, where: str | None = None):
         where = where or f"effects.{self.name}"
