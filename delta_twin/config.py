@@ -107,10 +107,10 @@ def _check_values(node: Any, source: str, path: str = "") -> None:
     positive = ("length_m", "mass_kg", "diameter_m", "spacing_m", "radius_m", "height_m", "l0_m",
                 "duration_s", "rate_hz", "modulus_Pa", "density_kg_m3", "rtol", "atol", "max_step_s",
                 "gravity_m_s2")
-    non_negative = ("inertia_kg_m2", "settle_s", "offset_m")
-    if any(leaf.endswith(s) for s in positive) and leaf != "tool_point_offset_m" and node <= 0:
+    non_negative = ("inertia_kg_m2", "settle_s")      # tool_point_offset_m may be negative (P above the platform)
+    if any(leaf.endswith(s) for s in positive) and node <= 0:
         raise ConfigError(f"{source}: key '{path}' = {node} must be positive")
-    if any(leaf.endswith(s) for s in non_negative) and leaf != "tool_point_offset_m" and node < 0:
+    if any(leaf.endswith(s) for s in non_negative) and node < 0:
         raise ConfigError(f"{source}: key '{path}' = {node} must not be negative")
 
 
