@@ -26,6 +26,7 @@ between them). Zero means no springs (the paper's S3 as stated).
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
 from ..errors import ConfigError
 from .base import Effect, Parameter, register
@@ -142,8 +143,6 @@ class SphericalJointClearance(Effect):
         preload = self.params["preload_N"]
         if preload > 0.0:
             pin_data = ideal.dm.data
-            import pinocchio as pin
-
             pin.framesForwardKinematics(ideal.dm.model, pin_data, ideal.dm.q_start)
             pos = np.array([pin_data.oMf[sj.ball_frame].translation for sj in ideal.dm.spherical])
             for i2, i3 in self.pairs:
@@ -158,8 +157,6 @@ class SphericalJointClearance(Effect):
             if size > 0:
                 offsets[i] = -(c + self.static_penetration(size)) * force / size
         q = model.q_start.copy()
-        import pinocchio as pin
-
         pin.framesForwardKinematics(model.model, model.data, q)
         for i, sj in enumerate(model.spherical):
             if sj.translation_v is not None:
