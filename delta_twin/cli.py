@@ -27,24 +27,6 @@ DDS stays on the loopback interface unless DELTA_TWIN_DDS_LAN=1.
 """
 
 
-def _progress_bar(desc: str, disable: bool = False):
-    """A tqdm bar over simulated time; returns (callback, close)."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=1000, desc=desc, unit="‰", leave=False, disable=disable, file=sys.stderr,
-               bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}{postfix}]")
-    state = {"last": 0}
-
-    def callback(t: float, t_end: float) -> None:
-        done = int(1000 * min(max(t / t_end, 0.0), 1.0)) if t_end > 0 else 1000
-        if done > state["last"]:
-            bar.update(done - state["last"])
-            bar.set_postfix_str(f"sim t {t:.4f} s", refresh=False)
-            state["last"] = done
-
-    return callback, bar.close
-
-
 def cmd_run(args) -> int:
     from .runs import run_scenario
 

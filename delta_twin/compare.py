@@ -500,6 +500,6 @@ def run_compare(measured, models: Sequence = (), out=None, *, command_source: st
 def _progress(enabled: bool, desc: str):
     if not enabled:
         return None, lambda: None
-    from .cli import _progress_bar
+    from .progress import sim_time_bar
 
-    return _progress_bar(desc)
+    return sim_time_bar(desc)

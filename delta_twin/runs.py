@@ -9,6 +9,7 @@ from .effects import build_effects
 from .errors import ConfigError
 from .fileio import write_json
 from .plant import Plant
+from .progress import sim_time_bar
 from .records import write_run_bag
 from .results import PlantResult
 from .trajectory import QuinticTrajectory
@@ -31,11 +32,9 @@ def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> 
 
 
 def simulate_scenario(cfg: dict, progress: bool = False) -> tuple[PlantResult, QuinticTrajectory]:
-    from .cli import _progress_bar
-
     trajectory = QuinticTrajectory.from_config(cfg)
     plant = Plant(cfg)
-    callback, close = _progress_bar(plant.name, disable=not progress)
+    callback, close = sim_time_bar(plant.name, disable=not progress)
     try:
         result = plant.run(trajectory, progress=callback)
     finally:
