@@ -35,7 +35,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "delta-twin = delta_twin.cli:main",
-        ] + [f"{n} = delta_twin.nodes.{n}_node:main" for n in NODES],
+            "delta-twin = delta_twin.cli.main:main",
+        ] + [f"{n} = delta_twin.ros.{n}_node:main" for n in NODES],
     },
 )

@@ -1,6 +1,6 @@
 """``python -m delta_twin`` is ``delta-twin``."""
 import sys
 
-from .cli import main
+from delta_twin.cli.main import main
 
 sys.exit(main())

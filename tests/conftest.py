@@ -12,14 +12,14 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 @pytest.fixture(scope="session")
 def reference_cfg():
-    from delta_twin.config import load_config
+    from delta_twin.io.config import load_config
 
     return load_config([ROOT / "config" / "scenarios" / "reference.yaml"])
 
 
 @pytest.fixture(scope="session")
 def reference_run(reference_cfg):
-    from delta_twin.plant import simulate
+    from delta_twin.plant.loop import simulate
 
     return simulate(reference_cfg)
 

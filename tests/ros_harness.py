@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from delta_twin.ros_env import confine_dds_to_loopback
+from delta_twin.ros.env import confine_dds_to_loopback
 
 confine_dds_to_loopback()
 
@@ -21,7 +21,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from delta_twin.nodes import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
+from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 
 TIMEOUT_S = 30.0
 

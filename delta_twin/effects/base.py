@@ -34,11 +34,11 @@ from typing import TYPE_CHECKING, ClassVar, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError
+from delta_twin.core.errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..model import DeltaModel, ModelSpec
-    from ..plant import PlantState
+    from delta_twin.plant.model import DeltaModel, ModelSpec
+    from delta_twin.plant.loop import PlantState
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ConfigError
-from .base import Effect, Parameter, register
+from delta_twin.core.errors import ConfigError
+from delta_twin.effects.base import Effect, Parameter, register
 
 
 @register
@@ -130,7 +130,7 @@ class SphericalJointClearance(Effect):
         deflection) from its socket centre; the rods and platform are then assembled to fit.
         Centred balls would instead drop across the gap at t = 0.
         """
-        from ..plant import Plant  # local: plant imports the effects package
+        from delta_twin.plant.loop import Plant  # local: plant imports the effects package
 
         ideal_cfg = {k: v for k, v in plant.cfg.items() if k != "effects"}
         ideal_cfg["effects"] = {}

@@ -3,7 +3,7 @@
 Formulation: rigid finite elements (RFE)
 ----------------------------------------
 Each rod becomes a chain of rigid elements joined by two-axis bending joints (``add_rod_chain``
-in ``delta_twin.model``), in the classic RFE layout: ``segments`` = n spring-damper elements
+in ``delta_twin.plant.model``), in the classic RFE layout: ``segments`` = n spring-damper elements
 and n + 1 rigid elements, the two end elements of half length,
 ``[l/2, l, ..., l, l/2]`` with ``l = L / n``. Each bending joint carries, about both bending
 axes, a rotational spring ``k = E I / l`` (I = pi d^4 / 64 of the solid circular section of
@@ -67,7 +67,7 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
-from .base import Effect, Parameter, register
+from delta_twin.effects.base import Effect, Parameter, register
 
 #: beta_n L of the free-free Euler-Bernoulli beam (roots of cos x cosh x = 1); further roots (2 n + 1) pi / 2
 _FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.995607838, 14.137165491, 17.278759657)
@@ -107,7 +107,7 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
     without the crank-side universal joint, whose two rotations duplicate those of the free
     root joint (there is no body between them) and are therefore locked.
     """
-    from ..model import add_rod_chain
+    from delta_twin.plant.model import add_rod_chain
 
     m = pin.Model()
     m.gravity = pin.Motion.Zero()
@@ -160,7 +160,7 @@ class RodFlexibility(Effect):
     )
 
     def _validate(self, where: str) -> None:
-        from ..errors import ConfigError
+        from delta_twin.core.errors import ConfigError
 
         n = self.params["segments"]
         if n != int(n):

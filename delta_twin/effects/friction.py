@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Effect, Parameter, register
+from delta_twin.effects.base import Effect, Parameter, register
 
 
 @register
@@ -32,7 +32,7 @@ class SphericalJointFriction(Effect):
     )
 
     def _validate(self, where: str) -> None:
-        from ..errors import ConfigError
+        from delta_twin.core.errors import ConfigError
 
         if self.params["mu_dynamic"] > self.params["mu_static"]:
             raise ConfigError(f"{where}: 'mu_dynamic' ({self.params['mu_dynamic']}) must not exceed "

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Effect, Parameter, register
+from delta_twin.effects.base import Effect, Parameter, register
 
 
 @register

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError
-from .base import Effect, Parameter, register
+from delta_twin.core.errors import ConfigError
+from delta_twin.effects.base import Effect, Parameter, register
 
 
 @register

@@ -1,0 +1,135 @@
+"""Closed-form kinematics of the Delta robot (frames and signs of shared/measurement-format.md).
+
+Arm k (A, B, C at 0, 120, 240 deg about Z): unit vector u_k from O towards the motor axis,
+motor axis direction a_k = Z x u_k. The crank tip is at R u_k + l1 (cos q_k u_k - sin q_k Z)
+(positive q_k turns the tip down). Each parallelogram keeps the platform parallel to the base,
+so it acts like one rod of length L from the crank tip to the point P + r u_k. Only l0 = R - r
+enters, as in the paper.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from delta_twin.core.robot import RobotParams
+from delta_twin.core.errors import KinematicsError
+
+ARM_NAMES = ("A", "B", "C")
+ARM_ANGLES_RAD = np.radians([0.0, 120.0, 240.0])
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def arm_frames() -> tuple[np.ndarray, np.ndarray]:
+    """u_k (radial) and a_k (motor axis) as (3, 3) arrays, one row per arm."""
+    c, s = np.cos(ARM_ANGLES_RAD), np.sin(ARM_ANGLES_RAD)
+    u = np.stack([c, s, np.zeros(3)], axis=1)
+    a = np.stack([-s, c, np.zeros(3)], axis=1)
+    return u, a
+
+
+class DeltaKinematics:
+    """Inverse and forward position, velocity and acceleration kinematics of point P."""
+
+    def __init__(self, robot: RobotParams):
+        self.robot = robot
+        self.u, self.a = arm_frames()
+        self.l0 = robot.l0_m
+        self.l1 = robot.crank_length_m
+        self.L = robot.rod_length_m
+        # P may sit below the platform centre (tool point); the platform only translates.
+        self.tool = np.array([0.0, 0.0, -robot.tool_point_offset_m])
+
+    # sphere centres: the crank tips shifted by -r u_k, so that |centre_k - platform centre| = L
+    def _centres(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        return (self.l0 + self.l1 * np.cos(q))[:, None] * self.u - (self.l1 * np.sin(q))[:, None] * Z
+
+    def _dcentres(self, q) -> np.ndarray:
+        return (-self.l1 * np.sin(q))[:, None] * self.u - (self.l1 * np.cos(q))[:, None] * Z
+
+    def _ddcentres(self, q) -> np.ndarray:
+        return (-self.l1 * np.cos(q))[:, None] * self.u + (self.l1 * np.sin(q))[:, None] * Z
+
+    def forward(self, q_rad) -> np.ndarray:
+        """P [m] in `base` for motor angles q [rad] (the solution below the base)."""
+        c = self._centres(q_rad)
+        # trilateration: subtract sphere 0 from 1 and 2 -> two planes, a line, then the sphere
+        e1 = c[1] - c[0]
+        e2 = c[2] - c[0]
+        n = np.cross(e1, e2)
+        if np.linalg.norm(n) < 1e-12:
+            raise KinematicsError(f"forward kinematics: degenerate crank configuration q = {np.degrees(q_rad)} deg")
+        A = np.array([e1, e2])
+        b = 0.5 * np.array([e1 @ (c[1] + c[0]), e2 @ (c[2] + c[0])])
+        # particular solution of A x = b on the line closest to c[0]
+        x0 = np.linalg.lstsq(A, b, rcond=None)[0]
+        d = n / np.linalg.norm(n)
+        w = x0 - c[0]
+        bq = w @ d
+        cq = w @ w - self.L**2
+        disc = bq * bq - cq
+        if disc < 0:
+            raise KinematicsError(
+                f"forward kinematics: motor angles {np.round(np.degrees(q_rad), 3).tolist()} deg "
+                "leave the rods unable to meet (no assembly)")
+        roots = (-bq + np.sqrt(disc), -bq - np.sqrt(disc))
+        points = [x0 + t * d for t in roots]
+        centre = min(points, key=lambda p: p[2])
+        return centre + self.tool
+
+    def inverse(self, p_m) -> np.ndarray:
+        """Motor angles q [rad] placing P at p [m]; KinematicsError if unreachable."""
+        p = np.asarray(p_m, dtype=float) - self.tool
+        q = np.empty(3)
+        for k in range(3):
+            ex = p @ self.u[k] - self.l0
+            ey = p @ self.a[k]
+            z = p[2]
+            rho2 = self.L**2 - ey**2
+            A = -2 * self.l1 * ex
+            B = 2 * self.l1 * z
+            C = rho2 - ex**2 - z**2 - self.l1**2
+            amp = np.hypot(A, B)
+            if rho2 <= 0 or amp == 0 or abs(C) > amp:
+                raise KinematicsError(
+                    f"inverse kinematics: P = {np.round(p_m, 4).tolist()} m is out of reach of arm {ARM_NAMES[k]}")
+            base = np.arctan2(B, A)
+            delta = np.arccos(C / amp)
+            candidates = [base + delta, base - delta]
+            # the working branch has the crank tip outside the rod's foot (elbow out): largest cos q
+            q[k] = max((np.arctan2(np.sin(c), np.cos(c)) for c in candidates), key=np.cos)
+        return q
+
+    def _jacobians(self, p, q):
+        c = self._centres(q)
+        w = (p - self.tool) - c
+        jp = w
+        jq = np.einsum("ij,ij->i", w, self._dcentres(q))
+        return w, jp, jq
+
+    def velocity(self, q_rad, dq_rad_s, p_m=None) -> np.ndarray:
+        """dP/dt [m/s] from q, dq/dt (P computed if not given)."""
+        p = self.forward(q_rad) if p_m is None else np.asarray(p_m)
+        _, jp, jq = self._jacobians(p, q_rad)
+        return np.linalg.solve(jp, jq * dq_rad_s)
+
+    def acceleration(self, q_rad, dq_rad_s, ddq_rad_s2, p_m=None, v_m_s=None) -> np.ndarray:
+        """d2P/dt2 [m/s^2] from q, dq/dt, d2q/dt2."""
+        p = self.forward(q_rad) if p_m is None else np.asarray(p_m)
+        v = self.velocity(q_rad, dq_rad_s, p) if v_m_s is None else np.asarray(v_m_s)
+        w, jp, jq = self._jacobians(p, q_rad)
+        dc = self._dcentres(q_rad)
+        ddc = self._ddcentres(q_rad)
+        wdot = v[None, :] - dc * np.asarray(dq_rad_s)[:, None]
+        rhs = jq * ddq_rad_s2 + np.einsum("ij,ij->i", w, ddc) * np.asarray(dq_rad_s) ** 2 - np.einsum("ij,ij->i", wdot, wdot)
+        return np.linalg.solve(jp, rhs)
+
+    def motion(self, q, dq, ddq):
+        """P, dP/dt, d2P/dt2 for sampled motor motion (N, 3) arrays."""
+        q, dq, ddq = np.atleast_2d(q), np.atleast_2d(dq), np.atleast_2d(ddq)
+        n = len(q)
+        P, V, A = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        for i in range(n):
+            P[i] = self.forward(q[i])
+            V[i] = self.velocity(q[i], dq[i], P[i])
+            A[i] = self.acceleration(q[i], dq[i], ddq[i], P[i], V[i])
+        return P, V, A

@@ -1,0 +1,155 @@
+"""Configuration: the robot and its scenarios from YAML, stacked base first, overlays after.
+
+The built-in robot (``config/robot.yaml``) and effect defaults (``config/effects.yaml``) are
+always the base; each further file is an overlay whose keys must exist in the base (so a typo
+is an error, not a silently ignored value). ``effects`` entries are validated by the effect
+classes themselves (``delta_twin.effects``).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from delta_twin.core.errors import ConfigError
+
+_REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 reads 1e5 or 2.1e11 (no sign in the exponent) as strings; engineers write them as numbers."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def config_dir() -> Path:
+    """The folder holding robot.yaml, effects.yaml and scenarios/.
+
+    In order: the source tree (running from a checkout), the installed share folder of this
+    interpreter's prefix (``pip install .`` puts it in <prefix>/share/delta_twin/config), the
+    ament index (a colcon install on AMENT_PREFIX_PATH).
+    """
+    candidates = [_REPO_CONFIG, Path(sys.prefix) / "share" / "delta_twin" / "config"]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory("delta_twin")) / "config")
+    except Exception:  # noqa: BLE001 - no ament index (or not on it): the other places still count
+        pass
+    for folder in candidates:
+        if (folder / "robot.yaml").is_file():
+            return folder
+    raise ConfigError("cannot find delta_twin's config folder (looked in "
+                      + ", ".join(str(c) for c in candidates) + ")")
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Read one YAML mapping; errors name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        data = yaml.load(path.read_text(), Loader=_Loader)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top, got {type(data).__name__}")
+    return data
+
+
+def _merge(base: dict, overlay: Mapping, source: str, path: str = "", open_keys: bool = False) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in overlay.items():
+        where = f"{path}.{key}" if path else str(key)
+        if key not in out and not open_keys:
+            known = ", ".join(sorted(map(str, out))) or "none"
+            raise ConfigError(f"{source}: unknown key '{where}' (known here: {known})")
+        if value is None:
+            raise ConfigError(f"{source}: key '{where}' has no value")
+        # `effects` and `scenario` hold user-defined names: their keys are checked elsewhere.
+        child_open = open_keys or where in ("effects", "scenario", "monitor")
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(out[key], value, source, where, child_open)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _check_values(node: Any, source: str, path: str = "") -> None:
+    """No missing values; every length, mass, duration, rate or modulus strictly positive."""
+    if isinstance(node, Mapping):
+        for key, value in node.items():
+            _check_values(value, source, f"{path}.{key}" if path else str(key))
+        return
+    if node is None:
+        raise ConfigError(f"{source}: key '{path}' has no value")
+    if isinstance(node, bool) or not isinstance(node, (int, float)):
+        return
+    if not math.isfinite(node):
+        raise ConfigError(f"{source}: key '{path}' = {node} is not finite")
+    leaf = path.rsplit(".", 1)[-1]
+    positive = ("length_m", "mass_kg", "diameter_m", "spacing_m", "radius_m", "height_m", "l0_m",
+                "duration_s", "rate_hz", "modulus_Pa", "density_kg_m3", "rtol", "atol", "max_step_s",
+                "gravity_m_s2")
+    non_negative = ("inertia_kg_m2", "settle_s")      # tool_point_offset_m may be negative (P above the platform)
+    if any(leaf.endswith(s) for s in positive) and node <= 0:
+        raise ConfigError(f"{source}: key '{path}' = {node} must be positive")
+    if any(leaf.endswith(s) for s in non_negative) and node < 0:
+        raise ConfigError(f"{source}: key '{path}' = {node} must not be negative")
+
+
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """A built-in scenario name (reference, S1..S7) or a path to a YAML scenario file."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.is_file():
+            raise ConfigError(f"{p}: no such scenario file")
+        return p
+    builtin = config_dir() / "scenarios" / f"{name_or_path}.yaml"
+    if builtin.is_file():
+        return builtin
+    names = ", ".join(sorted(f.stem for f in (config_dir() / "scenarios").glob("*.yaml")))
+    raise ConfigError(f"unknown scenario '{name_or_path}' (built in: {names}; or give a .yaml file)")
+
+
+def load_config(overlays: Iterable[str | Path] = (), *, strict_effects: bool = True) -> dict:
+    """Built-in robot and effect defaults, then each overlay in order; returns the merged dict.
+
+    The result has keys ``robot``, ``trajectory``, ``simulation``, ``effects`` (only the
+    effects switched on, each with its full parameter set), ``effect_defaults`` and
+    ``scenario`` (name, description).
+    """
+    base_dir = config_dir()
+    merged = load_yaml(base_dir / "robot.yaml")
+    merged.setdefault("scenario", {"name": "reference", "description": "ideal rigid model"})
+    merged.setdefault("effects", {})
+    merged.setdefault("monitor", {})
+    defaults = load_yaml(base_dir / "effects.yaml").get("effects", {})
+    sources = [str(base_dir / "robot.yaml")]
+    for overlay in overlays:
+        path = Path(overlay)
+        data = load_yaml(path)
+        merged = _merge(merged, data, str(path))
+        sources.append(str(path))
+    _check_values({k: v for k, v in merged.items() if k not in ("effects", "scenario")}, " + ".join(sources))
+    merged["effect_defaults"] = defaults
+    merged["sources"] = sources
+    if not isinstance(merged["effects"], Mapping):
+        raise ConfigError(f"{sources[-1]}: 'effects' must be a mapping of effect name to parameters")
+    return merged

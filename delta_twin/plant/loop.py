@@ -1,0 +1,338 @@
+"""The dynamics plant: the Delta robot following a prescribed motor motion, with effects.
+
+The plant loop, in one place (``Plant._evaluate``): at time t the command gives the motor
+angles, rates and accelerations; Pinocchio gives the mass matrix M, the bias forces h, the
+Jacobians and the drift accelerations of the 12 spherical joints; every effect adds its
+generalized force f; then the accelerations a_u of the free coordinates and the loop forces
+lambda solve
+
+    [ M_uu  -J_u^T ] [ a_u    ]   [ f_u - h_u - M_um a_m                ]
+    [ J_u     0    ] [ lambda ] = [ -gamma - J_m a_m - 2 w e' - w^2 e   ]   (Baumgarte, w = baumgarte_rad_s)
+
+and the driving torques follow from the motor rows,
+T = M_mu a_u + M_mm a_m + h_m - f_m - J_m^T lambda.  Without loop constraints (clearance) the
+KKT system reduces to M_uu a_u = f_u - h_u - M_um a_m.  Joint reaction forces (for friction)
+are lambda at the platform-side balls and the force the crank transmits at the crank-side
+balls (Pinocchio's RNEA with lambda as external forces); friction depends on them and they on
+friction, so the solve runs three times: without joint forces, then twice with the forces of
+the previous pass (the loop gain is about 1e-3: converged to 1e-6, and the right-hand side
+depends on the state alone).
+
+Why not Pinocchio's ``constraintDynamics``: the motors' motion is prescribed (as in the
+paper), so the motor coordinates leave the unknowns and their torques become outputs; the
+partitioned KKT system above does that with Pinocchio's CRBA, RNEA and frame Jacobians.
+
+The state [q_u, v_u] is integrated by scipy's ``solve_ivp`` (error-controlled; method, rtol,
+atol and max_step from ``simulation`` in config). Outputs are evaluated at the output times
+from the dense solution.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Protocol
+
+import numpy as np
+import pinocchio as pin
+import scipy.linalg
+from scipy.integrate import solve_ivp
+from scipy.interpolate import BPoly
+
+from delta_twin.core.robot import RobotParams
+from delta_twin.effects import build_effects
+from delta_twin.core.errors import SimulationError
+from delta_twin.plant.model import DeltaModel, ModelSpec
+from delta_twin.core.results import PlantResult
+from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
+
+LWA = pin.LOCAL_WORLD_ALIGNED
+
+
+class MotorCommand(Protocol):
+    def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+class SampledCommand:
+    """A sampled command as a C2 piecewise quintic (Bernstein) through q, dq, ddq; held outside its span."""
+
+    def __init__(self, command: JointCommand):
+        self.command = command
+        y = np.stack([command.q, command.dq, command.ddq], axis=1)  # (N, 3 derivs, 3 joints)
+        self._poly = [BPoly.from_derivatives(command.t, y[:, :, k]) for k in range(3)]
+        self.t0, self.t1 = float(command.t[0]), float(command.t[-1])
+
+    def evaluate(self, t: float):
+        tc = min(max(t, self.t0), self.t1)
+        inside = self.t0 <= t <= self.t1
+        q = np.array([p(tc) for p in self._poly])
+        dq = np.array([p(tc, 1) for p in self._poly]) if inside else np.zeros(3)
+        ddq = np.array([p(tc, 2) for p in self._poly]) if inside else np.zeros(3)
+        return q, dq, ddq
+
+
+@dataclass
+class PlantState:
+    """What an effect sees at one evaluation (all vectors in frame `base`, SI)."""
+
+    t: float
+    q: np.ndarray                      # full configuration (motors first)
+    v: np.ndarray                      # full velocity
+    model: DeltaModel
+    J_ball: np.ndarray                 # (12, 6, nv) Jacobians of the balls (on the rods), linear then angular
+    J_socket: np.ndarray               # (12, 6, nv) Jacobians of the sockets (on the cranks / the platform)
+    p_ball: np.ndarray                 # (12, 3) ball centres [m]
+    p_socket: np.ndarray               # (12, 3) socket centres [m]
+    joint_forces: np.ndarray           # (12, 3) force on the ball (rod) at each joint [N]
+    extras: dict = field(default_factory=dict)
+
+    def relative_angular_velocity(self, i: int) -> np.ndarray:
+        """omega_rod - omega_socket_body at joint i [rad/s]."""
+        return (self.J_ball[i][3:] - self.J_socket[i][3:]) @ self.v
+
+    def relative_velocity(self, i: int) -> np.ndarray:
+        """Velocity of the ball centre relative to the socket centre [m/s]."""
+        return (self.J_ball[i][:3] - self.J_socket[i][:3]) @ self.v
+
+    def relative_jacobians(self) -> np.ndarray:
+        """(12, 6, nv) Jacobians of the ball relative to its socket (linear, then angular)."""
+        if "J_rel" not in self.extras:
+            self.extras["J_rel"] = self.J_ball - self.J_socket
+        return self.extras["J_rel"]
+
+
+class Plant:
+    """Pinocchio-based plant: robot from config, effects switched on by config (see module docstring)."""
+
+    def __init__(self, cfg: Mapping):
+        self.cfg = cfg
+        self.robot = RobotParams.from_config(cfg)
+        self.effects = build_effects(cfg)
+        spec = ModelSpec(self.robot)
+        for effect in self.effects:
+            effect.configure(spec)
+        q_start = np.radians(cfg["trajectory"]["start_deg"])
+        self.dm = DeltaModel(spec, q_start)
+        for effect in self.effects:
+            effect.bind(self.dm)
+        sim = cfg["simulation"]
+        self.rtol = float(sim["rtol"])
+        self.atol = float(sim["atol"])
+        self.max_step = float(sim["max_step_s"])
+        self.method = str(sim.get("method", "RK45"))
+        self.baumgarte = float(sim.get("baumgarte_rad_s", 200.0))
+        self.output_rate_hz = float(sim["output_rate_hz"])
+        self.settle_s = float(sim.get("settle_s", 0.0))
+        self.name = str(cfg.get("scenario", {}).get("name", "reference"))
+        m = self.dm.model
+        self._data = m.createData()
+        self._rnea_data = m.createData()
+        self._mv, self._uv = self.dm.motor_v, self.dm.u_v
+        self._nu = len(self._uv)
+        self._zeros = np.zeros(m.nv)
+        self._needs_forces = any(e.uses_joint_forces for e in self.effects)
+        self.n_evaluations = 0
+        self._prepare_indices()
+        # friction depends on the joint forces and they on friction: start from no joint force (the
+        # frictionless solve) and repeat twice; the loop gain is about 1e-3, so this converges to 1e-6,
+        # and the right-hand side stays a function of the state alone (no memory of earlier calls)
+        self._passes = 3
+
+    # -- one evaluation of the equations of motion -------------------------------------------
+    def _prepare_indices(self) -> None:
+        """Index arrays computed once: the 24 ball and socket frames, the KKT blocks."""
+        m, dm = self.dm.model, self.dm
+        frames = [sj.ball_frame for sj in dm.spherical] + [sj.socket_frame for sj in dm.spherical]
+        self._lower = np.tril_indices(m.nv, -1)
+        self._frames = frames
+        self._closure_idx = np.array([dm.spherical.index(c) for c in dm.closures], dtype=int)
+        uv, mv = self._uv, self._mv
+        self._ix_uu, self._ix_um = np.ix_(uv, uv), np.ix_(uv, mv)
+        self._ix_mu, self._ix_mm = np.ix_(mv, uv), np.ix_(mv, mv)
+
+    def _frame_jacobians(self, d) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 3) and LOCAL_WORLD_ALIGNED Jacobians (n, 6, nv) of the ball and socket frames."""
+        m = self.dm.model
+        pos = np.array([d.oMf[f].translation for f in self._frames])
+        J = np.array([pin.getFrameJacobian(m, d, f, LWA) for f in self._frames])
+        return pos, J
+
+    def _evaluate(self, t: float, y: np.ndarray, command: MotorCommand, full: bool = False):
+        dm, m, d = self.dm, self.dm.model, self._data
+        mv, uv, nu = self._mv, self._uv, self._nu
+        qm, dqm, ddqm = command.evaluate(t)
+        q = np.empty(m.nq)
+        v = np.empty(m.nv)
+        q[mv], v[mv] = qm, dqm
+        q[uv], v[uv] = y[:nu], y[nu:]
+        # crba and nle overwrite kinematic quantities in data: call them before the kinematics
+        M = pin.crba(m, d, q).copy()
+        M[self._lower] = M.T[self._lower]          # crba fills the upper triangle only
+        h = pin.nonLinearEffects(m, d, q, v).copy()
+        pin.forwardKinematics(m, d, q, v, self._zeros)
+        pin.computeJointJacobians(m, d)
+        pin.updateFramePlacements(m, d)
+        n_sj = len(dm.spherical)
+        pos, J = self._frame_jacobians(d)
+        state = PlantState(t, q, v, dm, J[:n_sj], J[n_sj:], pos[:n_sj], pos[n_sj:], np.zeros((n_sj, 3)))
+        idx = self._closure_idx
+        closures = len(idx) > 0
+        M_uu, M_um = M[self._ix_uu], M[self._ix_um]
+        if closures:
+            Jc = (state.J_ball[idx, :3] - state.J_socket[idx, :3]).reshape(-1, m.nv)
+            sj = dm.spherical
+            gamma = np.concatenate([
+                pin.getFrameClassicalAcceleration(m, d, sj[i].ball_frame, LWA).linear
+                - pin.getFrameClassicalAcceleration(m, d, sj[i].socket_frame, LWA).linear for i in idx])
+            err = (state.p_ball[idx] - state.p_socket[idx]).ravel()
+            derr = Jc @ v
+            w = self.baumgarte
+            rhs_c = -gamma - Jc[:, mv] @ ddqm - 2 * w * derr - w * w * err
+            n_c = len(rhs_c)
+            K = np.empty((nu + n_c, nu + n_c))
+            K[:nu, :nu] = M_uu
+            K[:nu, nu:] = -Jc[:, uv].T
+            K[nu:, :nu] = Jc[:, uv]
+            K[nu:, nu:] = 0.0
+            lu = scipy.linalg.lu_factor(K, check_finite=False)
+        else:
+            chol = scipy.linalg.cho_factor(M_uu, check_finite=False)
+        passes = self._passes if (self._needs_forces and closures) else 1
+        for _ in range(passes):
+            f = np.zeros(m.nv)
+            for effect in self.effects:
+                f += effect.generalized_force(state)
+            rhs_u = f[uv] - h[uv] - M_um @ ddqm
+            if closures:
+                sol = scipy.linalg.lu_solve(lu, np.concatenate([rhs_u, rhs_c]), check_finite=False)
+                a_u, lam = sol[:nu], sol[nu:].reshape(-1, 3)
+                state.joint_forces = self._reactions(q, v, a_u, ddqm, lam, idx, all_joints=full)
+            else:
+                a_u, lam = scipy.linalg.cho_solve(chol, rhs_u, check_finite=False), None
+        self.n_evaluations += 1
+        dy = np.concatenate([y[nu:], a_u])
+        if not np.all(np.isfinite(dy)):
+            bad = int(np.argmax(~np.isfinite(dy)))
+            raise SimulationError(f"{self.name}: the equations of motion gave a non-finite value at t = {t:.6f} s "
+                                  f"(state index {bad}); the run diverged")
+        if not full:
+            return dy
+        tau = M[self._ix_mu] @ a_u + M[self._ix_mm] @ ddqm + h[mv] - f[mv]
+        if closures:
+            tau -= Jc[:, mv].T @ lam.ravel()
+        a = np.empty(m.nv)
+        a[mv], a[uv] = ddqm, a_u
+        pin.forwardKinematics(m, d, q, v, a)
+        pin.updateFramePlacements(m, d)
+        tool = dm.tool_frame
+        out = {
+            "tau": tau,
+            "p": d.oMf[tool].translation.copy(),
+            "v": pin.getFrameVelocity(m, d, tool, LWA).linear.copy(),
+            "a": pin.getFrameClassicalAcceleration(m, d, tool, LWA).linear.copy(),
+            "q": qm, "dq": dqm, "ddq": ddqm,
+            "energy": 0.5 * v @ M @ v + pin.computePotentialEnergy(m, d, q),
+            "joint_forces": state.joint_forces,
+            "closure_error": float(np.max(np.abs(err))) if closures else 0.0,
+        }
+        return dy, out
+
+    def _reactions(self, q, v, a_u, ddqm, lam, idx, all_joints=False) -> np.ndarray:
+        """Forces on the balls: lambda at the closed joints, the crank's force at the crank-side balls."""
+        forces = np.zeros((len(self.dm.spherical), 3))
+        sj = self.dm.spherical
+        for i, f in zip(idx, lam):
+            forces[i] = f
+        if not (self._needs_forces or all_joints):
+            return forces
+        m, d = self.dm.model, self._rnea_data
+        a = np.empty(m.nv)
+        a[self._mv], a[self._uv] = ddqm, a_u
+        fext = pin.StdVec_Force()
+        for _ in range(m.njoints):
+            fext.append(pin.Force.Zero())
+        pin.framesForwardKinematics(m, d, q)
+        for i, f in zip(idx, lam):
+            frame = m.frames[sj[i].ball_frame]
+            oMi = d.oMi[frame.parentJoint]
+            p = d.oMf[sj[i].ball_frame].translation
+            fext[frame.parentJoint] += oMi.actInv(pin.Force(f, np.cross(p, f)))
+        pin.rnea(m, d, q, v, a, fext)
+        for i, s in enumerate(sj):
+            if s.tree_joint is not None:
+                forces[i] = d.oMi[s.tree_joint].rotation @ d.f[s.tree_joint].linear
+        return forces
+
+    # -- a whole run -------------------------------------------------------------------------
+    def run(self, command, t_out: np.ndarray | None = None,
+            progress: Callable[[float, float], None] | None = None) -> PlantResult:
+        """Integrate over the command; outputs at t_out (default: the command's own stamps or the output rate)."""
+        if isinstance(command, JointCommand):
+            t_out = command.t if t_out is None else t_out
+            command = SampledCommand(command)
+        t_start = float(getattr(command, "t0", 0.0))
+        t_end = float(getattr(command, "t1", getattr(command, "duration_s", 0.0)))
+        if t_out is None:
+            n = int(round((t_end - t_start) * self.output_rate_hz)) + 1
+            t_out = np.linspace(t_start, t_end, n)
+        t_out = np.asarray(t_out, dtype=float)
+        # start where the command starts: assemble the robot at its first motor angles, at rest
+        # or moving with the command's first rates (loop-consistent rod and platform rates)
+        q0_motor, dq0_motor, _ = command.evaluate(t_start - self.settle_s)
+        if not np.allclose(q0_motor, self.dm.q_start[self._mv], rtol=0.0, atol=1e-12):
+            self.dm.q_start = self.dm.assemble(np.asarray(q0_motor, dtype=float))
+        y0 = np.concatenate([self.dm.q_start[self._uv], self.dm.consistent_velocity(self.dm.q_start, dq0_motor)])
+        for effect in self.effects:
+            y0 = effect.initial_state(y0, self)
+        wall0 = time.perf_counter()
+        self.n_evaluations = 0
+
+        def fun(t, y):
+            if progress is not None:
+                progress(t, t_end)
+            return self._evaluate(t, y, command)
+
+        t0 = t_start - self.settle_s
+        try:
+            sol = solve_ivp(fun, (t0, t_end), y0, method=self.method, rtol=self.rtol, atol=self.atol,
+                            max_step=self.max_step, dense_output=True)
+        except SimulationError:
+            raise
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise SimulationError(f"{self.name}: integration failed: {exc}") from exc
+        if sol.status != 0:
+            raise SimulationError(f"{self.name}: integration stopped at t = {sol.t[-1]:.6f} s: {sol.message}")
+        Y = sol.sol(t_out)
+        rows = [self._evaluate(t, Y[:, i], command, full=True)[1] for i, t in enumerate(t_out)]
+        wall = time.perf_counter() - wall0
+        stack = {k: np.array([r[k] for r in rows]) for k in ("q", "dq", "ddq", "tau", "p", "v", "a", "energy")}
+        closure_error = max(r["closure_error"] for r in rows)
+        if closure_error > 1e-6:
+            raise SimulationError(f"{self.name}: loop closure opened by {closure_error:.3e} m; tighten rtol/atol")
+        info = {
+            "wall_time_s": wall,
+            "n_steps": int(len(sol.t)),
+            "n_evaluations": int(self.n_evaluations),
+            "method": self.method,
+            "rtol": self.rtol,
+            "max_closure_error_m": closure_error,
+            "energy_J": stack.pop("energy"),
+            "joint_forces_N": np.array([r["joint_forces"] for r in rows]),
+            "effects": {e.name: e.report() for e in self.effects},
+        }
+        return PlantResult(t=t_out, scenario=self.name, info=info, **stack)
+
+
+def simulate(cfg: Mapping, command=None, t_out=None, progress=None) -> PlantResult:
+    """Run the plant of ``cfg`` over ``command`` (default: the config's quintic trajectory)."""
+    plant = Plant(cfg)
+    if command is None:
+        command = QuinticTrajectory.from_config(cfg)
+    return plant.run(command, t_out=t_out, progress=progress)
+
+
+def energy_balance_rel_error(result: PlantResult) -> float:
+    """max_t |integral(sum T_k dq_k/dt) - (E(t) - E(0))| / max_t |E(t) - E(0)| (ideal model: work = energy)."""
+    power = np.einsum("ij,ij->i", result.tau, result.dq)
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(result.t))])
+    dE = result.info["energy_J"] - result.info["energy_J"][0]
+    return float(np.max(np.abs(work - dE)) / np.max(np.abs(dE)))

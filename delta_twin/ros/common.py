@@ -1,0 +1,243 @@
+"""What the nodes share: QoS profiles, typed parameter declaration, the background worker that
+runs the core and streams its output (with the start-up handshake of shared/ros2-without-apt.md),
+and :func:`run_node` behind every ``main()``. All computation lives below, in the core layers."""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import rclpy
+import rclpy.logging
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from delta_twin.ros.env import confine_dds_to_loopback
+
+# /delta/joint_reference: the last command stays available to late subscribers ("latched")
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# per-tick streams, publisher side: reliable, with a history deep enough to hold a whole run
+# (100 s at 1 kHz), so that whatever a slow subscriber missed in a burst can still be resent.
+# Measured across processes: 40000/40000 delivered with this depth, about 7000/20000 with
+# depth 1000 (the writer overwrote unacknowledged samples). History memory is allocated as
+# used and reused once acknowledged; the depth itself costs nothing.
+STREAM_DEPTH = 100_000
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# subscriber side of the streams: keep everything until taken, so no sample is dropped
+SUBSCRIBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+# /clock: a stream like the others (a best-effort subscriber, as rclpy's time source, matches it)
+CLOCK_QOS = STREAM_QOS
+
+_PTYPES = {
+    bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
+    str: Parameter.Type.STRING,
+}
+
+
+def declare(node, name: str, default, description: str, *, array_of: type | None = None,
+            minimum: float | None = None, maximum: float | None = None,
+            constraints: str = "", read_only: bool = True):
+    """Declare one typed parameter with a descriptor and return its value.
+
+    Arrays give ``array_of`` (str, float, ...); an empty default array is declared typed but
+    unset (rclpy cannot type an empty list) and read back as []. ``minimum``/``maximum`` become
+    the descriptor's range. Read-only by default: the nodes read their parameters once.
+    """
+    if array_of is not None:
+        ptype = {str: Parameter.Type.STRING_ARRAY, float: Parameter.Type.DOUBLE_ARRAY,
+                 int: Parameter.Type.INTEGER_ARRAY, bool: Parameter.Type.BOOL_ARRAY}[array_of]
+    else:
+        ptype = _PTYPES[type(default)]
+    descriptor = ParameterDescriptor(name=name, type=ptype.value, description=description,
+                                     additional_constraints=constraints, read_only=read_only)
+    if minimum is not None or maximum is not None:
+        if ptype == Parameter.Type.INTEGER:
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(minimum if minimum is not None else -2**63),
+                to_value=int(maximum if maximum is not None else 2**63 - 1), step=0)]
+        elif ptype == Parameter.Type.DOUBLE:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(minimum if minimum is not None else -1.7e308),
+                to_value=float(maximum if maximum is not None else 1.7e308), step=0.0)]
+    if array_of is not None and len(default) == 0:
+        node.declare_parameter(name, ptype, descriptor)
+        param = node.get_parameter_or(name, Parameter(name, ptype, []))
+        value = param.value
+        return [] if value is None else list(value)
+    value = node.declare_parameter(name, default, descriptor).value
+    return list(value) if array_of is not None else value
+
+
+class Worker:
+    """One background thread running jobs in order; a job submitted while busy waits (latest wins).
+
+    Jobs get the stop event and must return soon after it is set; :meth:`stop` sets it and
+    joins the thread (call it from the node's ``destroy_node``, before ``rclpy.shutdown``).
+    """
+
+    def __init__(self, name: str, run: Callable[[object, threading.Event], None], logger):
+        self._run = run
+        self._logger = logger
+        self.stop_event = threading.Event()
+        self._cond = threading.Condition()
+        self._pending = None
+        self._has_pending = False
+        self.busy = False
+        self.jobs_done = 0
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, job) -> bool:
+        """Queue a job; returns False if it replaced one still waiting."""
+        with self._cond:
+            replaced = self._has_pending
+            self._pending, self._has_pending = job, True
+            self._cond.notify()
+        return not replaced
+
+    def idle(self) -> bool:
+        with self._cond:
+            return not self.busy and not self._has_pending
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._has_pending and not self.stop_event.is_set():
+                    self._cond.wait(0.5)
+                if self.stop_event.is_set():
+                    return
+                job, self._pending, self._has_pending = self._pending, None, False
+                self.busy = True
+            try:
+                self._run(job, self.stop_event)
+            except Exception as exc:  # noqa: BLE001 - a failed job is logged, the node lives on
+                self._logger.error(f"{type(exc).__name__}: {exc}")
+            finally:
+                with self._cond:
+                    self.busy = False
+                    self.jobs_done += 1
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.stop_event.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+
+
+def wait_for_readers(publisher, count: int, timeout_s: float, settle_s: float,
+                     stop: threading.Event, logger, topic: str) -> bool:
+    """Block until ``publisher`` has ``count`` matched subscriptions, then ``settle_s`` more.
+
+    A just-matched subscriber can still miss the first messages (shared/ros2-without-apt.md,
+    "Start-up race"); the settle delay cures that. Returns False if stopped; on timeout it
+    logs a warning and returns True (publishing goes ahead).
+    """
+    if count <= 0:
+        return not stop.is_set()
+    deadline = time.monotonic() + timeout_s
+    while publisher.get_subscription_count() < count:
+        if stop.wait(0.01):
+            return False
+        if time.monotonic() > deadline:
+            logger.warning(f"{topic}: only {publisher.get_subscription_count()} of {count} "
+                           f"subscribers after {timeout_s:.1f} s; publishing anyway")
+            break
+    return not stop.wait(settle_s)
+
+
+class TickPublisher:
+    """Paces a sequence of ticks in wall-clock time (or not at all).
+
+    ``rate_hz`` > 0 paces ticks at that many per wall-clock second; 0 publishes as fast as
+    possible: reliable delivery then rests on the publishers' deep history (STREAM_DEPTH),
+    from which DDS resends whatever a subscriber missed. (Waiting for acknowledgements every
+    few ticks was tried and dropped: across processes Fast DDS acknowledges only on its
+    periodic heartbeat, about every 3 s.)
+    """
+
+    def __init__(self, rate_hz: float, stop: threading.Event, ok: Callable[[], bool] = lambda: True):
+        self.rate_hz = float(rate_hz)
+        self.stop = stop
+        self.ok = ok
+        self._t0 = None
+        self._n = 0
+
+    def tick(self, due_s: float | None = None) -> bool:
+        """Call before publishing each tick; False once stopped (or ``ok()`` is false).
+
+        ``due_s``: when this tick is due, in wall-clock seconds after the first tick (overrides
+        the ``rate_hz`` pacing; None = paced by rate_hz, or not at all if it is 0).
+        """
+        if self.stop.is_set() or not self.ok():
+            return False
+        if self._t0 is None:
+            self._t0 = time.monotonic()
+        if due_s is None and self.rate_hz > 0:
+            due_s = self._n / self.rate_hz
+        if due_s is not None:
+            delay = self._t0 + due_s - time.monotonic()
+            if delay > 0 and self.stop.wait(delay):
+                return False
+        self._n += 1
+        return not self.stop.is_set()
+
+    def publish(self, publisher, msg, timeout_s: float = 30.0) -> None:
+        """Publish, retrying while the DDS writer refuses (its history full of unacknowledged
+        samples: it blocks about 100 ms, then fails); raises after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                publisher.publish(msg)
+                return
+            except Exception:  # noqa: BLE001 - rclpy's RCLError is not public API
+                if self.stop.is_set() or not self.ok() or time.monotonic() > deadline:
+                    raise
+
+
+def run_node(factory: Callable[..., object], args=None) -> int:
+    """What every executable's ``main`` does: loopback DDS, init, spin, clean shutdown.
+
+    Uses the default context, so rclpy's SIGINT/SIGTERM handlers end the spin; spins until
+    then, or until the node sets ``finished``; then destroys the node (which joins its
+    threads) before ``rclpy.shutdown``. A node that cannot start (bad parameter or config)
+    logs why and gives exit code 1.
+    """
+    confine_dds_to_loopback()
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    code = 0
+    try:
+        try:
+            node = factory()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as exc:  # noqa: BLE001 - startup errors: say why, exit 1
+            if not rclpy.ok():  # interrupted while starting
+                return 0
+            rclpy.logging.get_logger("delta_twin").error(f"cannot start: {type(exc).__name__}: {exc}")
+            return 1
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.1)
+        code = int(getattr(node, "exit_code", 0))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

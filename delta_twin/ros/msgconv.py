@@ -1,0 +1,250 @@
+"""numpy <-> ROS 2 message conversion for the nodes (frames, names and units of
+shared/measurement-format.md: SI, frame ``base``, joints motor_a, motor_b, motor_c).
+
+Times: a float time t [s] becomes builtin_interfaces Time/Duration through integer
+nanoseconds (``round(t * 1e9)``), so stamps i / rate come out exact to the nanosecond.
+Incoming messages that break the contract raise :class:`MessageError` naming the field
+and, where there is one, the point or sample.
+"""
+from __future__ import annotations
+
+import importlib
+import struct
+from typing import Iterable, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Duration as DurationMsg
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from delta_twin.core.errors import DeltaTwinError
+from delta_twin.core.contract import FRAME, MOTOR_NAMES, TOPIC_TYPES
+from delta_twin.core.trajectory import JointCommand
+
+NS = 1_000_000_000
+BASE_FRAME = FRAME
+# types whose CDR starts with a std_msgs/Header or a builtin_interfaces/Time that holds the
+# sample time (DiagnosticArray is left out: its stamp is when the report was made, often wall time)
+STAMPED_TYPES = frozenset({TOPIC_TYPES[t] for t in ("/joint_states", "/delta/ee_position", "/delta/ee_velocity",
+                                                     "/delta/joint_reference", "/clock")}
+                          | {"builtin_interfaces/msg/Time"})
+
+
+class MessageError(DeltaTwinError, ValueError):
+    """An incoming message that breaks the interchange contract; says which field."""
+
+
+# -- time -------------------------------------------------------------------------------------
+def to_ns(t_s: float) -> int:
+    return int(round(float(t_s) * NS))
+
+
+def time_msg(t_s: float) -> TimeMsg:
+    sec, nanosec = divmod(to_ns(t_s), NS)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def time_msg_ns(t_ns: int) -> TimeMsg:
+    sec, nanosec = divmod(int(t_ns), NS)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def duration_msg(t_s: float) -> DurationMsg:
+    sec, nanosec = divmod(to_ns(t_s), NS)
+    return DurationMsg(sec=sec, nanosec=nanosec)
+
+
+def stamp_ns(stamp) -> int:
+    """Integer nanoseconds of a Time or Duration message."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def stamp_s(stamp) -> float:
+    return stamp_ns(stamp) / NS
+
+
+# -- outgoing ---------------------------------------------------------------------------------
+def clock(t_s: float) -> Clock:
+    return Clock(clock=time_msg(t_s))
+
+
+def _floats(values) -> list:
+    return [] if values is None else np.asarray(values, dtype=float).ravel().tolist()
+
+
+def joint_state(t_s: float, q=None, dq=None, tau=None, names: Sequence[str] = MOTOR_NAMES,
+                frame_id: str = "") -> JointState:
+    """JointState at t: position [rad], velocity [rad/s], effort [N m]; None leaves a field empty."""
+    msg = JointState()
+    msg.header.stamp = time_msg(t_s)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    msg.position = _floats(q)
+    msg.velocity = _floats(dq)
+    msg.effort = _floats(tau)
+    return msg
+
+
+def point_stamped(t_s: float, p, frame_id: str = BASE_FRAME) -> PointStamped:
+    msg = PointStamped()
+    msg.header.stamp = time_msg(t_s)
+    msg.header.frame_id = frame_id
+    msg.point.x, msg.point.y, msg.point.z = (float(x) for x in p)
+    return msg
+
+
+def vector3_stamped(t_s: float, v, frame_id: str = BASE_FRAME) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = time_msg(t_s)
+    msg.header.frame_id = frame_id
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(x) for x in v)
+    return msg
+
+
+def command_to_trajectory(command: JointCommand, names: Sequence[str] = MOTOR_NAMES,
+                          header_t_s: float = 0.0) -> JointTrajectory:
+    """JointTrajectory with one point per sample: positions, velocities, accelerations, time_from_start."""
+    msg = JointTrajectory()
+    msg.header.stamp = time_msg(header_t_s)
+    msg.joint_names = list(names)
+    points = []
+    for t, q, dq, ddq in zip(command.t, command.q, command.dq, command.ddq):
+        pt = JointTrajectoryPoint()
+        pt.positions = q.tolist()
+        pt.velocities = dq.tolist()
+        pt.accelerations = ddq.tolist()
+        pt.time_from_start = duration_msg(t)
+        points.append(pt)
+    msg.points = points
+    return msg
+
+
+# -- incoming ---------------------------------------------------------------------------------
+def joint_order(names: Sequence[str], expected: Sequence[str] = MOTOR_NAMES, where: str = "",
+                exact: bool = True) -> list[int]:
+    """Indices into ``names`` of each expected joint; MessageError if one is missing.
+
+    ``exact`` also refuses extra or repeated names (a trajectory must command exactly the
+    three motors); without it extra joints are ignored (a robot may publish more).
+    """
+    names = list(names)
+    missing = [n for n in expected if n not in names]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    extra = [n for n in names if n not in expected]
+    if missing or dupes or (exact and extra):
+        parts = []
+        if missing:
+            parts.append(f"missing {', '.join(missing)}")
+        if dupes:
+            parts.append(f"repeated {', '.join(dupes)}")
+        if exact and extra:
+            parts.append(f"unexpected {', '.join(extra)}")
+        raise MessageError(f"{where}names {names} must be {list(expected)}: {'; '.join(parts)}")
+    return [names.index(n) for n in expected]
+
+
+def trajectory_to_command(msg: JointTrajectory, expected: Sequence[str] = MOTOR_NAMES) -> JointCommand:
+    """JointCommand from a JointTrajectory (joints reordered to motor_a, motor_b, motor_c).
+
+    Every point needs positions and a time_from_start later than the point before. Velocities
+    and accelerations are taken if every point has them and derived (numerical derivative)
+    if no point has them; some points with and some without is an error.
+    """
+    order = joint_order(msg.joint_names, expected, "JointTrajectory.joint_names: ")
+    n = len(msg.points)
+    if n < 2:
+        raise MessageError(f"JointTrajectory.points: {n} point(s), need at least two")
+    t = np.empty(n)
+    arrays = {"positions": np.empty((n, 3)), "velocities": np.empty((n, 3)),
+              "accelerations": np.empty((n, 3))}
+    present = {"velocities": 0, "accelerations": 0}
+    width = len(msg.joint_names)
+    for i, pt in enumerate(msg.points):
+        t[i] = stamp_s(pt.time_from_start)
+        if i and not t[i] > t[i - 1]:
+            raise MessageError(f"JointTrajectory.points[{i}].time_from_start = {t[i]:.9f} s is not "
+                               f"after points[{i - 1}] ({t[i - 1]:.9f} s): times must increase")
+        for field, arr in arrays.items():
+            values = list(getattr(pt, field))
+            if not values:
+                if field == "positions":
+                    raise MessageError(f"JointTrajectory.points[{i}].positions is missing (empty)")
+                continue
+            if len(values) != width:
+                raise MessageError(f"JointTrajectory.points[{i}].{field} has {len(values)} values "
+                                   f"for {width} joint names")
+            row = np.asarray(values, dtype=float)[order]
+            if not np.all(np.isfinite(row)):
+                raise MessageError(f"JointTrajectory.points[{i}].{field} holds a non-finite value")
+            arr[i] = row
+            if field in present:
+                present[field] += 1
+    for field, count in present.items():
+        if 0 < count < n:
+            raise MessageError(f"JointTrajectory.points: {field} given on {count} of {n} points "
+                               "(give them on every point or on none)")
+    q = arrays["positions"]
+    dq = arrays["velocities"] if present["velocities"] else np.gradient(q, t, axis=0)
+    ddq = arrays["accelerations"] if present["accelerations"] else np.gradient(dq, t, axis=0)
+    return JointCommand(t, q, dq, ddq)
+
+
+def joint_state_fields(msg: JointState, expected: Sequence[str] = MOTOR_NAMES,
+                       required: Iterable[str] = ("effort",), where: str = "JointState"
+                       ) -> tuple[float, dict]:
+    """(t [s], {'position'|'velocity'|'effort': (3,) array or None}) from a JointState.
+
+    Joints are picked by name (extra joints ignored); an empty field is None unless it is
+    ``required``; a field whose length differs from the names is an error.
+    """
+    order = joint_order(msg.name, expected, f"{where}.", exact=False)
+    out = {}
+    width = len(msg.name)
+    for field in ("position", "velocity", "effort"):
+        values = getattr(msg, field)
+        if len(values) == 0:
+            if field in required:
+                raise MessageError(f"{where}.{field} is missing (empty) at "
+                                   f"t = {stamp_s(msg.header.stamp):.6f} s")
+            out[field] = None
+            continue
+        if len(values) != width:
+            raise MessageError(f"{where}.{field} has {len(values)} values for {width} names")
+        out[field] = np.asarray(values, dtype=float)[order]
+    return stamp_s(msg.header.stamp), out
+
+
+def vector_of(msg) -> tuple[float, np.ndarray]:
+    """(t [s], (3,) array) of a PointStamped or Vector3Stamped."""
+    v = msg.point if hasattr(msg, "point") else msg.vector
+    return stamp_s(msg.header.stamp), np.array([v.x, v.y, v.z], dtype=float)
+
+
+# -- raw (serialised) messages ------------------------------------------------------------------
+def message_class(msgtype: str):
+    """The Python class of 'pkg/msg/Type' (or 'pkg/Type'); MessageError if not installed."""
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise MessageError(f"'{msgtype}' is not a message type name like pkg/msg/Type")
+    try:
+        module = importlib.import_module(f"{parts[0]}.{parts[1]}")
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise MessageError(f"message type {msgtype} is not installed: {exc}") from None
+
+
+def header_stamp_ns(cdr: bytes, msgtype: str) -> int | None:
+    """The sample stamp of a serialised message of STAMPED_TYPES (its first Header or Time), else None.
+
+    CDR: 4 bytes of encapsulation (byte 1 odd = little endian), then int32 sec, uint32 nanosec.
+    """
+    if msgtype not in STAMPED_TYPES or len(cdr) < 12:
+        return None
+    fmt = "<iI" if cdr[1] & 1 else ">iI"
+    sec, nanosec = struct.unpack_from(fmt, cdr, 4)
+    return sec * NS + nanosec

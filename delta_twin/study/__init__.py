@@ -1,0 +1,1 @@
+"""The paper's study: scenario runs, verification, report, plots, the paper's figures, benchmark."""

@@ -1,0 +1,89 @@
+"""Benchmark: wall time and real-time factor of every study scenario on this machine.
+
+Targets (issue 3, to work towards): reference >= 50x real time, S7 >= 1x real time on one
+core, the whole study <= 10 s; (issue 4) the diagnosis of one measurement over the whole
+library <= 60 s. Prints a table and writes the figures to benchmark.json (or --out).
+
+    python -m delta_twin.study.benchmark [--scenarios reference,S1,...] [--out FILE] [--diagnose]   (or: make benchmark)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+from delta_twin.plant.loop import Plant
+from delta_twin.study.scenarios import scenario_config
+from delta_twin.study.reproduce import CASES
+from delta_twin.core.trajectory import QuinticTrajectory
+
+
+def time_scenario(name: str) -> dict:
+    cfg = scenario_config(name)
+    trajectory = QuinticTrajectory.from_config(cfg)
+    t0 = time.perf_counter()
+    plant = Plant(cfg)
+    result = plant.run(trajectory)
+    wall = time.perf_counter() - t0
+    sim = trajectory.duration_s
+    return {"scenario": name, "wall_time_s": wall, "simulated_s": sim, "real_time_factor": sim / wall,
+            "steps": result.info["n_steps"], "evaluations": result.info["n_evaluations"]}
+
+
+def time_diagnosis() -> dict | None:
+    try:
+        from delta_twin.twin import diagnose
+        from delta_twin.testing import synthetic
+    except ImportError:
+        return None
+    bench = getattr(synthetic, "benchmark_measurement", None)
+    run = getattr(diagnose, "benchmark_diagnosis", None)
+    if bench is None or run is None:
+        return None
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = bench(Path(tmp))
+        t0 = time.perf_counter()
+        verdict = run(path, Path(tmp) / "out")
+        return {"diagnosis_wall_time_s": time.perf_counter() - t0, "verdict": verdict}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenarios", help="comma-separated subset (default: reference and every study case)")
+    parser.add_argument("--out", default="benchmark.json", help="where to write the figures (JSON)")
+    parser.add_argument("--diagnose", action="store_true", help="also time one diagnosis over the whole library")
+    args = parser.parse_args()
+    names = args.scenarios.split(",") if args.scenarios else ["reference"] + [c.name for c in CASES]
+    rows = []
+    print(f"{'scenario':<12} {'wall [s]':>9} {'real-time x':>12} {'steps':>7}")
+    for name in names:
+        row = time_scenario(name)
+        rows.append(row)
+        print(f"{name:<12} {row['wall_time_s']:9.2f} {row['real_time_factor']:12.3f} {row['steps']:7d}", flush=True)
+    total = sum(r["wall_time_s"] for r in rows)
+    print(f"{'total':<12} {total:9.2f}")
+    out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+                       "cpus": os.cpu_count()},
+           "scenarios": rows, "total_wall_time_s": total,
+           "targets": {"reference_real_time_factor": 50, "S7_real_time_factor": 1, "study_wall_time_s": 10,
+                       "diagnosis_wall_time_s": 60}}
+    if args.diagnose:
+        diag = time_diagnosis()
+        if diag is None:
+            print("diagnosis: not available")
+        else:
+            print(f"diagnosis    {diag['diagnosis_wall_time_s']:9.2f} s  (verdict {diag['verdict']})")
+            out["diagnosis"] = diag
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    print(f"figures written to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""One scenario end to end: plant run, bag, summary, plot (what ``delta-twin run`` does)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+from delta_twin.io.config import load_config, load_yaml, resolve_scenario
+from delta_twin.effects import build_effects
+from delta_twin.core.errors import ConfigError
+from delta_twin.io.files import write_json
+from delta_twin.plant.loop import Plant
+from delta_twin.io.progress import sim_time_bar
+from delta_twin.io.records import write_run_bag
+from delta_twin.core.results import PlantResult
+from delta_twin.core.trajectory import QuinticTrajectory
+
+
+def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> dict:
+    """Built-in robot, then the user's --model files, then the scenario file.
+
+    A scenario other than the reference must switch on at least one effect (otherwise it is
+    the reference under another name, and its deviations would be zero by construction).
+    """
+    path = resolve_scenario(scenario)
+    cfg = load_config([*models, path])
+    data = load_yaml(path)
+    if cfg["scenario"].get("name") != "reference" and not data.get("effects"):
+        raise ConfigError(f"{path}: scenario '{cfg['scenario'].get('name')}' combines no effect: "
+                          "list at least one under 'effects' (or name it 'reference')")
+    build_effects(cfg)  # validates every effect's parameters now, naming the key
+    return cfg
+
+
+def simulate_scenario(cfg: dict, progress: bool = False) -> tuple[PlantResult, QuinticTrajectory]:
+    trajectory = QuinticTrajectory.from_config(cfg)
+    plant = Plant(cfg)
+    callback, close = sim_time_bar(plant.name, disable=not progress)
+    try:
+        result = plant.run(trajectory, progress=callback)
+    finally:
+        close()
+    return result, trajectory
+
+
+def run_scenario(scenario, models, out: Path, progress: bool = True, print_fn: Callable = print) -> dict:
+    from delta_twin.study.plots import plot_reference
+    from delta_twin.study.summary import format_table, reference_summary, reference_table
+
+    cfg = scenario_config(scenario, models)
+    result, trajectory = simulate_scenario(cfg, progress)
+    name = result.scenario
+    out.mkdir(parents=True, exist_ok=True)
+    command = trajectory.sample(cfg["simulation"]["output_rate_hz"])
+    write_run_bag(out / "bags" / name, result, command, overwrite=True)
+    summary = reference_summary(result, trajectory)
+    plot = out / f"{name}.png"
+    plot_reference(result, plot)
+    doc = {"scenario": name, "config_sources": cfg["sources"], "reference" if name == "reference" else name: summary,
+           "effects": result.info["effects"], "plot": str(plot)}
+    write_json(out / "summary.json", doc)
+    print_fn(f"{name}: {cfg['scenario'].get('description', '')}  (wall time {result.info['wall_time_s']:.2f} s, "
+             f"{result.info['n_steps']} steps)")
+    print_fn(format_table(reference_table(summary)))
+    return doc

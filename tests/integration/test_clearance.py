@@ -1,0 +1,77 @@
+"""Clearance in the 12 spherical joints: contact law, start offset, impacts, preload, S7 convergence.
+
+These runs integrate stiff steel contact (steps of a few microseconds): each takes tens of
+seconds. Outputs are sampled at 2 kHz here to save the output evaluations.
+"""
+import numpy as np
+import pytest
+
+from delta_twin.io.config import load_config
+from delta_twin.effects.clearance import SphericalJointClearance
+from delta_twin.plant.model import ModelSpec
+from delta_twin.core.robot import RobotParams
+from delta_twin.plant.loop import simulate
+from delta_twin.study.scenarios import scenario_config
+from delta_twin.study.reproduce import deviation_series
+
+
+def _cfg(name, overlay, **sim):
+    base = scenario_config(name)
+    return load_config([*base["sources"][1:], overlay({"simulation": {"output_rate_hz": 2000.0, **sim}})])
+
+
+@pytest.fixture(scope="module")
+def reference_2k(tmp_path_factory):
+    import yaml
+
+    path = tmp_path_factory.mktemp("ref") / "o.yaml"
+    path.write_text(yaml.safe_dump({"simulation": {"output_rate_hz": 2000.0}}))
+    return simulate(load_config([path]))
+
+
+def test_hertz_stiffness_of_a_10mm_steel_ball_with_0p1mm_clearance(reference_cfg):
+    effect = SphericalJointClearance({**reference_cfg["effect_defaults"]["clearance"]})
+    effect.configure(ModelSpec(RobotParams.from_config(reference_cfg)))
+    # modelling notes: R* about 1.01 m, K about 1.5e11 N/m^1.5
+    assert effect.stiffness == pytest.approx(1.55e11, rel=0.02)
+    # 1 kN compresses the contact by about 3.5 um, far less than the gap
+    assert effect.static_penetration(1000.0) == pytest.approx(3.5e-6, rel=0.1)
+    assert effect.contact_force(-1e-6, 1.0) == 0.0          # free flight inside the gap
+    assert effect.contact_force(1e-6, -1e3) == 0.0          # never pulls
+
+
+@pytest.mark.slow
+def test_no_preload_balls_cross_their_gaps(overlay, reference_2k):
+    run = simulate(_cfg("S3", overlay))
+    e = deviation_series(run, reference_2k)
+    # at rest each ball sits on its socket wall: two gaps in series per rod, the start offset of P
+    # is about 2 c (paper: 0.2 mm; an independent engine: 0.243 mm)
+    start = np.linalg.norm(run.p[0] - reference_2k.p[0])
+    assert 1.5e-4 < start < 3.0e-4
+    assert np.all(np.isfinite(run.tau))
+    # impacts: torque spikes far above the smooth level, position error of the order of the gap
+    assert np.abs(e["TA"]).max() > 100.0
+    assert 5e-5 < np.abs(e["r_P"]).max() < 1e-3
+
+
+@pytest.mark.slow
+def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
+    run = simulate(_cfg("S3_preload", overlay))
+    e = deviation_series(run, reference_2k)
+    start = np.linalg.norm(run.p[0] - reference_2k.p[0])
+    assert start < 5e-5                       # the springs hold the balls against the inner walls
+    assert np.abs(e["r_P"]).max() < 1e-3
+    # no ball leaves its wall: every joint carries a contact force over the whole run
+    forces = np.linalg.norm(run.info["joint_forces_N"], axis=2)
+    assert forces.min() > 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["S7_preload"])
+def test_s7_maxima_converge_when_the_tolerance_is_tightened_tenfold(overlay, reference_2k, name):
+    coarse = simulate(_cfg(name, overlay, rtol=1e-5, atol=1e-8))
+    fine = simulate(_cfg(name, overlay, rtol=1e-6, atol=1e-9))
+    ec, ef = deviation_series(coarse, reference_2k), deviation_series(fine, reference_2k)
+    for ch in ec:
+        mc, mf = np.abs(ec[ch]).max(), np.abs(ef[ch]).max()
+        assert mc == pytest.approx(mf, rel=0.02), ch

@@ -1,0 +1,173 @@
+"""diagnose on hidden effects: measurements made by the plant with an effect the model under test lacks.
+
+Noise as issue 4 asks (synthetic.Noise): torques 0.2 N m RMS, tracker 10 um, encoders quantised
+to 2^-19 rev. The fast tests try the four rigid-body candidates (their runs take about a second);
+the tests marked ``slow`` try the whole library, clearance and flexibility included (they run by
+default; `pytest -m "not slow"` skips them in a quick local loop).
+"""
+import argparse
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from delta_twin.twin.compare import compare
+from delta_twin.io.config import config_dir, load_config
+from delta_twin.twin.diagnose import diagnose, write_outputs, write_overlay
+from delta_twin.effects import Effect, Parameter
+from delta_twin.effects.base import EFFECTS, register
+from delta_twin.core.errors import ConfigError, DeltaTwinError
+from delta_twin.io.measurement import load_measurement
+from delta_twin.testing.synthetic import config_with, make_measurement, write_bag
+from delta_twin.cli.twin import add_diagnose_parser
+
+pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
+RIGID = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction"]
+JSON_KEYS = {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected", "verdict"}
+RUNS: dict = {}               # plant runs shared by the diagnoses (same command and stamps)
+
+
+def measure(tmp_path, effects, seed=11, simulation=None):
+    synth = make_measurement(config_with(effects=effects, simulation=simulation), seed=seed)
+    return load_measurement(write_bag(tmp_path / "rec", synth)), synth
+
+
+def fallen(d, channel):
+    """Issue 4 item 7: the residual RMS fell by >= 80 % or to within 1.5 x the noise floor."""
+    before, after, floor = d.residual_rms_before[channel], d.residual_rms_final[channel], d.noise_floor[channel]
+    return after <= 0.2 * before or after <= 1.5 * floor
+
+
+@pytest.mark.parametrize("effect, parameter, value", [
+    ("friction", "ball_radius_m", 1.0e-3),                 # the paper's S1 (0.5 N m peak on T_A)
+    ("friction", "ball_radius_m", 0.4e-3),                 # well below: peaks at the noise level
+    ("payload_mass", "mass_error_kg", 0.05),               # 1 % of the 5 kg payload
+    ("motor_viscous_friction", "viscous_N_m_s", 0.05),
+    ("motor_coulomb_friction", "coulomb_N_m", 0.3),
+])
+def test_each_rigid_effect_alone_is_ranked_first_and_fitted(tmp_path, effect, parameter, value):
+    m, _ = measure(tmp_path, {effect: {parameter: value}})
+    d = diagnose(m, config_with(), candidates=RIGID, run_cache=RUNS)
+    assert d.ranking[0].name == effect
+    assert d.selected == [effect]
+    assert d.verdict == "explained"
+    fit = d.as_json()["ranking"][0]
+    assert fit["parameters"][parameter] == pytest.approx(value, rel=0.2)
+    assert 0 < fit["uncertainty"][parameter] < 0.15 * value
+    assert abs(fit["parameters"][parameter] - value) < 3 * fit["uncertainty"][parameter]
+    for ch in ("TA", "TB", "TC"):              # where these effects act (the motion is prescribed)
+        assert fallen(d, ch), ch
+
+
+def test_a_pair_is_found_in_two_greedy_steps(tmp_path):
+    m, _ = measure(tmp_path, {"payload_mass": {"mass_error_kg": 0.05}, "motor_coulomb_friction": {"coulomb_N_m": 0.3}})
+    d = diagnose(m, config_with(), candidates=RIGID, run_cache=RUNS)
+    assert d.selected == ["payload_mass", "motor_coulomb_friction"]
+    assert [label for label, _ in d.ladder] == ["ideal model", "+ payload_mass", "+ motor_coulomb_friction"]
+    assert d.selected_parameters["payload_mass"]["mass_error_kg"] == pytest.approx(0.05, rel=0.2)
+    assert d.selected_parameters["motor_coulomb_friction"]["coulomb_N_m"] == pytest.approx(0.3, rel=0.2)
+    assert d.verdict == "explained"
+    for ch in ("TA", "TB", "TC"):
+        assert fallen(d, ch)
+        assert d.ladder[2][1][ch] < d.ladder[1][1][ch] < d.ladder[0][1][ch]
+
+
+@pytest.fixture
+def harness_outside_the_library():
+    """An effect the library does not have (a spring on each motor), removed again before diagnose."""
+    @register
+    class HiddenHarness(Effect):
+        name = "hidden_harness"
+        parameters = (Parameter("k_N_m_rad", "N m/rad", 0.0),)
+
+        def generalized_force(self, state):
+            f = np.zeros(len(state.v))
+            f[state.model.motor_v] = -self.params["k_N_m_rad"] * state.q[state.model.motor_v]
+            return f
+    yield "hidden_harness"
+    EFFECTS.pop("hidden_harness", None)
+
+
+def test_an_effect_outside_the_library_is_unexplained(tmp_path, harness_outside_the_library):
+    synth = make_measurement(config_with(effects={harness_outside_the_library: {"k_N_m_rad": 3.0}}), seed=11)
+    EFFECTS.pop(harness_outside_the_library)
+    m = load_measurement(write_bag(tmp_path / "rec", synth))
+    d = diagnose(m, config_with(), candidates=RIGID, run_cache=RUNS)
+    assert d.verdict == "unexplained"
+    assert "position" in d.correlations["summary"]
+    corr = d.correlations["channels"]
+    assert max(abs(corr["TA"]["position"]), abs(corr["TC"]["position"])) > 0.5
+
+
+def test_outputs_json_overlay_and_the_error_falls(tmp_path):
+    m, _ = measure(tmp_path, {"motor_viscous_friction": {"viscous_N_m_s": 0.05}})
+    cfg = config_with()
+    d = diagnose(m, cfg, candidates=RIGID, run_cache=RUNS)
+    paths = write_outputs(d, m, cfg, tmp_path / "diag")
+    doc = json.loads(paths["json"].read_text())
+    assert set(doc) == JSON_KEYS
+    assert set(doc["noise_floor"]) == set(doc["residual_rms_before"]) == set(doc["residual_rms_final"]) == {
+        "q_a", "q_b", "q_c", "r_P", "v_P", "a_P", "TA", "TB", "TC"}
+    assert [r["effect"] for r in doc["ranking"]][0] == "motor_viscous_friction" and len(doc["ranking"]) == 4
+    for r in doc["ranking"]:
+        assert set(r) == {"effect", "parameters", "uncertainty", "criterion", "residual_rms_after"}
+    crit = [r["criterion"] for r in doc["ranking"]]
+    assert crit == sorted(crit)
+    assert doc["selected"] == ["motor_viscous_friction"] and doc["verdict"] == "explained"
+    assert (tmp_path / "diag" / "ladder.png").stat().st_size > 1000
+    assert "## Ladder" in paths["report"].read_text()
+    # --apply: an overlay that compare stacks; the error falls
+    overlay = write_overlay(tmp_path / "fitted.yaml", d, "rec")
+    data = yaml.safe_load(overlay.read_text())
+    assert data["effects"]["motor_viscous_friction"]["viscous_N_m_s"] == pytest.approx(0.05, rel=0.2)
+    before = compare(m, load_config())
+    after = compare(m, load_config([overlay]))
+    assert after.channels["TA"].rms < 0.8 * before.channels["TA"].rms
+    assert after.channels["TA"].rms < 1.25 * after.channels["TA"].noise_floor
+    with pytest.raises(ConfigError, match="would overwrite"):
+        write_overlay(config_dir() / "robot.yaml", d, "rec")
+
+
+def test_cli(tmp_path, capsys):
+    m, synth = measure(tmp_path, {"motor_coulomb_friction": {"coulomb_N_m": 0.3}})
+    parser = argparse.ArgumentParser(prog="delta-twin")
+    add_diagnose_parser(parser.add_subparsers(dest="command"))
+    model = tmp_path / "model.yaml"
+    model.write_text("simulation: {settle_s: 0.0}\n")
+    args = parser.parse_args(["diagnose", str(tmp_path / "rec"), "--model", str(model), "--out", str(tmp_path / "d"),
+                              "--apply", str(tmp_path / "fit.yaml"), "--effects", "motor_coulomb_friction,payload_mass",
+                              "--quiet"])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    assert "selected: motor_coulomb_friction; verdict: explained" in out
+    assert yaml.safe_load((tmp_path / "fit.yaml").read_text())["effects"]["motor_coulomb_friction"]["coulomb_N_m"] \
+        == pytest.approx(0.3, rel=0.2)
+    assert model.read_text() == "simulation: {settle_s: 0.0}\n"       # the user's config untouched
+    bad = parser.parse_args(["diagnose", str(tmp_path / "rec"), "--out", str(tmp_path / "d2"), "--effects", "nope"])
+    with pytest.raises(DeltaTwinError, match="unknown candidate effect"):
+        bad.func(bad)
+
+
+# -- the whole library, clearance and flexibility included -------------------------------------------
+@pytest.mark.slow
+def test_flexibility_hidden_whole_library(tmp_path):
+    m, _ = measure(tmp_path, {"flexibility": {"damping_ratio": 0.02}})
+    d = diagnose(m, config_with(), run_cache=RUNS)
+    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
+    assert d.as_json()["ranking"][0]["parameters"]["damping_ratio"] == pytest.approx(0.02, rel=0.2)
+    assert d.verdict == "explained"
+    for ch in ("TA", "TB", "TC"):
+        assert fallen(d, ch)
+
+
+@pytest.mark.slow
+def test_clearance_hidden_whole_library(tmp_path):
+    """Impacts are chaotic: what is compared is the low-passed residual (offset, levels)."""
+    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.15e-3}}, simulation={"rtol": 1e-5, "atol": 1e-8})
+    d = diagnose(m, config_with(), run_cache=RUNS)
+    assert d.ranking[0].name == "clearance" and d.selected[0] == "clearance"
+    assert d.as_json()["ranking"][0]["parameters"]["clearance_m"] == pytest.approx(0.15e-3, rel=0.2)
+    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[1][1]
+    for axis in ("r_P.x", "r_P.y", "r_P.z"):           # the position offset is reproduced
+        assert after[axis] <= 0.2 * before[axis] or after[axis] <= 1.5 * d.noise_lowpass[axis]

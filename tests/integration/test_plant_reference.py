@@ -1,0 +1,103 @@
+"""The ideal plant on the paper's reference motion: kinematics, torques, energy, convergence."""
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from delta_twin.core.robot import RobotParams
+from delta_twin.io.config import load_config
+from delta_twin.core.kinematics import DeltaKinematics
+from delta_twin.plant.model import DeltaModel, ModelSpec
+from delta_twin.plant.loop import energy_balance_rel_error, simulate
+from delta_twin.study.summary import reference_summary
+
+
+def test_mass_matrix_is_consistent_with_rnea(reference_cfg):
+    """Guards the joint ordering: Pinocchio's CRBA needs subtrees on contiguous velocity indices."""
+    dm = DeltaModel(ModelSpec(RobotParams.from_config(reference_cfg)))
+    m, d = dm.model, dm.model.createData()
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=m.nq) * 0.3
+    M = pin.crba(m, d, q).copy()
+    M = np.triu(M) + np.triu(M, 1).T
+    g = pin.rnea(m, d, q, np.zeros(m.nv), np.zeros(m.nv)).copy()
+    M_rnea = np.column_stack([pin.rnea(m, d, q, np.zeros(m.nv), e) - g for e in np.eye(m.nv)])
+    np.testing.assert_allclose(M, M_rnea, atol=1e-10)
+    assert dm.total_mass_kg == pytest.approx(3 * 1.58 + 6 * 2.677 + 2.0 + 5.0)
+
+
+def test_end_effector_motion_matches_closed_form(reference_run, reference_cfg):
+    kin = DeltaKinematics(RobotParams.from_config(reference_cfg))
+    P, V, A = kin.motion(reference_run.q, reference_run.dq, reference_run.ddq)
+    np.testing.assert_allclose(reference_run.p, P, atol=1e-8)
+    np.testing.assert_allclose(reference_run.v, V, atol=1e-5)
+    np.testing.assert_allclose(reference_run.a, A, atol=1e-2)
+
+
+def test_reference_figures_beside_the_paper(reference_run, reference_cfg):
+    s = reference_summary(reference_run)
+    # l0 read as R - r, P at the platform centre (paper-facts): 8.33 m/s at 0.099 s, 128.5 m/s^2
+    assert s["v_P_max"] == pytest.approx(8.33, abs=0.01)
+    assert s["t_v_P_max"] == pytest.approx(0.099, abs=0.001)
+    assert s["a_P_max"] == pytest.approx(128.5, abs=0.2)
+    assert s["t_a_P_peaks"][0] == pytest.approx(0.047, abs=0.001)
+    assert s["t_a_P_peaks"][1] == pytest.approx(0.157, abs=0.001)
+    assert s["r_P_initial"] == pytest.approx(0.912, abs=0.001)
+    assert s["r_P_final"] == pytest.approx(1.109, abs=0.001)
+    tau = s["torque_max"]
+    # T_A the largest (paper); an independent rigid inverse-dynamics check with the 2.677 kg rods of the
+    # paper's Fig. 9 gives about 980, 430, 810 N m (the paper: "of the order of 10^3 N m (< 750 N m)")
+    assert tau["TA"] > tau["TC"] > tau["TB"]
+    assert tau["TA"] == pytest.approx(980, rel=0.03)
+    assert tau["TB"] == pytest.approx(430, rel=0.03)
+    assert tau["TC"] == pytest.approx(810, rel=0.03)
+
+
+def test_table2_rod_mass_variant(overlay):
+    """With Table 2's 0.34 kg rods the same check gives about 560, 240, 490 N m, under the paper's 750."""
+    from delta_twin.io.config import config_dir
+
+    run = simulate(load_config([config_dir() / "variants" / "table2_rods.yaml",
+                                overlay({"simulation": {"output_rate_hz": 1000.0}})]))
+    peaks = np.abs(run.tau).max(axis=0)
+    np.testing.assert_allclose(peaks, [560, 240, 490], rtol=0.03)
+    assert peaks.max() < 750
+
+
+def test_static_holding_torque(reference_run, reference_cfg):
+    """At rest at q = 0 gravity pulls every crank down (positive q): the motors hold with negative torque."""
+    assert np.all(reference_run.tau[0] < 0)
+    robot = RobotParams.from_config(reference_cfg)
+    # vertical balance at rest: three equal torques, each holding its crank and a third of the rest
+    # through the rod's force at the tip (rod force along the rod: its vertical part carries the load)
+    assert reference_run.tau[0] == pytest.approx(np.full(3, reference_run.tau[0][0]), abs=1e-6)
+    assert abs(reference_run.tau[0][0]) > robot.gravity_m_s2 * robot.crank_mass_kg * robot.crank_length_m / 2
+
+
+def test_energy_balance_of_the_ideal_model(reference_run):
+    """Integral of sum T_k dq_k/dt equals the change of kinetic plus potential energy (within 0.1 %)."""
+    assert energy_balance_rel_error(reference_run) < 1e-3
+    assert reference_run.info["max_closure_error_m"] < 1e-7
+
+
+def test_step_refinement_converges(reference_cfg, overlay):
+    tight = load_config([overlay({"simulation": {"rtol": 1e-9, "atol": 1e-11, "output_rate_hz": 1000.0}})])
+    loose = load_config([overlay({"simulation": {"rtol": 1e-6, "atol": 1e-8, "output_rate_hz": 1000.0}})])
+    a, b = simulate(tight), simulate(loose)
+    rel = np.abs(a.tau - b.tau).max() / np.abs(a.tau).max()
+    assert rel < 1e-4
+
+
+def test_run_starts_where_a_sampled_command_starts(reference_cfg):
+    """A command that starts away from the config's start pose, and moving: the plant assembles there."""
+    from delta_twin.core.kinematics import DeltaKinematics
+    from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
+
+    tr = QuinticTrajectory.from_config(reference_cfg)
+    full = tr.sample(2000)
+    part = slice(100, None)                  # from t = 0.05 s: the robot is already at speed
+    cmd = JointCommand(full.t[part], full.q[part], full.dq[part], full.ddq[part])
+    run = simulate(reference_cfg, cmd)
+    kin = DeltaKinematics(RobotParams.from_config(reference_cfg))
+    P, V, _ = kin.motion(run.q, run.dq, run.ddq)
+    np.testing.assert_allclose(run.p, P, atol=1e-8)
+    np.testing.assert_allclose(run.v, V, atol=1e-5)

@@ -1,0 +1,353 @@
+"""The nodes in one process: own rclpy Context per test, one SingleThreadedExecutor, own domain.
+
+DDS is confined to loopback before anything calls rclpy.init (delta_twin.ros.env). Each test
+uses its own ROS_DOMAIN_ID (41-49 here) so tests never see each other's traffic.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from delta_twin.ros.env import confine_dds_to_loopback
+
+confine_dds_to_loopback()
+
+import rclpy  # noqa: E402  (after the DDS environment is set)
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from delta_twin.core.robot import RobotParams
+from delta_twin.io.config import load_config  # noqa: E402
+from delta_twin.core.kinematics import DeltaKinematics  # noqa: E402
+from delta_twin.ros.common import LATCHED_QOS  # noqa: E402
+from delta_twin.ros.monitor_node import LAYOUT_LABEL, MonitorNode  # noqa: E402
+from delta_twin.ros.msgconv import command_to_trajectory, duration_msg, stamp_ns  # noqa: E402
+from delta_twin.ros.plant_node import PlantNode  # noqa: E402
+from delta_twin.ros.trajectory_node import TrajectoryNode  # noqa: E402
+from delta_twin.plant.loop import simulate  # noqa: E402
+from delta_twin.core.trajectory import QuinticTrajectory  # noqa: E402
+from ros_harness import MessageCollector  # noqa: E402
+
+
+RATE_HZ = 1000.0
+TIMEOUT_S = 30.0
+OK, WARN, ERROR, STALE = b"\x00", b"\x01", b"\x02", b"\x03"
+
+TOPIC_TYPES = {
+    "/clock": Clock,
+    "/joint_states": JointState,
+    "/delta/ee_position": PointStamped,
+    "/delta/ee_velocity": Vector3Stamped,
+    "/delta/ee_acceleration": Vector3Stamped,
+    "/delta/joint_reference_stream": JointState,
+    "/measured/joint_states": JointState,
+    "/measured/delta/ee_position": PointStamped,
+    "/delta/deviation": Float64MultiArray,
+    "/diagnostics": DiagnosticArray,
+    "/delta/joint_reference": JointTrajectory,
+    "/replay/joint_states": JointState,
+    "/replay/delta/ee_acceleration": Vector3Stamped,
+    "/replay/delta/deviation": Float64MultiArray,
+    "/replay/delta/joint_reference": JointTrajectory,
+}
+
+
+class Collector(MessageCollector):
+    """Keeps every message of the given topics (KEEP_ALL, reliable; the reference latched)."""
+
+    def __init__(self, topics, reference=False, latched=(), **kwargs):
+        latched = list(latched) + (["/delta/joint_reference"] if reference else [])
+        super().__init__("collector", {t: TOPIC_TYPES[t] for t in topics}, {t: TOPIC_TYPES[t] for t in latched},
+                         **kwargs)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The command and the core's result, computed directly (no ROS)."""
+    cfg = load_config()
+    command = QuinticTrajectory.from_config(cfg).sample(RATE_HZ)
+    return cfg, command, simulate(cfg, command)
+
+
+def _summary(diag: DiagnosticArray):
+    return next(s for s in diag.status if s.name == "delta_twin/monitor")
+
+
+def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, reference):
+    cfg, command, result = reference
+    n = len(command.t)
+    h = harness_factory(41)
+    topics = ["/clock", "/joint_states", "/delta/ee_position", "/delta/ee_velocity",
+              "/delta/ee_acceleration", "/measured/joint_states", "/delta/deviation", "/diagnostics"]
+    col = h.add(Collector(topics, reference=True, **h.kw()))
+    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
+    # the measurement is the twin itself: a second plant on /measured, same config
+    twin = h.add(PlantNode(**h.kw(wait_for_subscribers=2, settle_s=0.3)))
+    meas = h.add(PlantNode("plant_measured", **h.kw(topic_prefix="/measured", publish_clock=False,
+                                  wait_for_subscribers=2, settle_s=0.3)))
+    h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
+
+    h.wait_for(lambda: twin.runs_published == 1 and meas.runs_published == 1, what="both plants")
+    h.wait_for(lambda: col.count("/joint_states") >= n and col.count("/delta/ee_acceleration") >= n
+               and col.count("/measured/joint_states") >= n, what="all ticks")
+    h.wait_for(lambda: monitor.deviations_published >= n and col.count("/delta/deviation") >= n,
+               what="deviation rows")
+    diag_seen = col.count("/diagnostics")
+    h.wait_for(lambda: col.count("/diagnostics") > diag_seen + 1, what="fresh diagnostics")
+    time.sleep(0.2)  # anything extra would arrive now
+
+    # no message lost at start-up, none duplicated
+    for topic in topics[:6]:
+        assert col.count(topic) == n, topic
+    expected_ns = [int(round(i * 1e9 / RATE_HZ)) for i in range(n)]
+    assert [stamp_ns(m.clock) for m in col.msgs["/clock"]] == expected_ns
+    for topic in topics[1:6]:
+        assert [stamp_ns(m.header.stamp) for m in col.msgs[topic]] == expected_ns, topic
+
+    # the latched command: all points, as sampled
+    ref = col.msgs["/delta/joint_reference"]
+    assert len(ref) == 1 and list(ref[0].joint_names) == ["motor_a", "motor_b", "motor_c"]
+    assert np.array_equal([p.positions for p in ref[0].points], command.q)
+    assert np.array_equal([p.accelerations for p in ref[0].points], command.ddq)
+
+    # values: what the core computes directly
+    js = col.msgs["/joint_states"]
+    assert all(list(m.name) == ["motor_a", "motor_b", "motor_c"] for m in js)
+    np.testing.assert_allclose([m.position for m in js], result.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose([m.velocity for m in js], result.dq, rtol=0, atol=1e-12)
+    np.testing.assert_allclose([m.effort for m in js], result.tau, rtol=1e-12, atol=1e-9)
+    p = np.array([[m.point.x, m.point.y, m.point.z] for m in col.msgs["/delta/ee_position"]])
+    v = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in col.msgs["/delta/ee_velocity"]])
+    a = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in col.msgs["/delta/ee_acceleration"]])
+    assert all(m.header.frame_id == "base" for m in col.msgs["/delta/ee_position"])
+    np.testing.assert_allclose(p, result.p, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v, result.v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a, result.a, rtol=0, atol=1e-9)
+    # and the closed-form kinematics agree with the plant's end effector
+    kin = DeltaKinematics(RobotParams.from_config(cfg))
+    P, V, A = kin.motion(command.q, command.dq, command.ddq)
+    np.testing.assert_allclose(p, P, atol=1e-6)
+    np.testing.assert_allclose(v, V, atol=1e-5)
+    np.testing.assert_allclose(a, A, atol=1e-3)
+
+    # deviations of the twin from itself: one row per stamp, all zero
+    rows = col.msgs["/delta/deviation"]
+    assert len(rows) == n
+    assert rows[0].layout.dim[0].label == LAYOUT_LABEL == "r_P,v_P,a_P,TA,TB,TC"
+    assert rows[0].layout.data_offset == 1 and rows[0].layout.dim[0].size == 6
+    data = np.array([r.data for r in rows])
+    assert sorted(np.round(data[:, 0] * 1e9).astype(int).tolist()) == expected_ns
+    assert np.all(data[:, 1:] == 0.0)
+
+    # diagnostics: every channel compared on every sample, all OK
+    last = col.msgs["/diagnostics"][-1]
+    summary = _summary(last)
+    assert summary.level == OK, summary.message
+    per_channel = {s.name.rsplit("/", 1)[1]: s for s in last.status if s.name != "delta_twin/monitor"}
+    assert set(per_channel) == {"r_P", "v_P", "a_P", "TA", "TB", "TC"}
+    for name, st in per_channel.items():
+        values = {kv.key: kv.value for kv in st.values}
+        assert st.level == OK, (name, st.message)
+        assert values["samples"] == str(n) and float(values["max_abs"]) == 0.0
+
+
+def test_plant_survives_malformed_commands(harness_factory):
+    h = harness_factory(42)
+    plant = h.add(PlantNode(**h.kw()))
+    col = h.add(Collector(["/joint_states"], **h.kw()))
+    pub_node = h.add(rclpy.create_node("bad_commander", context=h.context))
+    pub = pub_node.create_publisher(JointTrajectory, "/delta/joint_reference", LATCHED_QOS)
+    h.wait_for(lambda: pub.get_subscription_count() >= 1, what="plant subscribed")
+
+    good = command_to_trajectory(QuinticTrajectory.from_config(load_config()).sample(RATE_HZ))
+    wrong_names = command_to_trajectory(QuinticTrajectory.from_config(load_config()).sample(RATE_HZ))
+    wrong_names.joint_names = ["motor_a", "motor_b", "elbow"]
+    no_positions = JointTrajectory(joint_names=["motor_a", "motor_b", "motor_c"], points=[
+        JointTrajectoryPoint(time_from_start=duration_msg(0.0)),
+        JointTrajectoryPoint(positions=[0.1, 0.1, 0.1], time_from_start=duration_msg(0.1))])
+    backwards = JointTrajectory(joint_names=["motor_a", "motor_b", "motor_c"], points=[
+        JointTrajectoryPoint(positions=[0.0, 0.0, 0.0], time_from_start=duration_msg(0.1)),
+        JointTrajectoryPoint(positions=[0.1, 0.1, 0.1], time_from_start=duration_msg(0.1))])
+    for i, (bad, field) in enumerate([(wrong_names, "joint_names"), (no_positions, "positions"),
+                                      (backwards, "time_from_start")], start=1):
+        pub.publish(bad)
+        h.wait_for(lambda: plant.rejected == i, what=f"rejection {i}")
+        assert field in plant.last_error, plant.last_error
+    assert plant.received == 0
+    # still alive: a good command is simulated and published
+    pub.publish(good)
+    h.wait_for(lambda: plant.runs_published == 1, what="run after the bad commands")
+    h.wait_for(lambda: col.count("/joint_states") == len(good.points), what="joint states")
+
+
+def test_trajectory_stream(harness_factory):
+    cfg = load_config()
+    command = QuinticTrajectory.from_config(cfg).sample(500.0)
+    h = harness_factory(43)
+    col = h.add(Collector(["/delta/joint_reference_stream"], reference=True, **h.kw()))
+    traj = h.add(TrajectoryNode(**h.kw(sample_rate_hz=500.0, stream=True, wait_for_subscribers=1,
+                                       settle_s=0.3, publish_rate_hz=5000.0)))
+    n = len(command.t)
+    h.wait_for(lambda: traj.streamed == n and col.count("/delta/joint_reference_stream") == n,
+               what="streamed reference")
+    h.wait_for(lambda: col.count("/delta/joint_reference") == 1, what="latched reference")
+    msgs = col.msgs["/delta/joint_reference_stream"]
+    assert [stamp_ns(m.header.stamp) for m in msgs] == [i * 2_000_000 for i in range(n)]
+    np.testing.assert_array_equal([m.position for m in msgs], command.q)
+    np.testing.assert_array_equal([m.velocity for m in msgs], command.dq)
+    assert len(col.msgs["/delta/joint_reference"][0].points) == n
+
+
+def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_factory, tmp_path):
+    heavy = tmp_path / "heavy.yaml"
+    heavy.write_text("robot:\n  payload:\n    mass_kg: 6.0\n")
+    h = harness_factory(44)
+    col = h.add(Collector(["/delta/deviation", "/diagnostics"], **h.kw()))
+    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
+    # malformed measurement first: wrong joint names, then no effort
+    bad_node = h.add(rclpy.create_node("bad_measurement", context=h.context))
+    bad = bad_node.create_publisher(JointState, "/measured/joint_states", 10)
+    h.wait_for(lambda: bad.get_subscription_count() >= 1, what="monitor subscribed")
+    bad.publish(JointState(name=["a", "b", "c"], position=[0.0] * 3, effort=[0.0] * 3))
+    bad.publish(JointState(name=["motor_a", "motor_b", "motor_c"], position=[0.0] * 3))
+    h.wait_for(lambda: sum(monitor.rejected.values()) == 2, what="two rejections")
+    bad_node.destroy_publisher(bad)
+
+    h.add(PlantNode(**h.kw(wait_for_subscribers=1, settle_s=0.3)))
+    h.add(PlantNode("plant_heavy", **h.kw(topic_prefix="/measured", publish_clock=False,
+                                          config_files=[str(heavy)], wait_for_subscribers=1,
+                                          settle_s=0.3)))
+    h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
+    n = int(round(0.2 * RATE_HZ)) + 1
+    h.wait_for(lambda: col.count("/delta/deviation") >= n, what="deviation rows")
+    seen = col.count("/diagnostics")
+    h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
+    rows = np.array([m.data for m in col.msgs["/delta/deviation"]])
+    assert len(rows) == n
+    # the motion is prescribed: P the same (to integration noise); the heavier payload needs
+    # other torques
+    assert np.max(np.abs(rows[:, 1:3])) < 1e-9 and np.max(np.abs(rows[:, 3])) < 1e-6
+    assert np.max(np.abs(rows[:, 4:])) > 10.0
+    summary = _summary(col.msgs["/diagnostics"][-1])
+    assert summary.level == ERROR
+    values = {kv.key: kv.value for kv in summary.values}
+    worst = values["worst_channel"]
+    assert worst in ("TA", "TB", "TC") and f"worst channel {worst}" in summary.message
+    k = 4 + "ABC".index(worst[1])
+    t_max = rows[np.argmax(np.abs(rows[:, k])), 0]
+    assert f"t = {t_max:.6f} s" in summary.message
+    assert values["rejected_messages"] == "2"
+
+
+def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from delta_twin.io.bag import BagReader
+    from delta_twin.ros.player_node import PlayerNode
+    from delta_twin.ros.recorder_node import RecorderNode
+
+    n = int(round(0.2 * RATE_HZ)) + 1
+    expected_ns = [int(round(i * 1e9 / RATE_HZ)) for i in range(n)]
+    bag = tmp_path / "run_bag"
+    h = harness_factory(45)
+    recorder = h.add(RecorderNode(**h.kw(bag_path=str(bag))))
+    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
+    twin = h.add(PlantNode(**h.kw(wait_for_subscribers=2, settle_s=0.5)))
+    meas = h.add(PlantNode("plant_measured", **h.kw(topic_prefix="/measured", publish_clock=False,
+                                                    wait_for_subscribers=1, settle_s=0.5)))
+    h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
+    h.wait_for(lambda: twin.runs_published == 1 and meas.runs_published == 1, what="both plants")
+    h.wait_for(lambda: all(recorder.counts.get(t, 0) >= n for t in (
+        "/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
+        "/delta/deviation")) and recorder.counts.get("/delta/joint_reference") == 1
+        and recorder.counts.get("/diagnostics", 0) >= 1, what="recorded messages")
+    assert monitor.deviations_published == n
+    h.remove(recorder)  # finishes the bag
+    assert bag.is_dir() and not list(tmp_path.glob("run_bag.partial-*"))
+
+    # our reader and an independent one (rosbags) agree on the content
+    topics = BagReader(bag).topics()
+    for topic in ("/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
+                  "/delta/deviation"):
+        assert topics[topic][1] == n, topic
+    assert topics["/delta/joint_reference"] == ("trajectory_msgs/msg/JointTrajectory", 1)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/joint_states"]
+        log_ns, stamps, efforts = [], [], []
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            log_ns.append(t_ns)
+            stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+            efforts.append(list(msg.effort))
+        assert log_ns == stamps == expected_ns
+        assert reader.message_count == sum(c for _t, c in topics.values())
+    np.testing.assert_allclose(efforts, twin.last_result.tau, rtol=1e-12, atol=1e-9)
+
+    # play it back under /replay, at twice the recorded speed
+    for node in list(h.nodes):
+        h.remove(node)
+    col = h.add(Collector(["/clock", "/replay/joint_states", "/replay/delta/ee_acceleration",
+                           "/replay/delta/deviation"], latched=["/replay/delta/joint_reference"],
+                          **h.kw()))
+    t_start = time.monotonic()
+    player = h.add(PlayerNode(**h.kw(bag_path=str(bag), topic_prefix="/replay", rate=2.0,
+                                     wait_for_subscribers=1, settle_s=0.3)))
+    h.wait_for(lambda: player.done, what="player done")
+    assert time.monotonic() - t_start >= 0.1 + 0.3  # 0.2 s of bag at 2x, after the settle delay
+    h.wait_for(lambda: col.count("/replay/delta/deviation") == n
+               and col.count("/replay/delta/joint_reference") == 1, what="replayed messages")
+    time.sleep(0.1)
+    for topic in ("/joint_states", "/delta/ee_acceleration", "/delta/deviation"):
+        assert player.played[topic] == n and col.count("/replay" + topic) == n, topic
+    replayed = col.msgs["/replay/joint_states"]
+    assert [stamp_ns(m.header.stamp) for m in replayed] == expected_ns
+    np.testing.assert_allclose([m.effort for m in replayed], efforts, rtol=0, atol=0)
+    clock_ns = [stamp_ns(m.clock) for m in col.msgs["/clock"]]
+    assert clock_ns == expected_ns  # one per distinct log time, in order
+    assert len(col.msgs["/replay/delta/joint_reference"][0].points) == n
+
+
+def test_nodes_yaml_sets_every_parameter_of_every_node(harness_factory, tmp_path):
+    """config/nodes.yaml works as --params-file and lists exactly the parameters each node declares."""
+    import yaml
+
+    from delta_twin.io.bag import BagWriter
+    from delta_twin.io.config import config_dir
+    from delta_twin.ros.player_node import PlayerNode
+    from delta_twin.ros.recorder_node import RecorderNode
+
+    path = config_dir() / "nodes.yaml"
+    sections = yaml.safe_load(path.read_text())
+    bag = tmp_path / "tiny_bag"
+    with BagWriter(bag) as w:
+        w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        w.write("/joint_states", 0, {"name": ["motor_a", "motor_b", "motor_c"],
+                                     "position": [0.0, 0.0, 0.0]})
+    extra = {"recorder": ["-p", f"bag_path:={tmp_path / 'rec_bag'}"], "player": ["-p", f"bag_path:={bag}"]}
+    classes = {"trajectory": TrajectoryNode, "plant": PlantNode, "plant_measured": PlantNode,
+               "monitor": MonitorNode, "recorder": RecorderNode, "player": PlayerNode}
+    assert set(sections) == set(classes)
+    h = harness_factory(46)
+    builtin = {"use_sim_time", "start_type_description_service"}
+    for name, cls in classes.items():
+        node = cls(name, context=h.context,
+                   cli_args=["--ros-args", "--params-file", str(path)] + extra.get(name, []))
+        try:
+            declared = set(node.list_parameters([], 0).names) - builtin
+            in_file = set(sections[name]["ros__parameters"])
+            assert declared == in_file, (name, declared ^ in_file)
+            for key, value in sections[name]["ros__parameters"].items():
+                if key != "bag_path":
+                    # an empty list cannot be typed by rcl: the array is then declared but unset
+                    got = node.get_parameter_or(key, None).value
+                    assert got == value or (value == [] and got is None), (name, key, got)
+        finally:
+            node.destroy_node()

@@ -1,0 +1,209 @@
+"""The nodes as separate processes, started through their installed executables.
+
+Executables are looked up the way ``ros2 run delta_twin <exe>`` does (``<prefix>/lib/delta_twin/``
+from the ament index, the interpreter's prefix on AMENT_PREFIX_PATH), falling back to the
+console scripts in ``<sys.prefix>/bin`` (what an editable install provides). Every process gets
+a loopback-only DDS environment and the test's own ROS_DOMAIN_ID (51-59 here) from
+delta_twin.ros.env.node_env, and is ended by the fixture (SIGINT, then SIGTERM, then SIGKILL,
+always waited for).
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from delta_twin.ros.env import confine_dds_to_loopback, node_env
+
+confine_dds_to_loopback()
+
+
+from ros_harness import stop_process  # noqa: E402
+from test_nodes_inprocess import Collector, _summary  # noqa: E402
+
+NODES = ("trajectory", "plant", "monitor", "recorder", "player")
+PIPELINE_RATE_HZ = 5000.0  # 1001 ticks of the built-in 0.2 s motion: a burst of 5 x 1001 messages per plant
+N_TICKS = 1001
+OK = b"\x00"
+
+
+def _with_prefix_on_ament_path(environ) -> None:
+    paths = [p for p in environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in paths:
+        paths.append(sys.prefix)
+    environ["AMENT_PREFIX_PATH"] = os.pathsep.join(paths)
+
+
+def ros2_run_path(exe: str) -> Path | None:
+    """Where ``ros2 run delta_twin <exe>`` would look, if the package is in the ament index."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = get_package_prefix("delta_twin")
+    except PackageNotFoundError:
+        return None
+    path = Path(prefix) / "lib" / "delta_twin" / exe
+    return path if path.is_file() else None
+
+
+def executable(exe: str) -> str:
+    path = ros2_run_path(exe)
+    if path is not None and os.access(path, os.X_OK):
+        return str(path)
+    found = shutil.which(exe, path=os.path.join(sys.prefix, "bin"))
+    if found is None:
+        pytest.fail(f"executable '{exe}' is not installed (neither <prefix>/lib/delta_twin/{exe} nor "
+                    f"{sys.prefix}/bin/{exe}); run `pip install --no-deps -e .` first")
+    return found
+
+
+@pytest.fixture(autouse=True)
+def _ament_path(monkeypatch):
+    env = dict(os.environ)
+    _with_prefix_on_ament_path(env)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
+
+
+class Processes:
+    def __init__(self, log_dir: Path):
+        self.log_dir = log_dir
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, exe: str, domain_id: int, *ros_args: str) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "wb")
+        cmd = [executable(exe), "--ros-args", "-r", f"__node:={name}", *ros_args]
+        proc = subprocess.Popen(cmd, env=node_env(domain_id), stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+        log.close()
+        self.procs.append((name, proc))
+        return proc
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text(errors="replace")
+
+    def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> int:
+        return stop_process(proc, timeout)
+
+    def stop_all(self):
+        for _name, proc in reversed(self.procs):
+            self.stop(proc)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Processes(tmp_path)
+    yield p
+    p.stop_all()
+
+
+def test_ros2_run_finds_the_executables():
+    """Emulates `ros2 run delta_twin plant`: ament index -> <prefix>/lib/delta_twin/plant."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = get_package_prefix("delta_twin")
+    except PackageNotFoundError:
+        pytest.fail("delta_twin is not in the ament index of AMENT_PREFIX_PATH "
+                    f"({os.environ['AMENT_PREFIX_PATH']}): share/ament_index/resource_index/packages/"
+                    "delta_twin was not installed. An editable install (pip install -e) skips "
+                    "setup.py's data_files; install with `pip install --no-deps .` or colcon")
+    for exe in NODES:
+        path = Path(prefix) / "lib" / "delta_twin" / exe
+        assert path.is_file(), f"{path} missing: `ros2 run delta_twin {exe}` would fail"
+        assert os.access(path, os.X_OK), f"{path} is not executable"
+
+
+def test_pipeline_as_processes_with_params_file_and_recorder(procs, harness_factory, tmp_path):
+    domain = 51
+    bag = tmp_path / "pipeline_bag"
+    params = tmp_path / "params.yaml"
+    params.write_text(f"""\
+plant:
+  ros__parameters:
+    wait_for_subscribers: 3     # the monitor, the recorder, the test's collector
+    settle_s: 0.5
+plant_measured:
+  ros__parameters:
+    topic_prefix: /measured
+    publish_clock: false
+    wait_for_subscribers: 1     # the monitor
+    settle_s: 0.5
+monitor:
+  ros__parameters:
+    diagnostics_rate_hz: 10.0
+recorder:
+  ros__parameters:
+    bag_path: {bag}
+trajectory:
+  ros__parameters:
+    sample_rate_hz: {PIPELINE_RATE_HZ}
+""")
+    h = harness_factory(domain)
+    col = h.add(Collector(["/joint_states", "/delta/ee_position", "/delta/deviation", "/diagnostics",
+                           "/replay/joint_states"], **h.kw()))
+    recorder = procs.start("recorder", "recorder", domain, "--params-file", str(params))
+    monitor = procs.start("monitor", "monitor", domain, "--params-file", str(params))
+    for name in ("plant", "plant_measured"):
+        procs.start(name, "plant", domain, "--params-file", str(params))
+    traj = procs.start("trajectory", "trajectory", domain, "--params-file", str(params))
+
+    try:
+        h.wait_for(lambda: col.count("/joint_states") >= N_TICKS and col.count("/delta/deviation") >= N_TICKS,
+                   timeout=60, what="the pipeline's output")
+        seen = col.count("/diagnostics")
+        h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
+    except AssertionError:
+        logs = "\n".join(f"--- {n}\n{procs.log(n)[-3000:]}" for n, _p in procs.procs)
+        raise AssertionError(f"pipeline incomplete: {col.count('/joint_states')} joint states, "
+                             f"{col.count('/delta/deviation')} deviations\n{logs}") from None
+    time.sleep(0.2)
+    assert col.count("/joint_states") == N_TICKS and col.count("/delta/ee_position") == N_TICKS
+    assert col.count("/delta/deviation") == N_TICKS
+    assert all(v == 0.0 for m in col.msgs["/delta/deviation"] for v in m.data[1:])
+    summary = _summary(col.msgs["/diagnostics"][-1])
+    assert summary.level == OK, summary.message
+    for proc in (traj, monitor):
+        assert proc.poll() is None, "a node died"
+
+    # Ctrl-C ends the recorder cleanly and the bag is complete
+    assert procs.stop(recorder) == 0, procs.log("recorder")
+    from delta_twin.io.bag import BagReader
+
+    topics = BagReader(bag).topics()
+    for topic in ("/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
+                  "/delta/deviation"):
+        assert topics[topic][1] == N_TICKS, (topic, topics)
+    assert topics["/delta/joint_reference"][1] == 1
+    for name, proc in list(procs.procs):
+        if name != "recorder":
+            assert procs.stop(proc) == 0, procs.log(name)
+
+    # the player executable replays the bag (as fast as acknowledged) and ends by itself
+    player = procs.start("player", "player", domain, "-p", f"bag_path:={bag}", "-p", "rate:=0.0",
+                         "-p", "topic_prefix:=/replay", "-p", "wait_for_subscribers:=1",
+                         "-p", "settle_s:=0.3", "-p", "exit_when_done:=true")
+    assert player.wait(60) == 0, procs.log("player")
+    h.wait_for(lambda: col.count("/replay/joint_states") == N_TICKS, what="replayed joint states")
+    replayed = [m.header.stamp for m in col.msgs["/replay/joint_states"]]
+    original = [m.header.stamp for m in col.msgs["/joint_states"]]
+    assert replayed == original
+
+
+def test_executable_started_by_ros2_run_path_publishes(procs, harness_factory):
+    h = harness_factory(52)
+    col = h.add(Collector([], reference=True, **h.kw()))
+    procs.start("trajectory", "trajectory", 52, "-p", "sample_rate_hz:=100.0")
+    h.wait_for(lambda: col.count("/delta/joint_reference") == 1, timeout=30, what="the command")
+    assert len(col.msgs["/delta/joint_reference"][0].points) == 21
+
+
+def test_bad_config_file_fails_with_the_file_named(procs, tmp_path):
+    missing = tmp_path / "no_such_overlay.yaml"
+    proc = procs.start("plant", "plant", 53, "-p", f"config_files:=['{missing}']")
+    assert proc.wait(30) == 1
+    assert str(missing) in procs.log("plant")

@@ -1,0 +1,67 @@
+"""Bad configuration gets a clear error naming the file and the key."""
+import pytest
+
+from delta_twin.core.robot import RobotParams
+from delta_twin.io.config import load_config
+from delta_twin.effects import build_effects
+from delta_twin.core.errors import ConfigError
+from delta_twin.study.scenarios import scenario_config
+
+
+def test_builtin_config_loads_with_sources():
+    cfg = load_config()
+    robot = RobotParams.from_config(cfg)
+    assert robot.l0_m == 0.125 and robot.rod_length_m == 1.106
+    assert robot.base_radius_m == pytest.approx(0.125 + robot.platform_radius_m)
+
+
+def test_unknown_key_names_file_and_key(overlay):
+    path = overlay({"robot": {"crank": {"lenght_m": 0.5}}})
+    with pytest.raises(ConfigError, match=r"unknown key 'robot\.crank\.lenght_m'") as err:
+        load_config([path])
+    assert str(path) in str(err.value)
+
+
+def test_missing_value(overlay):
+    with pytest.raises(ConfigError, match=r"'robot\.rod\.mass_kg' has no value"):
+        load_config([overlay({"robot": {"rod": {"mass_kg": None}}})])
+
+
+def test_negative_length(overlay):
+    with pytest.raises(ConfigError, match=r"'robot\.rod\.length_m' = -1.1 must be positive"):
+        load_config([overlay({"robot": {"rod": {"length_m": -1.1}}})])
+
+
+def test_unreachable_target(overlay):
+    from delta_twin.core.errors import KinematicsError
+    from delta_twin.plant.loop import Plant
+
+    cfg = load_config([overlay({"robot": {"rod": {"length_m": 0.3}}})])
+    with pytest.raises(KinematicsError):
+        Plant(cfg)
+
+
+@pytest.mark.parametrize("effects, match", [
+    ({"clearance": {"clearance_m": -1e-4}}, r"effects\.clearance: 'clearance_m' = -0.0001"),
+    ({"friction": {"mu_static": 1.5}}, r"effects\.friction: 'mu_static' = 1.5"),
+    ({"friction": {"mu_dynamic": 0.2}}, r"'mu_dynamic' \(0.2\) must not exceed 'mu_static'"),
+    ({"clearance": {"restitution": 0.0}}, r"'restitution' = 0.0"),
+    ({"friction": {"ball_radius_m": 0.0}}, r"'ball_radius_m' = 0.0"),
+    ({"friction": {"radius": 0.01}}, r"unknown parameter 'radius'"),
+    ({"magic": {}}, r"unknown effect 'magic'"),
+])
+def test_effect_parameters_out_of_range(overlay, effects, match):
+    cfg = load_config([overlay({"effects": effects})])
+    with pytest.raises(ConfigError, match=match):
+        build_effects(cfg)
+
+
+def test_scenario_that_combines_nothing(overlay):
+    path = overlay({"scenario": {"name": "S9", "description": "nothing"}, "effects": {}})
+    with pytest.raises(ConfigError, match="combines no effect"):
+        scenario_config(path)
+
+
+def test_unknown_scenario_lists_the_builtin_ones():
+    with pytest.raises(ConfigError, match="unknown scenario 'S99'.*S1"):
+        scenario_config("S99")
