@@ -1,5 +1,9 @@
 """The extension point for physical effects: one effect, one module, one subclass of ``Effect``.
 
+An effect sees the plant only through this module: ``ModelSpec`` (what it may change before the
+build), the built model handed to ``bind`` (its public index maps), ``StartContext`` (once, at the
+start) and ``PlantState`` (at every evaluation). No effect imports the plant.
+
 A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
 
 1. ``Effect(params)`` - once, with the parameters from config (``effects.<name>`` merged over
@@ -8,8 +12,9 @@ A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
 2. ``configure(spec)`` - once, before the Pinocchio model is built: change the model's
    structure (split rods into elastic elements, free the balls in their sockets, change a mass).
 3. ``bind(model)`` - once, after the build: look up the joint and frame indices you need.
-   ``initial_state(y0, plant)`` - once, before integrating: adjust the start state (e.g. balls
-   resting on their socket walls, rods in their static sag); default: unchanged.
+   ``initial_state(y0, start)`` - once, before integrating: adjust the start state (e.g. balls
+   resting on their socket walls, rods in their static sag) from a ``StartContext`` (the start
+   pose, and the ideal robot's joint forces there); default: unchanged.
 4. ``generalized_force(state)`` - at every right-hand-side evaluation: the generalized force
    (length ``nv``, motors included) the effect adds to the equations of motion, from the
    state's positions, velocities, Jacobians and joint reaction forces. A force on a motor
@@ -28,17 +33,91 @@ import abc
 import importlib
 import importlib.util
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar, Mapping
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping
 
 import numpy as np
 
 from delta_twin.core.errors import ConfigError
+from delta_twin.core.robot import RobotParams
 
-if TYPE_CHECKING:  # pragma: no cover
-    from delta_twin.plant.model import DeltaModel, ModelSpec
-    from delta_twin.plant.loop import PlantState
+if TYPE_CHECKING:  # pragma: no cover - the built model is handed to bind(); effects never build one
+    from delta_twin.plant.model import DeltaModel
+
+
+# -- what an effect sees ------------------------------------------------------------------------
+@dataclass
+class ModelSpec:
+    """What the effects may change before the model is built (``Effect.configure``)."""
+
+    robot: RobotParams
+    #: lengths [m] of the rigid elements of each rod, crank end first (one element: rigid rod)
+    rod_element_lengths_m: list[float] | None = None
+    #: balls free in their sockets (clearance): no loop constraints, translation dofs at the crank
+    clearance: bool = False
+    #: extra point masses [kg] on the platform (e.g. a payload mass error)
+    payload_mass_delta_kg: float = 0.0
+
+
+@dataclass
+class PlantState:
+    """What an effect sees at one evaluation of the equations of motion (vectors in frame `base`, SI)."""
+
+    t: float
+    q: np.ndarray                      # full configuration (motors first)
+    v: np.ndarray                      # full velocity
+    model: Any                         # the built DeltaModel (as handed to bind)
+    J_ball: np.ndarray                 # (12, 6, nv) Jacobians of the balls (on the rods), linear then angular
+    J_socket: np.ndarray               # (12, 6, nv) Jacobians of the sockets (on the cranks / the platform)
+    p_ball: np.ndarray                 # (12, 3) ball centres [m]
+    p_socket: np.ndarray               # (12, 3) socket centres [m]
+    joint_forces: np.ndarray           # (12, 3) force on the ball (rod) at each joint [N]
+    extras: dict = field(default_factory=dict)
+
+    def relative_angular_velocity(self, i: int) -> np.ndarray:
+        """omega_rod - omega_socket_body at joint i [rad/s]."""
+        return (self.J_ball[i][3:] - self.J_socket[i][3:]) @ self.v
+
+    def relative_velocity(self, i: int) -> np.ndarray:
+        """Velocity of the ball centre relative to the socket centre [m/s]."""
+        return (self.J_ball[i][:3] - self.J_socket[i][:3]) @ self.v
+
+    def relative_jacobians(self) -> np.ndarray:
+        """(12, 6, nv) Jacobians of the ball relative to its socket (linear, then angular)."""
+        if "J_rel" not in self.extras:
+            self.extras["J_rel"] = self.J_ball - self.J_socket
+        return self.extras["J_rel"]
+
+
+class StartContext:
+    """What an effect sees once, before the integration starts (``Effect.initial_state``).
+
+    ``q_start``: the full start configuration (motors first) [rad, m], assembled at the command's
+    first motor angles. ``ideal_joint_forces_N`` (12, 3): the force on each ball of the ideal robot
+    (no effect switched on) held at rest in that pose, in the order of ``model.spherical``;
+    ``ideal_ball_positions_m`` (12, 3): the ball centres of that ideal robot. Both are computed on
+    first use only (they cost an extra model build).
+    """
+
+    def __init__(self, q_start: np.ndarray, ideal_statics: Callable[[], tuple[np.ndarray, np.ndarray]]):
+        self.q_start = np.asarray(q_start, dtype=float)
+        self._ideal_statics = ideal_statics
+        self._ideal: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _ideal_pair(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._ideal is None:
+            forces, positions = self._ideal_statics()
+            self._ideal = (np.array(forces, dtype=float), np.array(positions, dtype=float))
+        return self._ideal
+
+    @property
+    def ideal_joint_forces_N(self) -> np.ndarray:
+        return self._ideal_pair()[0].copy()
+
+    @property
+    def ideal_ball_positions_m(self) -> np.ndarray:
+        return self._ideal_pair()[1].copy()
 
 
 @dataclass(frozen=True)
@@ -101,19 +180,19 @@ class Effect(abc.ABC):
     def _validate(self, where: str) -> None:
         """Cross-parameter checks (e.g. mu_dynamic <= mu_static); raise ConfigError naming the key."""
 
-    def configure(self, spec: "ModelSpec") -> None:
+    def configure(self, spec: ModelSpec) -> None:
         """Change the model structure before it is built. Most effects only add forces and change nothing here."""
 
     def bind(self, model: "DeltaModel") -> None:
         """Cache indices into the built model (called once, after the build)."""
         self.model = model
 
-    def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
+    def initial_state(self, y0: np.ndarray, start: StartContext) -> np.ndarray:
         """Start state [q_u, v_u] of the free coordinates; most effects start where the ideal model does."""
         return y0
 
     @abc.abstractmethod
-    def generalized_force(self, state: "PlantState") -> np.ndarray:
+    def generalized_force(self, state: PlantState) -> np.ndarray:
         """Generalized force [N, N m] of length model.nv that this effect adds at ``state``."""
 
     def report(self) -> dict:

@@ -122,7 +122,7 @@ class SphericalJointClearance(Effect):
             f += np.einsum("ijk,ij->k", state.J_ball[i2, :3], u) - np.einsum("ijk,ij->k", state.J_ball[i3, :3], u)
         return f
 
-    def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
+    def initial_state(self, y0: np.ndarray, start) -> np.ndarray:
         """Start with every ball resting on its socket wall where the ideal joint force pushes it.
 
         The ideal model's joint forces at the start pose (plus the preload springs' pull) give
@@ -130,21 +130,10 @@ class SphericalJointClearance(Effect):
         deflection) from its socket centre; the rods and platform are then assembled to fit.
         Centred balls would instead drop across the gap at t = 0.
         """
-        from delta_twin.plant.loop import Plant  # local: plant imports the effects package
-
-        ideal_cfg = {k: v for k, v in plant.cfg.items() if k != "effects"}
-        ideal_cfg["effects"] = {}
-        ideal = Plant(ideal_cfg)
-        ideal.dm.q_start = ideal.dm.assemble(plant.dm.q_start[plant.dm.motor_v])   # the run's start pose
-        y_ideal = np.concatenate([ideal.dm.q_start[ideal.dm.u_v], np.zeros(len(ideal.dm.u_v))])
-        command = _Hold(ideal.dm.q_start[ideal.dm.motor_v])
-        _, out = ideal._evaluate(0.0, y_ideal, command, full=True)
-        on_ball = out["joint_forces"].copy()
+        on_ball = start.ideal_joint_forces_N
         preload = self.params["preload_N"]
         if preload > 0.0:
-            pin_data = ideal.dm.data
-            pin.framesForwardKinematics(ideal.dm.model, pin_data, ideal.dm.q_start)
-            pos = np.array([pin_data.oMf[sj.ball_frame].translation for sj in ideal.dm.spherical])
+            pos = start.ideal_ball_positions_m
             for i2, i3 in self.pairs:
                 u = (pos[i3] - pos[i2]) / np.linalg.norm(pos[i3] - pos[i2])
                 on_ball[i2] -= preload * u      # the socket holds the ball against the spring's pull
@@ -156,7 +145,7 @@ class SphericalJointClearance(Effect):
             size = np.linalg.norm(force)
             if size > 0:
                 offsets[i] = -(c + self.static_penetration(size)) * force / size
-        q = model.q_start.copy()
+        q = start.q_start.copy()
         pin.framesForwardKinematics(model.model, model.data, q)
         for i, sj in enumerate(model.spherical):
             if sj.translation_v is not None:
@@ -169,10 +158,3 @@ class SphericalJointClearance(Effect):
         y[: len(model.u_v)] = q[model.u_v]
         return y
 
-
-class _Hold:
-    def __init__(self, q):
-        self.q = np.asarray(q, dtype=float)
-
-    def evaluate(self, t):
-        return self.q, np.zeros(3), np.zeros(3)

@@ -3,7 +3,7 @@
 Formulation: rigid finite elements (RFE)
 ----------------------------------------
 Each rod becomes a chain of rigid elements joined by two-axis bending joints (``add_rod_chain``
-in ``delta_twin.plant.model``), in the classic RFE layout: ``segments`` = n spring-damper elements
+in ``delta_twin.core.bodies``), in the classic RFE layout: ``segments`` = n spring-damper elements
 and n + 1 rigid elements, the two end elements of half length,
 ``[l/2, l, ..., l, l/2]`` with ``l = L / n``. Each bending joint carries, about both bending
 axes, a rotational spring ``k = E I / l`` (I = pi d^4 / 64 of the solid circular section of
@@ -67,6 +67,8 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
+from delta_twin.core.bodies import add_rod_chain
+
 from delta_twin.effects.base import Effect, Parameter, register
 
 #: beta_n L of the free-free Euler-Bernoulli beam (roots of cos x cosh x = 1); further roots (2 n + 1) pi / 2
@@ -107,7 +109,6 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
     without the crank-side universal joint, whose two rotations duplicate those of the free
     root joint (there is no body between them) and are therefore locked.
     """
-    from delta_twin.plant.model import add_rod_chain
 
     m = pin.Model()
     m.gravity = pin.Motion.Zero()
@@ -205,17 +206,17 @@ class RodFlexibility(Effect):
         return f
 
     # -- start ------------------------------------------------------------------------------
-    def initial_state(self, y0: np.ndarray, plant) -> np.ndarray:
+    def initial_state(self, y0: np.ndarray, start) -> np.ndarray:
         """The plant's start state with the rods in static equilibrium under gravity (if asked)."""
-        if not self.params["start_in_static_equilibrium"] or not len(self.bending_v) or not plant.dm.closures:
+        dm = self.model
+        if not self.params["start_in_static_equilibrium"] or not len(self.bending_v) or not dm.closures:
             return y0               # (without loop closures - clearance - the rigid coordinates are free: no statics here)
-        dm = plant.dm
         m = dm.model
         data = m.createData()
         uv, mv = dm.u_v, dm.motor_v
         nu = len(uv)
         q = np.zeros(m.nq)
-        q[mv] = dm.q_start[mv]
+        q[mv] = start.q_start[mv]
         q[uv] = y0[:nu]
         kb = np.zeros(m.nv)
         kb[self.bending_v] = self.k

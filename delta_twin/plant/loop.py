@@ -29,7 +29,6 @@ from the dense solution.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Mapping, Protocol
 
 import numpy as np
@@ -40,8 +39,9 @@ from scipy.interpolate import BPoly
 
 from delta_twin.core.robot import RobotParams
 from delta_twin.effects import build_effects
+from delta_twin.effects.base import ModelSpec, PlantState, StartContext
 from delta_twin.core.errors import SimulationError
-from delta_twin.plant.model import DeltaModel, ModelSpec
+from delta_twin.plant.model import DeltaModel
 from delta_twin.core.results import PlantResult
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
 
@@ -68,36 +68,6 @@ class SampledCommand:
         dq = np.array([p(tc, 1) for p in self._poly]) if inside else np.zeros(3)
         ddq = np.array([p(tc, 2) for p in self._poly]) if inside else np.zeros(3)
         return q, dq, ddq
-
-
-@dataclass
-class PlantState:
-    """What an effect sees at one evaluation (all vectors in frame `base`, SI)."""
-
-    t: float
-    q: np.ndarray                      # full configuration (motors first)
-    v: np.ndarray                      # full velocity
-    model: DeltaModel
-    J_ball: np.ndarray                 # (12, 6, nv) Jacobians of the balls (on the rods), linear then angular
-    J_socket: np.ndarray               # (12, 6, nv) Jacobians of the sockets (on the cranks / the platform)
-    p_ball: np.ndarray                 # (12, 3) ball centres [m]
-    p_socket: np.ndarray               # (12, 3) socket centres [m]
-    joint_forces: np.ndarray           # (12, 3) force on the ball (rod) at each joint [N]
-    extras: dict = field(default_factory=dict)
-
-    def relative_angular_velocity(self, i: int) -> np.ndarray:
-        """omega_rod - omega_socket_body at joint i [rad/s]."""
-        return (self.J_ball[i][3:] - self.J_socket[i][3:]) @ self.v
-
-    def relative_velocity(self, i: int) -> np.ndarray:
-        """Velocity of the ball centre relative to the socket centre [m/s]."""
-        return (self.J_ball[i][:3] - self.J_socket[i][:3]) @ self.v
-
-    def relative_jacobians(self) -> np.ndarray:
-        """(12, 6, nv) Jacobians of the ball relative to its socket (linear, then angular)."""
-        if "J_rel" not in self.extras:
-            self.extras["J_rel"] = self.J_ball - self.J_socket
-        return self.extras["J_rel"]
 
 
 class Plant:
@@ -262,6 +232,37 @@ class Plant:
                 forces[i] = d.oMi[s.tree_joint].rotation @ d.f[s.tree_joint].linear
         return forces
 
+    def _ideal_statics(self, q_motor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint forces on the balls [N] and ball centres [m] of the ideal robot held at rest at q_motor."""
+        ideal = Plant({**{k: v for k, v in self.cfg.items() if k != "effects"}, "effects": {}})
+        ideal.dm.q_start = ideal.dm.assemble(np.asarray(q_motor, dtype=float))
+        nu = len(ideal._uv)
+        y = np.concatenate([ideal.dm.q_start[ideal._uv], np.zeros(nu)])
+        _, out = ideal._evaluate(0.0, y, _Hold(ideal.dm.q_start[ideal._mv]), full=True)
+        m, d = ideal.dm.model, ideal.dm.data
+        pin.framesForwardKinematics(m, d, ideal.dm.q_start)
+        positions = np.array([d.oMf[sj.ball_frame].translation for sj in ideal.dm.spherical])
+        return out["joint_forces"], positions
+
+    def start_state(self, command: MotorCommand, t0: float) -> np.ndarray:
+        """State [q_u, v_u] at t0 where the command starts, after every effect's ``initial_state``.
+
+        The robot is assembled at the command's motor angles at t0, at rest or moving with its
+        rates there (loop-consistent rod and platform rates).
+        """
+        q0_motor, dq0_motor, _ = command.evaluate(t0)
+        if not np.allclose(q0_motor, self.dm.q_start[self._mv], rtol=0.0, atol=1e-12):
+            self.dm.q_start = self.dm.assemble(np.asarray(q0_motor, dtype=float))
+        y0 = np.concatenate([self.dm.q_start[self._uv], self.dm.consistent_velocity(self.dm.q_start, dq0_motor)])
+        start = StartContext(self.dm.q_start.copy(), lambda: self._ideal_statics(self.dm.q_start[self._mv]))
+        for effect in self.effects:
+            y0 = effect.initial_state(y0, start)
+        return y0
+
+    def evaluate(self, t: float, y: np.ndarray, command: MotorCommand):
+        """One evaluation at (t, y) with every output: (dy/dt, {tau, p, v, a, q, dq, ddq, energy, joint_forces, ...})."""
+        return self._evaluate(t, y, command, full=True)
+
     # -- a whole run -------------------------------------------------------------------------
     def run(self, command, t_out: np.ndarray | None = None,
             progress: Callable[[float, float], None] | None = None) -> PlantResult:
@@ -275,14 +276,7 @@ class Plant:
             n = int(round((t_end - t_start) * self.output_rate_hz)) + 1
             t_out = np.linspace(t_start, t_end, n)
         t_out = np.asarray(t_out, dtype=float)
-        # start where the command starts: assemble the robot at its first motor angles, at rest
-        # or moving with the command's first rates (loop-consistent rod and platform rates)
-        q0_motor, dq0_motor, _ = command.evaluate(t_start - self.settle_s)
-        if not np.allclose(q0_motor, self.dm.q_start[self._mv], rtol=0.0, atol=1e-12):
-            self.dm.q_start = self.dm.assemble(np.asarray(q0_motor, dtype=float))
-        y0 = np.concatenate([self.dm.q_start[self._uv], self.dm.consistent_velocity(self.dm.q_start, dq0_motor)])
-        for effect in self.effects:
-            y0 = effect.initial_state(y0, self)
+        y0 = self.start_state(command, t_start - self.settle_s)
         wall0 = time.perf_counter()
         self.n_evaluations = 0
 
@@ -320,6 +314,16 @@ class Plant:
             "effects": {e.name: e.report() for e in self.effects},
         }
         return PlantResult(t=t_out, scenario=self.name, info=info, **stack)
+
+
+class _Hold:
+    """A command that holds the motors still at q [rad]."""
+
+    def __init__(self, q):
+        self.q = np.asarray(q, dtype=float)
+
+    def evaluate(self, t):
+        return self.q, np.zeros(3), np.zeros(3)
 
 
 def simulate(cfg: Mapping, command=None, t_out=None, progress=None) -> PlantResult:

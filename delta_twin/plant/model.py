@@ -20,29 +20,17 @@ at points) with the motors' motion prescribed, as in the paper.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
-from delta_twin.core.robot import RobotParams
 from delta_twin.core.errors import KinematicsError, SimulationError
+from delta_twin.core.bodies import Rod, add_rod_chain, cylinder_inertia
 from delta_twin.core.kinematics import ARM_NAMES, DeltaKinematics, arm_frames
+from delta_twin.effects.base import ModelSpec
 
 ROD_NAMES = (2, 3)
-
-
-@dataclass
-class ModelSpec:
-    """What the effects may change before the model is built."""
-
-    robot: RobotParams
-    #: lengths [m] of the rigid elements of each rod, crank end first (one element: rigid rod)
-    rod_element_lengths_m: list[float] | None = None
-    #: balls free in their sockets (clearance): no loop constraints, translation dofs at the crank
-    clearance: bool = False
-    #: extra point masses [kg] on the platform (e.g. a payload mass error)
-    payload_mass_delta_kg: float = 0.0
 
 
 @dataclass
@@ -57,46 +45,6 @@ class SphericalJoint:
     socket_frame: int          # frame on the crank / platform at the socket centre
     tree_joint: int | None = None        # the universal joint id (crank side), None at the platform
     translation_v: slice | None = None   # with clearance, crank side: v-indices of the ball offset
-
-
-@dataclass
-class Rod:
-    arm: int
-    rod: int
-    joint_ids: list[int] = field(default_factory=list)       # universal at the crank, then bending joints
-    bending_v: list[slice] = field(default_factory=list)     # v-index pairs of the bending joints
-    element_lengths_m: list[float] = field(default_factory=list)
-
-
-def _cylinder_inertia(mass: float, length: float, radius: float, com_x: float) -> pin.Inertia:
-    """Solid cylinder along local x, centre of mass at (com_x, 0, 0)."""
-    ixx = 0.5 * mass * radius**2
-    iyy = mass * (3 * radius**2 + length**2) / 12.0
-    return pin.Inertia(mass, np.array([com_x, 0.0, 0.0]), np.diag([ixx, iyy, iyy]))
-
-
-def add_rod_chain(m: pin.Model, parent: int, placement: pin.SE3, lengths: list[float], mass_kg: float,
-                  radius_m: float, tag: str) -> Rod:
-    """A rod along local x of ``placement``: a universal joint at its first end, then one rigid
-    element per length, consecutive elements joined by two-axis bending joints (local y, z).
-
-    One length gives a rigid rod. The mass is spread in proportion to the element lengths.
-    Returns the Rod with its joint ids and the velocity slices of the bending joints.
-    """
-    total = sum(lengths)
-    rod = Rod(-1, -1, element_lengths_m=list(lengths))
-    jid = m.addJoint(parent, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])), placement,
-                     f"S_{tag}1")
-    rod.joint_ids.append(jid)
-    for e, le in enumerate(lengths):
-        m.appendBodyToJoint(jid, _cylinder_inertia(mass_kg * le / total, le, radius_m, le / 2), pin.SE3.Identity())
-        if e + 1 < len(lengths):
-            jid = m.addJoint(jid, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])),
-                             pin.SE3(np.eye(3), np.array([le, 0, 0])), f"bend_{tag}_{e}")
-            rod.joint_ids.append(jid)
-            iv = m.joints[jid].idx_v
-            rod.bending_v.append(slice(iv, iv + 2))
-    return rod
 
 
 def _frame_from_x(x: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
@@ -134,7 +82,7 @@ class DeltaModel:
         for k in range(3):
             rot = pin.utils.rotate("z", float(np.arctan2(u[k, 1], u[k, 0])))
             jid = m.addJoint(0, pin.JointModelRY(), pin.SE3(rot, R * u[k]), f"R_{ARM_NAMES[k]}")
-            crank = _cylinder_inertia(robot.crank_mass_kg, l1, robot.crank_diameter_m / 2, l1 / 2)
+            crank = cylinder_inertia(robot.crank_mass_kg, l1, robot.crank_diameter_m / 2, l1 / 2)
             m.appendBodyToJoint(jid, crank, pin.SE3.Identity())
             if robot.rotor_inertia_kg_m2 > 0:
                 m.rotorInertia[m.joints[jid].idx_v] = robot.rotor_inertia_kg_m2

@@ -101,10 +101,9 @@ def _start(cfg):
     from delta_twin.core.trajectory import QuinticTrajectory
 
     plant = Plant(cfg)
-    y0 = np.concatenate([plant.dm.q_start[plant.dm.u_v], np.zeros(len(plant.dm.u_v))])
-    for effect in plant.effects:
-        y0 = getattr(effect, "initial_state", lambda y, p: y)(y0, plant)
-    dy, out = plant._evaluate(0.0, y0, QuinticTrajectory.from_config(cfg), full=True)
+    command = QuinticTrajectory.from_config(cfg)
+    y0 = plant.start_state(command, 0.0)
+    dy, out = plant.evaluate(0.0, y0, command)
     return plant, dy, out
 
 
