@@ -38,6 +38,7 @@ class RobotParams:
 
     @classmethod
     def from_config(cls, cfg: Mapping) -> "RobotParams":
+        """From the merged YAML mapping (its ``robot`` section); delta_twin.io.config calls this once."""
         r = cfg["robot"]
         try:
             return cls(

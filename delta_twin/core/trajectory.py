@@ -54,12 +54,14 @@ class QuinticTrajectory:
         self.duration_s = float(duration_s)
 
     @classmethod
-    def from_config(cls, cfg: Mapping) -> "QuinticTrajectory":
-        tr = cfg["trajectory"]
-        for key in ("start_deg", "displacement_deg"):
-            if len(tr[key]) != 3:
-                raise ConfigError(f"trajectory.{key} must list three angles (A, B, C), got {tr[key]!r}")
-        return cls(np.radians(tr["start_deg"]), np.radians(tr["displacement_deg"]), tr["duration_s"])
+    def from_config(cls, cfg) -> "QuinticTrajectory":
+        """The trajectory of a ``Config`` (its ``trajectory``: degrees and seconds)."""
+        return cls.from_settings(cfg.trajectory)
+
+    @classmethod
+    def from_settings(cls, tr) -> "QuinticTrajectory":
+        """From ``TrajectorySettings`` (start and displacement in degrees, duration in seconds)."""
+        return cls(np.radians(tr.start_deg), np.radians(tr.displacement_deg), tr.duration_s)
 
     def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q, dq/dt, d2q/dt2 at times t [s]; shape (3,) for a scalar t, (N, 3) for an array."""

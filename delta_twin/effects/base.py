@@ -268,17 +268,9 @@ def available_effects() -> dict[str, type[Effect]]:
     return dict(EFFECTS)
 
 
-def build_effects(cfg: Mapping) -> list[Effect]:
-    """Effects switched on in a merged config, each with defaults merged under its parameters."""
-    for plugin in cfg.get("plugins", []) or []:
-        load_plugin(str(plugin))
-    effects = []
-    for name, overrides in (cfg.get("effects") or {}).items():
-        cls = effect_class(name)
-        if overrides is True:
-            overrides = {}
-        if not isinstance(overrides, Mapping):
-            raise ConfigError(f"effects.{name}: expected a mapping of parameters (or {{}}), got {overrides!r}")
-        params = {**(cfg.get("effect_defaults", {}).get(name) or {}), **overrides}
-        effects.append(cls(params))
+def build_effects(cfg) -> list[Effect]:
+    """The effects a ``Config`` switches on, each with its full parameter set, in evaluation order."""
+    for plugin in cfg.plugins:
+        load_plugin(plugin)
+    effects = [effect_class(e.name)(dict(e.parameters)) for e in cfg.effects]
     return sorted(effects, key=lambda e: e.order)

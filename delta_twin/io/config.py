@@ -3,7 +3,12 @@
 The built-in robot (``config/robot.yaml``) and effect defaults (``config/effects.yaml``) are
 always the base; each further file is an overlay whose keys must exist in the base (so a typo
 is an error, not a silently ignored value). ``effects`` entries are validated by the effect
-classes themselves (``delta_twin.effects``).
+classes themselves (``delta_twin.effects``). ``load_config`` turns the merged YAML into a frozen,
+typed ``delta_twin.core.settings.Config`` once; nothing downstream reads the YAML again.
+
+An ``effects:`` entry switches the effect on, with its parameters over config/effects.yaml;
+``enabled: false`` in it states the parameters without switching the effect on (a robot fact,
+say the joint ball radius, for ``diagnose`` to use when it tries that effect).
 """
 from __future__ import annotations
 
@@ -17,6 +22,9 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from delta_twin.core.errors import ConfigError
+from delta_twin.core.robot import RobotParams
+from delta_twin.core.settings import Config, EffectSettings, SimulationSettings, TrajectorySettings, frozen_mapping
+from delta_twin.effects.base import effect_class, load_plugin
 
 _REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
 
@@ -127,12 +135,11 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
     raise ConfigError(f"unknown scenario '{name_or_path}' (built in: {names}; or give a .yaml file)")
 
 
-def load_config(overlays: Iterable[str | Path] = (), *, strict_effects: bool = True) -> dict:
-    """Built-in robot and effect defaults, then each overlay in order; returns the merged dict.
+def load_config(overlays: Iterable[str | Path] = ()) -> Config:
+    """Built-in robot and effect defaults, then each overlay in order: the typed, frozen Config.
 
-    The result has keys ``robot``, ``trajectory``, ``simulation``, ``effects`` (only the
-    effects switched on, each with its full parameter set), ``effect_defaults`` and
-    ``scenario`` (name, description).
+    Every value is checked here, once (unknown keys, missing values, ranges, every stated effect's
+    parameters), and errors name the file and the key.
     """
     base_dir = config_dir()
     merged = load_yaml(base_dir / "robot.yaml")
@@ -141,14 +148,43 @@ def load_config(overlays: Iterable[str | Path] = (), *, strict_effects: bool = T
     merged.setdefault("monitor", {})
     defaults = load_yaml(base_dir / "effects.yaml").get("effects", {})
     sources = [str(base_dir / "robot.yaml")]
+    stated: dict[str, str] = {}             # effect name -> the last file that set its parameters
     for overlay in overlays:
         path = Path(overlay)
         data = load_yaml(path)
+        if not isinstance(data.get("effects", {}), Mapping):
+            raise ConfigError(f"{path}: 'effects' must be a mapping of effect name to parameters")
+        for name, value in (data.get("effects") or {}).items():
+            stated[name] = str(path)
+            if value is True:               # `friction: true` is `friction: {}`
+                data["effects"][name] = {}
+            elif not isinstance(value, Mapping):
+                raise ConfigError(f"{path}: effects.{name}: expected a mapping of parameters (or {{}}), got {value!r}")
         merged = _merge(merged, data, str(path))
         sources.append(str(path))
-    _check_values({k: v for k, v in merged.items() if k not in ("effects", "scenario")}, " + ".join(sources))
-    merged["effect_defaults"] = defaults
-    merged["sources"] = sources
-    if not isinstance(merged["effects"], Mapping):
-        raise ConfigError(f"{sources[-1]}: 'effects' must be a mapping of effect name to parameters")
-    return merged
+    where = " + ".join(sources)
+    _check_values({k: v for k, v in merged.items() if k not in ("effects", "scenario")}, where)
+    robot = RobotParams.from_config(merged)
+    trajectory = TrajectorySettings.from_mapping(merged["trajectory"])
+    simulation = SimulationSettings.from_mapping(merged["simulation"])
+    plugins = tuple(str(p) for p in (merged.get("plugins") or []))
+    for plugin in plugins:
+        load_plugin(plugin)
+    settings = []
+    for name, values in merged["effects"].items():
+        values = dict(values)
+        enabled = values.pop("enabled", True)
+        if not isinstance(enabled, bool):
+            raise ConfigError(f"{stated.get(name, where)}: effects.{name}.enabled = {enabled!r} must be true or false")
+        params = {**(defaults.get(name) or {}), **values}
+        try:
+            cls = effect_class(name)
+        except ConfigError as exc:
+            raise ConfigError(f"{stated.get(name, where)}: {exc}") from exc
+        cls(params, where=f"{stated.get(name, where)}: effects.{name}")     # validates every parameter now
+        settings.append(EffectSettings(name, frozen_mapping(params), enabled))
+    scenario = merged.get("scenario") or {}
+    return Config(robot=robot, trajectory=trajectory, simulation=simulation, effect_settings=tuple(settings),
+                  effect_defaults=frozen_mapping(defaults), scenario_name=str(scenario.get("name", "reference")),
+                  scenario_description=str(scenario.get("description", "")), plugins=plugins,
+                  sources=tuple(sources), raw=frozen_mapping(merged))

@@ -246,7 +246,7 @@ def _check_kinematics(m: Measurement, cfg: Mapping | None) -> None:
     from delta_twin.io.config import load_config
     from delta_twin.core.kinematics import DeltaKinematics
 
-    kin = DeltaKinematics(RobotParams.from_config(cfg if cfg is not None else load_config()))
+    kin = DeltaKinematics((cfg if cfg is not None else load_config()).robot)
     origin = JOINT_REFERENCE if m.command_source == "joint_reference" else "the command from the motor angles"
     for i, q in enumerate(m.command.q):
         try:

@@ -29,7 +29,7 @@ from the dense solution.
 from __future__ import annotations
 
 import time
-from typing import Callable, Mapping, Protocol
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -39,7 +39,8 @@ from scipy.interpolate import BPoly
 
 from delta_twin.core.robot import RobotParams
 from delta_twin.effects import build_effects
-from delta_twin.effects.base import ModelSpec, PlantState, StartContext
+from delta_twin.core.settings import Config, SimulationSettings
+from delta_twin.effects.base import Effect, ModelSpec, PlantState, StartContext
 from delta_twin.core.errors import SimulationError
 from delta_twin.plant.model import DeltaModel
 from delta_twin.core.results import PlantResult
@@ -73,26 +74,29 @@ class SampledCommand:
 class Plant:
     """Pinocchio-based plant: robot from config, effects switched on by config (see module docstring)."""
 
-    def __init__(self, cfg: Mapping):
-        self.cfg = cfg
-        self.robot = RobotParams.from_config(cfg)
-        self.effects = build_effects(cfg)
+    def __init__(self, robot: RobotParams, effects: Sequence[Effect] = (),
+                 simulation: SimulationSettings | None = None, name: str = "reference"):
+        """The plant of ``robot`` with ``effects`` (built, in evaluation order), integrated as
+        ``simulation`` says. The start pose comes from the command it runs (``run``)."""
+        if simulation is None:
+            raise SimulationError(f"{name}: the plant needs its simulation settings (rtol, atol, max_step_s, output rate)")
+        self.robot = robot
+        self.effects = list(effects)
+        self.simulation = simulation
         spec = ModelSpec(self.robot)
         for effect in self.effects:
             effect.configure(spec)
-        q_start = np.radians(cfg["trajectory"]["start_deg"])
-        self.dm = DeltaModel(spec, q_start)
+        self.dm = DeltaModel(spec)          # assembled at q = 0; run() re-assembles where the command starts
         for effect in self.effects:
             effect.bind(self.dm)
-        sim = cfg["simulation"]
-        self.rtol = float(sim["rtol"])
-        self.atol = float(sim["atol"])
-        self.max_step = float(sim["max_step_s"])
-        self.method = str(sim.get("method", "RK45"))
-        self.baumgarte = float(sim.get("baumgarte_rad_s", 200.0))
-        self.output_rate_hz = float(sim["output_rate_hz"])
-        self.settle_s = float(sim.get("settle_s", 0.0))
-        self.name = str(cfg.get("scenario", {}).get("name", "reference"))
+        self.rtol = simulation.rtol
+        self.atol = simulation.atol
+        self.max_step = simulation.max_step_s
+        self.method = simulation.method
+        self.baumgarte = simulation.baumgarte_rad_s
+        self.output_rate_hz = simulation.output_rate_hz
+        self.settle_s = simulation.settle_s
+        self.name = name
         m = self.dm.model
         self._data = m.createData()
         self._rnea_data = m.createData()
@@ -106,6 +110,11 @@ class Plant:
         # frictionless solve) and repeat twice; the loop gain is about 1e-3, so this converges to 1e-6,
         # and the right-hand side stays a function of the state alone (no memory of earlier calls)
         self._passes = 3
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Plant":
+        """The plant a Config describes: its robot, the effects it switches on, its simulation settings."""
+        return cls(cfg.robot, build_effects(cfg), cfg.simulation, cfg.scenario_name)
 
     # -- one evaluation of the equations of motion -------------------------------------------
     def _prepare_indices(self) -> None:
@@ -234,7 +243,7 @@ class Plant:
 
     def _ideal_statics(self, q_motor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Joint forces on the balls [N] and ball centres [m] of the ideal robot held at rest at q_motor."""
-        ideal = Plant({**{k: v for k, v in self.cfg.items() if k != "effects"}, "effects": {}})
+        ideal = Plant(self.robot, (), self.simulation, f"{self.name} (ideal)")
         ideal.dm.q_start = ideal.dm.assemble(np.asarray(q_motor, dtype=float))
         nu = len(ideal._uv)
         y = np.concatenate([ideal.dm.q_start[ideal._uv], np.zeros(nu)])
@@ -326,9 +335,9 @@ class _Hold:
         return self.q, np.zeros(3), np.zeros(3)
 
 
-def simulate(cfg: Mapping, command=None, t_out=None, progress=None) -> PlantResult:
+def simulate(cfg: Config, command=None, t_out=None, progress=None) -> PlantResult:
     """Run the plant of ``cfg`` over ``command`` (default: the config's quintic trajectory)."""
-    plant = Plant(cfg)
+    plant = Plant.from_config(cfg)
     if command is None:
         command = QuinticTrajectory.from_config(cfg)
     return plant.run(command, t_out=t_out, progress=progress)

@@ -58,6 +58,7 @@ class DeltaModel:
     """Built model plus the index maps the plant and the effects need."""
 
     def __init__(self, spec: ModelSpec, q_motor_start_rad=(0.0, 0.0, 0.0)):
+        """Build the model of ``spec``, assembled at the motor angles ``q_motor_start_rad`` [rad]."""
         self.spec = spec
         robot = spec.robot
         self.robot = robot

@@ -90,7 +90,7 @@ class PlantNode(Node):
         self._worker = Worker("plant-run", self._run, self.get_logger())
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
         self.get_logger().info(
-            f"scenario '{self.cfg['scenario']['name']}' ({' + '.join(self.cfg['sources'])}); "
+            f"scenario '{self.cfg.scenario_name}' ({' + '.join(self.cfg.sources)}); "
             f"waiting for a command on {reference}")
 
     def _error(self, text: str) -> None:

@@ -26,7 +26,7 @@ def time_scenario(name: str) -> dict:
     cfg = scenario_config(name)
     trajectory = QuinticTrajectory.from_config(cfg)
     t0 = time.perf_counter()
-    plant = Plant(cfg)
+    plant = Plant.from_config(cfg)
     result = plant.run(trajectory)
     wall = time.perf_counter() - t0
     sim = trajectory.duration_s

@@ -106,7 +106,7 @@ def _run_all(configs: dict, jobs: int, progress: bool, print_fn: Callable) -> di
         results[name] = result
         bar.update(1)
         bar.set_postfix_str(f"last: {name}")
-        say(f"  {name:<11} {configs[name]['scenario'].get('description', '')}: "
+        say(f"  {name:<11} {configs[name].scenario_description}: "
             f"{result.info['wall_time_s']:.1f} s wall, {result.info['n_steps']} steps")
 
     say(f"study: {len(configs)} runs in {max(jobs, 1)} worker process(es), the clearance runs first "
@@ -146,17 +146,17 @@ def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, prin
     results = _run_all(configs, jobs, progress, print_fn)
     for name in names:
         cfg = configs[name]
-        command = QuinticTrajectory.from_config(cfg).sample(cfg["simulation"]["output_rate_hz"])
+        command = QuinticTrajectory.from_config(cfg).sample(cfg.simulation.output_rate_hz)
         write_run_bag(out / "bags" / name, results[name], command, overwrite=True)
     trajectory = QuinticTrajectory.from_config(configs["reference"])
     ref = results["reference"]
     summary = {"reference": reference_summary(ref, trajectory), "scenarios": {},
-               "config_sources": scenario_config("reference", models)["sources"]}
+               "config_sources": list(scenario_config("reference", models).sources)}
     plot_reference(ref, out / "plots" / "reference.png")
     series = {}
     for case in cases:
         res = results[case.name]
-        res.info["description"] = configs[case.name]["scenario"].get("description", "")
+        res.info["description"] = configs[case.name].scenario_description
         series[case.name] = deviation_series(res, ref)
         max_abs, rms = _stats(series[case.name])
         entry = {
@@ -211,13 +211,13 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
     from delta_twin.core.kinematics import DeltaKinematics
     from delta_twin.plant.loop import energy_balance_rel_error
 
-    robot = RobotParams.from_config(ref_cfg)
+    robot = ref_cfg.robot
     kin = DeltaKinematics(robot)
     P, V, A = kin.motion(ref.q, ref.dq, ref.ddq)
     steel = dict(length_m=robot.rod_length_m, diameter_m=robot.rod_diameter_m,
                  mass_kg=robot.density_kg_m3 * np.pi * robot.rod_diameter_m**2 / 4 * robot.rod_length_m,
                  youngs_modulus_Pa=robot.youngs_modulus_Pa)
-    segments = int(ref_cfg["effect_defaults"]["flexibility"]["segments"])
+    segments = int(ref_cfg.effect_parameters("flexibility")["segments"])
     rfe = free_free_frequencies(segments=segments, n_modes=4, **steel)[::2]
     out = {
         "energy_balance_rel_error": energy_balance_rel_error(ref),
@@ -233,9 +233,8 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
     for name in ("S1", "S2"):
         if name not in results:
             continue
-        cfg = dict(configs[name])
-        cfg["simulation"] = {**cfg["simulation"], "rtol": cfg["simulation"]["rtol"] / 10,
-                             "atol": cfg["simulation"]["atol"] / 10}
+        sim = configs[name].simulation
+        cfg = configs[name].with_simulation(rtol=sim.rtol / 10, atol=sim.atol / 10)
         tight = simulate_scenario(cfg, progress)[0]
         base = _stats(deviation_series(results[name], ref))[0]
         fine = _stats(deviation_series(tight, ref))[0]

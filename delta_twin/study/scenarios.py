@@ -5,7 +5,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from delta_twin.io.config import load_config, load_yaml, resolve_scenario
-from delta_twin.effects import build_effects
+from delta_twin.core.settings import Config
 from delta_twin.core.errors import ConfigError
 from delta_twin.io.files import write_json
 from delta_twin.plant.loop import Plant
@@ -15,7 +15,7 @@ from delta_twin.core.results import PlantResult
 from delta_twin.core.trajectory import QuinticTrajectory
 
 
-def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> dict:
+def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> Config:
     """Built-in robot, then the user's --model files, then the scenario file.
 
     A scenario other than the reference must switch on at least one effect (otherwise it is
@@ -24,16 +24,15 @@ def scenario_config(scenario: str | Path, models: Sequence[str | Path] = ()) -> 
     path = resolve_scenario(scenario)
     cfg = load_config([*models, path])
     data = load_yaml(path)
-    if cfg["scenario"].get("name") != "reference" and not data.get("effects"):
-        raise ConfigError(f"{path}: scenario '{cfg['scenario'].get('name')}' combines no effect: "
+    if cfg.scenario_name != "reference" and not data.get("effects"):
+        raise ConfigError(f"{path}: scenario '{cfg.scenario_name}' combines no effect: "
                           "list at least one under 'effects' (or name it 'reference')")
-    build_effects(cfg)  # validates every effect's parameters now, naming the key
     return cfg
 
 
-def simulate_scenario(cfg: dict, progress: bool = False) -> tuple[PlantResult, QuinticTrajectory]:
+def simulate_scenario(cfg: Config, progress: bool = False) -> tuple[PlantResult, QuinticTrajectory]:
     trajectory = QuinticTrajectory.from_config(cfg)
-    plant = Plant(cfg)
+    plant = Plant.from_config(cfg)
     callback, close = sim_time_bar(plant.name, disable=not progress)
     try:
         result = plant.run(trajectory, progress=callback)
@@ -50,15 +49,15 @@ def run_scenario(scenario, models, out: Path, progress: bool = True, print_fn: C
     result, trajectory = simulate_scenario(cfg, progress)
     name = result.scenario
     out.mkdir(parents=True, exist_ok=True)
-    command = trajectory.sample(cfg["simulation"]["output_rate_hz"])
+    command = trajectory.sample(cfg.simulation.output_rate_hz)
     write_run_bag(out / "bags" / name, result, command, overwrite=True)
     summary = reference_summary(result, trajectory)
     plot = out / f"{name}.png"
     plot_reference(result, plot)
-    doc = {"scenario": name, "config_sources": cfg["sources"], "reference" if name == "reference" else name: summary,
+    doc = {"scenario": name, "config_sources": list(cfg.sources), "reference" if name == "reference" else name: summary,
            "effects": result.info["effects"], "plot": str(plot)}
     write_json(out / "summary.json", doc)
-    print_fn(f"{name}: {cfg['scenario'].get('description', '')}  (wall time {result.info['wall_time_s']:.2f} s, "
+    print_fn(f"{name}: {cfg.scenario_description}  (wall time {result.info['wall_time_s']:.2f} s, "
              f"{result.info['n_steps']} steps)")
     print_fn(format_table(reference_table(summary)))
     return doc

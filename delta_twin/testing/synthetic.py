@@ -111,7 +111,7 @@ def make_measurement(cfg: Mapping, *, command: JointCommand | None = None, joint
     t_j = stamps(joint_rate_hz, t_end, jitter, rng) + float(command.t[0])
     t_e = stamps(tracker_rate_hz, t_end, jitter, rng) + float(command.t[0]) if tracker_rate_hz else np.zeros(0)
     t_all = np.unique(np.concatenate([t_j, t_e]))
-    result = Plant(cfg).run(command, t_out=t_all, progress=progress)
+    result = Plant.from_config(cfg).run(command, t_out=t_all, progress=progress)
     ij = np.searchsorted(t_all, t_j)
     ie = np.searchsorted(t_all, t_e)
     step = noise.encoder_step_rad
@@ -226,15 +226,15 @@ def write_csv(path, m: SyntheticMeasurement, *, t0_abs_s: float | None = None) -
     return write_text(path, "\n".join(lines) + "\n")
 
 
-def config_with(base_overlays=(), effects: Mapping | None = None, simulation: Mapping | None = None) -> dict:
-    """A merged config: built-in robot, overlay files, then effects / simulation given as dicts."""
+def config_with(base_overlays=(), effects: Mapping | None = None, simulation: Mapping | None = None):
+    """A Config: built-in robot, overlay files, then effects switched on / simulation settings given as dicts."""
     from delta_twin.io.config import load_config
 
-    cfg = copy.deepcopy(load_config(list(base_overlays)))
+    cfg = load_config(list(base_overlays))
     if effects:
-        cfg["effects"] = {**cfg.get("effects", {}), **copy.deepcopy(dict(effects))}
+        cfg = cfg.with_effects(effects)
     if simulation:
-        cfg["simulation"] = {**cfg["simulation"], **dict(simulation)}
+        cfg = cfg.with_simulation(**{k: (str(v) if k == "method" else float(v)) for k, v in simulation.items()})
     return cfg
 
 

@@ -17,7 +17,7 @@ from delta_twin.study.reproduce import deviation_series
 
 def _cfg(name, overlay, **sim):
     base = scenario_config(name)
-    return load_config([*base["sources"][1:], overlay({"simulation": {"output_rate_hz": 2000.0, **sim}})])
+    return load_config([*base.sources[1:], overlay({"simulation": {"output_rate_hz": 2000.0, **sim}})])
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +30,8 @@ def reference_2k(tmp_path_factory):
 
 
 def test_hertz_stiffness_of_a_10mm_steel_ball_with_0p1mm_clearance(reference_cfg):
-    effect = SphericalJointClearance({**reference_cfg["effect_defaults"]["clearance"]})
-    effect.configure(ModelSpec(RobotParams.from_config(reference_cfg)))
+    effect = SphericalJointClearance({**reference_cfg.effect_parameters("clearance")})
+    effect.configure(ModelSpec(reference_cfg.robot))
     # modelling notes: R* about 1.01 m, K about 1.5e11 N/m^1.5
     assert effect.stiffness == pytest.approx(1.55e11, rel=0.02)
     # 1 kN compresses the contact by about 3.5 um, far less than the gap

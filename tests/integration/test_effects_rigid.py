@@ -28,7 +28,7 @@ def test_friction_leaves_motion_untouched_and_costs_work(s1_run, reference_run):
 
 
 def test_friction_scales_with_the_ball_radius(overlay, s1_run, reference_run):
-    cfg = load_config([scenario_config("S1")["sources"][-1], overlay({"effects": {"friction": {"ball_radius_m": 0.002}}})])
+    cfg = load_config([scenario_config("S1").sources[-1], overlay({"effects": {"friction": {"ball_radius_m": 0.002}}})])
     double = simulate(cfg)
     e1 = s1_run.tau - reference_run.tau
     e2 = double.tau - reference_run.tau

@@ -71,7 +71,7 @@ def test_frequencies_scale_with_stiffness_per_mass():
 
 
 def test_effect_builds_the_rfe_rods_and_returns_bending_torques(overlay):
-    plant = Plant(load_config([S2]))
+    plant = Plant.from_config(load_config([S2]))
     eff = next(e for e in plant.effects if e.name == "flexibility")
     n = int(DEFAULTS["segments"])
     robot = plant.robot
@@ -100,7 +100,7 @@ def test_effect_builds_the_rfe_rods_and_returns_bending_torques(overlay):
 def _start(cfg):
     from delta_twin.core.trajectory import QuinticTrajectory
 
-    plant = Plant(cfg)
+    plant = Plant.from_config(cfg)
     command = QuinticTrajectory.from_config(cfg)
     y0 = plant.start_state(command, 0.0)
     dy, out = plant.evaluate(0.0, y0, command)
@@ -136,7 +136,7 @@ def test_s2_torque_deviation_oscillates_at_the_rod_bending_frequency(s2_run, ref
         spectrum = np.abs(np.fft.rfft(x, n=8 * len(x)))
         dominant.append(float(np.fft.rfftfreq(8 * len(x), dt)[spectrum.argmax()]))
         crossings.append(int(np.sum(np.diff(np.sign(e[:, k])) != 0)))
-    robot = Plant(load_config([S2])).robot
+    robot = Plant.from_config(load_config([S2])).robot
     # first bending mode of a rod pinned at both balls (the loops hold both ends)
     ei = robot.youngs_modulus_Pa * second_moment_of_area(robot.rod_diameter_m)
     f_pinned = math.pi / (2 * robot.rod_length_m**2) * math.sqrt(ei * robot.rod_length_m / robot.rod_mass_kg)
@@ -181,6 +181,6 @@ def test_invalid_parameters_name_the_key(key, value):
 
 
 def test_invalid_parameter_in_a_scenario_names_the_key(overlay):
-    cfg = load_config([S2, overlay({"effects": {"flexibility": {"damping_ratio": -0.5}}})])
-    with pytest.raises(ConfigError, match="effects.flexibility: 'damping_ratio'"):
-        build_effects(cfg)
+    path = overlay({"effects": {"flexibility": {"damping_ratio": -0.5}}})
+    with pytest.raises(ConfigError, match=f"{path}: effects.flexibility: 'damping_ratio'"):
+        load_config([S2, path])

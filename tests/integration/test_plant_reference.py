@@ -13,7 +13,7 @@ from delta_twin.study.summary import reference_summary
 
 def test_mass_matrix_is_consistent_with_rnea(reference_cfg):
     """Guards the joint ordering: Pinocchio's CRBA needs subtrees on contiguous velocity indices."""
-    dm = DeltaModel(ModelSpec(RobotParams.from_config(reference_cfg)))
+    dm = DeltaModel(ModelSpec(reference_cfg.robot))
     m, d = dm.model, dm.model.createData()
     rng = np.random.default_rng(3)
     q = rng.normal(size=m.nq) * 0.3
@@ -26,7 +26,7 @@ def test_mass_matrix_is_consistent_with_rnea(reference_cfg):
 
 
 def test_end_effector_motion_matches_closed_form(reference_run, reference_cfg):
-    kin = DeltaKinematics(RobotParams.from_config(reference_cfg))
+    kin = DeltaKinematics(reference_cfg.robot)
     P, V, A = kin.motion(reference_run.q, reference_run.dq, reference_run.ddq)
     np.testing.assert_allclose(reference_run.p, P, atol=1e-8)
     np.testing.assert_allclose(reference_run.v, V, atol=1e-5)
@@ -66,7 +66,7 @@ def test_table2_rod_mass_variant(overlay):
 def test_static_holding_torque(reference_run, reference_cfg):
     """At rest at q = 0 gravity pulls every crank down (positive q): the motors hold with negative torque."""
     assert np.all(reference_run.tau[0] < 0)
-    robot = RobotParams.from_config(reference_cfg)
+    robot = reference_cfg.robot
     # vertical balance at rest: three equal torques, each holding its crank and a third of the rest
     # through the rod's force at the tip (rod force along the rod: its vertical part carries the load)
     assert reference_run.tau[0] == pytest.approx(np.full(3, reference_run.tau[0][0]), abs=1e-6)
@@ -97,7 +97,7 @@ def test_run_starts_where_a_sampled_command_starts(reference_cfg):
     part = slice(100, None)                  # from t = 0.05 s: the robot is already at speed
     cmd = JointCommand(full.t[part], full.q[part], full.dq[part], full.ddq[part])
     run = simulate(reference_cfg, cmd)
-    kin = DeltaKinematics(RobotParams.from_config(reference_cfg))
+    kin = DeltaKinematics(reference_cfg.robot)
     P, V, _ = kin.motion(run.q, run.dq, run.ddq)
     np.testing.assert_allclose(run.p, P, atol=1e-8)
     np.testing.assert_allclose(run.v, V, atol=1e-5)

@@ -130,7 +130,7 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     np.testing.assert_allclose(v, result.v, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a, result.a, rtol=0, atol=1e-9)
     # and the closed-form kinematics agree with the plant's end effector
-    kin = DeltaKinematics(RobotParams.from_config(cfg))
+    kin = DeltaKinematics(cfg.robot)
     P, V, A = kin.motion(command.q, command.dq, command.ddq)
     np.testing.assert_allclose(p, P, atol=1e-6)
     np.testing.assert_allclose(v, V, atol=1e-5)

@@ -10,7 +10,7 @@ from delta_twin.study.scenarios import scenario_config
 
 def test_builtin_config_loads_with_sources():
     cfg = load_config()
-    robot = RobotParams.from_config(cfg)
+    robot = cfg.robot
     assert robot.l0_m == 0.125 and robot.rod_length_m == 1.106
     assert robot.base_radius_m == pytest.approx(0.125 + robot.platform_radius_m)
 
@@ -38,7 +38,7 @@ def test_unreachable_target(overlay):
 
     cfg = load_config([overlay({"robot": {"rod": {"length_m": 0.3}}})])
     with pytest.raises(KinematicsError):
-        Plant(cfg)
+        Plant.from_config(cfg)
 
 
 @pytest.mark.parametrize("effects, match", [
@@ -51,9 +51,39 @@ def test_unreachable_target(overlay):
     ({"magic": {}}, r"unknown effect 'magic'"),
 ])
 def test_effect_parameters_out_of_range(overlay, effects, match):
-    cfg = load_config([overlay({"effects": effects})])
+    """Checked once, at load, and the error names the file that stated the effect."""
+    path = overlay({"effects": effects})
+    with pytest.raises(ConfigError, match=match) as caught:
+        load_config([path])
+    assert str(caught.value).startswith(f"{path}: ")
+    # an effect stated but not switched on is checked all the same
     with pytest.raises(ConfigError, match=match):
-        build_effects(cfg)
+        load_config([overlay({"effects": {n: {**p, "enabled": False} for n, p in effects.items()}})])
+
+
+def test_effect_parameters_stated_without_switching_the_effect_on(overlay):
+    """`enabled: false` states a robot fact (the ball radius) that diagnose uses; the model stays ideal."""
+    cfg = load_config([overlay({"effects": {"friction": {"enabled": False, "ball_radius_m": 0.004}}})])
+    assert [e.name for e in cfg.effects] == [] and build_effects(cfg) == []
+    assert cfg.effect_parameters("friction")["ball_radius_m"] == 0.004
+    assert cfg.effect_parameters("friction")["mu_static"] == 0.11          # the default, from effects.yaml
+    on = load_config([overlay({"effects": {"friction": {"enabled": False, "ball_radius_m": 0.004}}}),
+                      overlay({"effects": {"friction": {"enabled": True}}})])
+    assert [(e.name, e.params["ball_radius_m"]) for e in build_effects(on)] == [("friction", 0.004)]
+    assert [e.name for e in on.effects] == ["friction"] and on.effect_parameters("friction")["ball_radius_m"] == 0.004
+    with pytest.raises(ConfigError, match=r"effects\.friction\.enabled = 'no' must be true or false"):
+        load_config([overlay({"effects": {"friction": {"enabled": "no"}}})])
+
+
+def test_config_is_frozen(reference_cfg):
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        reference_cfg.simulation.rtol = 1.0
+    with pytest.raises(TypeError):
+        reference_cfg.raw["robot"]["rod"]["mass_kg"] = 1.0
+    tighter = reference_cfg.with_simulation(rtol=1e-9)
+    assert tighter.simulation.rtol == 1e-9 and reference_cfg.simulation.rtol == 1e-7
 
 
 def test_scenario_that_combines_nothing(overlay):

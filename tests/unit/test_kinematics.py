@@ -8,7 +8,7 @@ from delta_twin.core.kinematics import DeltaKinematics
 
 @pytest.fixture(scope="module")
 def kin(reference_cfg):
-    return DeltaKinematics(RobotParams.from_config(reference_cfg))
+    return DeltaKinematics(reference_cfg.robot)
 
 
 def test_start_pose_is_below_the_base_on_the_axis(kin):

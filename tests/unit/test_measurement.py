@@ -218,7 +218,7 @@ def test_bag_degrees_caught_by_the_tracker(tmp_path):
     from delta_twin.io.config import load_config
     from delta_twin.core.kinematics import DeltaKinematics
 
-    kin = DeltaKinematics(RobotParams.from_config(load_config()))
+    kin = DeltaKinematics(load_config().robot)
     q_deg = [np.array([2.0, 1.0, -1.5]) * i / 29 for i in range(30)]
     rows = [(i * 1e-3, q, [], []) for i, q in enumerate(q_deg)]
     ee = [(i * 1e-3, kin.forward(np.radians(q))) for i, q in enumerate(q_deg)]
