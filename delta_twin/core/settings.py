@@ -11,7 +11,6 @@ Changing a config makes a new one: ``with_effects``, ``with_simulation``, ``with
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping

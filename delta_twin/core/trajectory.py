@@ -7,7 +7,6 @@ ends. Closed-form peaks: velocity 1.875 dq / T at s = 1/2, acceleration 10 / sqr
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from delta_twin.io.config import load_config, load_yaml
-from delta_twin.effects import build_effects
 from delta_twin.effects.base import effect_class
 from delta_twin.effects.flexibility import (euler_bernoulli_free_free, free_free_frequencies, rfe_element_lengths,
                                             second_moment_of_area)

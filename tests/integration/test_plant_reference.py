@@ -3,7 +3,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_twin.core.robot import RobotParams
 from delta_twin.io.config import load_config
 from delta_twin.core.kinematics import DeltaKinematics
 from delta_twin.plant.model import DeltaModel, ModelSpec

@@ -12,7 +12,6 @@ only and do not count). The rules (README, "Architecture"):
 import ast
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = ROOT / "delta_twin"

@@ -1,7 +1,6 @@
 """Bad configuration gets a clear error naming the file and the key."""
 import pytest
 
-from delta_twin.core.robot import RobotParams
 from delta_twin.io.config import load_config
 from delta_twin.effects import build_effects
 from delta_twin.core.errors import ConfigError

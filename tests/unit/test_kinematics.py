@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from delta_twin.core.robot import RobotParams
 from delta_twin.core.errors import KinematicsError
 from delta_twin.core.kinematics import DeltaKinematics
 
