@@ -94,8 +94,60 @@ def _merge(base: dict, overlay: Mapping, source: str, path: str = "", open_keys:
         if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
             out[key] = _merge(out[key], value, source, where, child_open)
         else:
+            if key in out:
+                _check_type(out[key], value, source, where)
             out[key] = copy.deepcopy(value)
     return out
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _kind(x: Any) -> str:
+    if isinstance(x, bool):
+        return "true or false"
+    if _is_number(x):
+        return "a number"
+    if isinstance(x, str):
+        return "a name (text)"
+    if isinstance(x, Mapping):
+        return "a mapping"
+    if isinstance(x, list):
+        return "a list"
+    return type(x).__name__
+
+
+def _check_type(base: Any, value: Any, source: str, where: str) -> None:
+    """An overlay's value has the type of the built-in value it replaces (YAML spelling aside).
+
+    A quoted number, a boolean for a mass or a number for a name are errors naming the file and
+    the key, so that every range check sees a real number.
+    """
+    if _is_number(base):
+        ok = _is_number(value)
+    elif isinstance(base, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(base, str):
+        ok = isinstance(value, str)
+    elif isinstance(base, Mapping):
+        ok = isinstance(value, Mapping)
+    elif isinstance(base, list):
+        ok = isinstance(value, list)
+        if ok and base and all(_is_number(b) for b in base):
+            if len(value) != len(base):
+                raise ConfigError(f"{source}: key '{where}' must list {len(base)} numbers, got {len(value)}: {value!r}")
+            bad = [v for v in value if not _is_number(v)]
+            if bad:
+                raise ConfigError(f"{source}: key '{where}' must list numbers, got {bad[0]!r}")
+        elif ok and base and all(isinstance(b, str) for b in base):
+            bad = [v for v in value if not isinstance(v, str)]
+            if bad:
+                raise ConfigError(f"{source}: key '{where}' must list names, got {bad[0]!r}")
+    else:
+        ok = True
+    if not ok:
+        raise ConfigError(f"{source}: key '{where}' = {value!r} must be {_kind(base)}, not {_kind(value)}")
 
 
 def _check_values(node: Any, source: str, path: str = "") -> None:
@@ -167,7 +219,10 @@ def load_config(overlays: Iterable[str | Path] = ()) -> Config:
     robot = RobotParams.from_config(merged)
     trajectory = TrajectorySettings.from_mapping(merged["trajectory"])
     simulation = SimulationSettings.from_mapping(merged["simulation"])
-    plugins = tuple(str(p) for p in (merged.get("plugins") or []))
+    bad = [p for p in (merged.get("plugins") or []) if not isinstance(p, str)]
+    if bad:
+        raise ConfigError(f"{where}: key 'plugins' must list module names or .py files, got {bad[0]!r}")
+    plugins = tuple(merged.get("plugins") or [])
     for plugin in plugins:
         load_plugin(plugin)
     settings = []

@@ -94,3 +94,23 @@ def test_scenario_that_combines_nothing(overlay):
 def test_unknown_scenario_lists_the_builtin_ones():
     with pytest.raises(ConfigError, match="unknown scenario 'S99'.*S1"):
         scenario_config("S99")
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"robot": {"rod": {"mass_kg": False}}}, r"'robot\.rod\.mass_kg' = False must be a number, not true or false"),
+    ({"robot": {"rod": {"mass_kg": True}}}, r"'robot\.rod\.mass_kg' = True must be a number"),
+    ({"robot": {"rod": {"length_m": "-1.106"}}}, r"'robot\.rod\.length_m' = '-1\.106' must be a number, not a name"),
+    ({"robot": {"rod": {"mass_kg": "five"}}}, r"'robot\.rod\.mass_kg' = 'five' must be a number"),
+    ({"simulation": {"method": 45}}, r"'simulation\.method' = 45 must be a name \(text\), not a number"),
+    ({"trajectory": {"start_deg": [0.0, 0.0]}}, r"'trajectory\.start_deg' must list 3 numbers, got 2"),
+    ({"trajectory": {"displacement_deg": [70, "41", -36]}}, r"'trajectory\.displacement_deg' must list numbers, got '41'"),
+    ({"robot": {"rod": 1.0}}, r"'robot\.rod' = 1\.0 must be a mapping, not a number"),
+    ({"plugins": [3]}, r"'plugins' must list module names or \.py files, got 3"),
+    ({"effects": {"friction": {"mu_static": "0.1"}}}, r"effects\.friction: 'mu_static' must be a number"),
+])
+def test_every_value_is_typed(overlay, data, match):
+    """A value of the wrong type is an error naming the file and the key, whatever the YAML spelling."""
+    path = overlay(data)
+    with pytest.raises(ConfigError, match=match) as caught:
+        load_config([path])
+    assert str(path) in str(caught.value)
