@@ -114,3 +114,4 @@ def test_every_value_is_typed(overlay, data, match):
     with pytest.raises(ConfigError, match=match) as caught:
         load_config([path])
     assert str(path) in str(caught.value)
+
