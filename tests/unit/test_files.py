@@ -1,4 +1,6 @@
 """Outputs: written atomically, with the user's usual permissions."""
+
+
 def test_outputs_get_the_users_usual_permissions(tmp_path):
     import os
     import stat
