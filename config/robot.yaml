@@ -46,5 +46,7 @@ simulation:
   max_step_s: 1.0e-3                 # CHOSEN: never step over a 1 ms feature of the command
   settle_s: 0.0                      # time held at the start pose before the motion [s]
   method: RK45                       # CHOSEN: scipy solve_ivp method (explicit, error-controlled)
+  evaluation_budget_per_s: 5.0e6     # CHOSEN: a run that needs more evaluations of the equations of motion per simulated
+                                     # second is crawling (diverging); the stiffest scenario, S7_preload, needs 1e6
   baumgarte_rad_s: 200.0             # CHOSEN: loop-closure drift correction, critically damped at 200 rad/s
                                      # (far below the error-controlled step rate, far above the motion's 5 Hz)

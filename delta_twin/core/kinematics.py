@@ -18,6 +18,14 @@ ARM_ANGLES_RAD = np.radians([0.0, 120.0, 240.0])
 Z = np.array([0.0, 0.0, 1.0])
 
 
+#: CHOSEN: closest approach to a serial singularity a path may make (cosine between rod and crank
+#: tip path, about 3 degrees; the paper's motion stays above 0.65)
+SERIAL_MARGIN = 0.05
+#: CHOSEN: closest approach to the parallel singularity (|det| of the unit rod directions; 0.68 at
+#: the paper's start pose, above 0.50 along its motion)
+PARALLEL_MARGIN = 0.02
+
+
 def arm_frames() -> tuple[np.ndarray, np.ndarray]:
     """u_k (radial) and a_k (motor axis) as (3, 3) arrays, one row per arm."""
     c, s = np.cos(ARM_ANGLES_RAD), np.sin(ARM_ANGLES_RAD)
@@ -122,6 +130,48 @@ class DeltaKinematics:
         wdot = v[None, :] - dc * np.asarray(dq_rad_s)[:, None]
         rhs = jq * ddq_rad_s2 + np.einsum("ij,ij->i", w, ddc) * np.asarray(dq_rad_s) ** 2 - np.einsum("ij,ij->i", wdot, wdot)
         return np.linalg.solve(jp, rhs)
+
+    def singularity_measures(self, q_rad, p_m=None) -> tuple[np.ndarray, float]:
+        """How far the pose is from the two singularities of a Delta robot (both 0 at the singularity).
+
+        Serial (per arm k, signed): (w_k . dc_k/dq_k) / (|w_k| l1), the cosine of the angle between
+        rod k and the crank tip's path: 0 when crank and rods line up (the arm is fully stretched or
+        folded: the edge of the workspace). Parallel: |det| of the three unit rod directions w_k /
+        |w_k|: 0 when the rods are coplanar (the platform is not held).
+        """
+        p = self.forward(q_rad) if p_m is None else np.asarray(p_m)
+        w, _jp, jq = self._jacobians(p, q_rad)
+        norms = np.linalg.norm(w, axis=1)
+        return jq / (norms * self.l1), float(abs(np.linalg.det(w / norms[:, None])))
+
+    def check_path(self, t_s, q_rad, what: str = "the command") -> None:
+        """KinematicsError naming the time and the arm where a motor path leaves the workspace.
+
+        Checked at every sample: an assembly exists (forward kinematics), no arm crosses or comes
+        within SERIAL_MARGIN of its serial singularity (crank and rods in line), and the rods stay
+        PARALLEL_MARGIN away from coplanar. A path through either singularity cannot be followed by
+        the plant (its loop equations become singular: the integrator would crawl there).
+        """
+        t_s = np.asarray(t_s, dtype=float)
+        q_rad = np.atleast_2d(np.asarray(q_rad, dtype=float))
+        previous = None
+        for t, q in zip(t_s, q_rad):
+            deg = np.round(np.degrees(q), 3).tolist()
+            try:
+                serial, parallel = self.singularity_measures(q)
+            except KinematicsError:
+                raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: no assembly at "
+                                      f"motor angles {deg} deg (the rods cannot reach the platform)") from None
+            crossed = (np.sign(serial) != np.sign(previous)) if previous is not None else np.zeros(3, bool)
+            near = np.abs(serial) < SERIAL_MARGIN
+            if np.any(crossed | near):
+                arms = ", ".join(ARM_NAMES[k] for k in np.flatnonzero(crossed | near))
+                raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: arm {arms} reaches "
+                                      f"its serial singularity (crank and rods in line) at motor angles {deg} deg")
+            if parallel < PARALLEL_MARGIN:
+                raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: the rods of the "
+                                      f"three arms become coplanar (parallel singularity) at motor angles {deg} deg")
+            previous = serial
 
     def motion(self, q, dq, ddq):
         """P, dP/dt, d2P/dt2 for sampled motor motion (N, 3) arrays."""

@@ -72,6 +72,9 @@ class SimulationSettings:
     settle_s: float = 0.0
     method: str = "RK45"
     baumgarte_rad_s: float = 200.0
+    #: evaluations of the equations of motion allowed per simulated second (a deterministic guard
+    #: against an integrator that crawls; not a wall-clock limit, so results never depend on load)
+    evaluation_budget_per_s: float = 5.0e6
 
     @classmethod
     def from_mapping(cls, sim: Mapping, where: str = "simulation") -> "SimulationSettings":

@@ -165,7 +165,7 @@ def _check_values(node: Any, source: str, path: str = "") -> None:
     leaf = path.rsplit(".", 1)[-1]
     positive = ("length_m", "mass_kg", "diameter_m", "spacing_m", "radius_m", "height_m", "l0_m",
                 "duration_s", "rate_hz", "modulus_Pa", "density_kg_m3", "rtol", "atol", "max_step_s",
-                "gravity_m_s2")
+                "gravity_m_s2", "budget_per_s")
     non_negative = ("inertia_kg_m2", "settle_s")      # tool_point_offset_m may be negative (P above the platform)
     if any(leaf.endswith(s) for s in positive) and node <= 0:
         raise ConfigError(f"{source}: key '{path}' = {node} must be positive")

@@ -47,6 +47,9 @@ from delta_twin.core.results import PlantResult
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
 
 LWA = pin.LOCAL_WORLD_ALIGNED
+#: CHOSEN: the command's path is checked against the workspace at 2 kHz (a 0.5 ms grid: the
+#: paper's motion moves less than 0.4 degree per sample)
+PATH_CHECK_RATE_HZ = 2000.0
 
 
 class MotorCommand(Protocol):
@@ -268,6 +271,18 @@ class Plant:
             y0 = effect.initial_state(y0, start)
         return y0
 
+    def check_reachable(self, command: MotorCommand, t0: float, t1: float) -> None:
+        """Refuse a command whose path leaves the workspace, before any integration (it would crawl there).
+
+        Checked with the closed-form kinematics at PATH_CHECK_RATE_HZ and at the command's own samples.
+        """
+        n = max(2, int(np.ceil((t1 - t0) * PATH_CHECK_RATE_HZ)) + 1)
+        t = np.linspace(t0, t1, n)
+        if isinstance(command, SampledCommand):
+            t = np.union1d(t, command.command.t[(command.command.t >= t0) & (command.command.t <= t1)])
+        q = np.array([command.evaluate(float(ti))[0] for ti in t])
+        self.dm.kin.check_path(t, q, what=f"{self.name}: the command")
+
     def evaluate(self, t: float, y: np.ndarray, command: MotorCommand):
         """One evaluation at (t, y) with every output: (dy/dt, {tau, p, v, a, q, dq, ddq, energy, joint_forces, ...})."""
         return self._evaluate(t, y, command, full=True)
@@ -285,13 +300,22 @@ class Plant:
             n = int(round((t_end - t_start) * self.output_rate_hz)) + 1
             t_out = np.linspace(t_start, t_end, n)
         t_out = np.asarray(t_out, dtype=float)
+        self.check_reachable(command, t_start - self.settle_s, t_end)
         y0 = self.start_state(command, t_start - self.settle_s)
         wall0 = time.perf_counter()
         self.n_evaluations = 0
 
+        budget = self.simulation.evaluation_budget_per_s * (t_end - t_start + self.settle_s)
+
         def fun(t, y):
             if progress is not None:
                 progress(t, t_end)
+            if self.n_evaluations > budget:
+                raise SimulationError(
+                    f"{self.name}: the integrator is crawling: {self.n_evaluations} evaluations by t = {t:.6f} s "
+                    f"of {t_end:.6f} s (budget {self.simulation.evaluation_budget_per_s:.3g} per simulated second, "
+                    "simulation.evaluation_budget_per_s); likely causes: an effect diverging (check its parameters), "
+                    "a contact too stiff for the tolerances, or a pose near a singularity")
             return self._evaluate(t, y, command)
 
         t0 = t_start - self.settle_s

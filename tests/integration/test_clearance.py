@@ -8,7 +8,7 @@ import pytest
 
 from delta_twin.io.config import load_config
 from delta_twin.effects.clearance import SphericalJointClearance
-from delta_twin.plant.model import ModelSpec
+from delta_twin.effects.base import ModelSpec
 from delta_twin.plant.loop import simulate
 from delta_twin.study.scenarios import scenario_config
 from delta_twin.study.reproduce import deviation_series

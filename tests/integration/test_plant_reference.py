@@ -5,8 +5,10 @@ import pytest
 
 from delta_twin.io.config import load_config
 from delta_twin.core.kinematics import DeltaKinematics
-from delta_twin.plant.model import DeltaModel, ModelSpec
-from delta_twin.plant.loop import energy_balance_rel_error, simulate
+from delta_twin.effects.base import ModelSpec
+from delta_twin.plant.model import DeltaModel
+from delta_twin.core.trajectory import QuinticTrajectory
+from delta_twin.plant.loop import Plant, energy_balance_rel_error, simulate
 from delta_twin.study.summary import reference_summary
 
 
@@ -100,3 +102,23 @@ def test_run_starts_where_a_sampled_command_starts(reference_cfg):
     P, V, _ = kin.motion(run.q, run.dq, run.ddq)
     np.testing.assert_allclose(run.p, P, atol=1e-8)
     np.testing.assert_allclose(run.v, V, atol=1e-5)
+
+
+def test_a_path_out_of_the_workspace_is_refused_before_simulating(overlay):
+    """170 degrees on motor A takes arm B through its serial singularity at t = 0.1225 s (the plant would crawl)."""
+    from delta_twin.core.errors import KinematicsError
+
+    cfg = load_config([overlay({"trajectory": {"displacement_deg": [170.0, 41.0, -36.0]}})])
+    plant = Plant.from_config(cfg)
+    with pytest.raises(KinematicsError, match=r"leaves the reachable workspace at t = 0\.12\d\d s: arm B"):
+        plant.run(QuinticTrajectory.from_config(cfg))
+    assert plant.n_evaluations == 0                      # refused before any integration
+
+
+def test_a_crawling_integrator_is_stopped_with_where_and_why(overlay):
+    """The evaluation budget (deterministic, not wall clock) names the scenario and the sim time reached."""
+    from delta_twin.core.errors import SimulationError
+
+    cfg = load_config([overlay({"simulation": {"evaluation_budget_per_s": 1000.0}})])
+    with pytest.raises(SimulationError, match=r"reference: the integrator is crawling: \d+ evaluations by t = 0\.\d+ s"):
+        simulate(cfg)
