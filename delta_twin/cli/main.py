@@ -6,7 +6,9 @@ printed as ``ERROR: ...`` with exit code 1; anything else is a bug and shows its
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from delta_twin.core.errors import DeltaTwinError
@@ -81,20 +83,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised like Ctrl-C so that every output under way is cleaned up on the way out."""
+
+
+def _on_sigterm(signum, frame):  # noqa: ARG001
+    raise Terminated()
+
+
 def main(argv=None) -> int:
+    from delta_twin.io.files import check_output_file, check_output_folder
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if threading.current_thread() is threading.main_thread() \
+        else None
     try:
+        # an output location that cannot be written is refused before the work starts
+        if getattr(args, "out", None):
+            check_output_folder(args.out)
+        if getattr(args, "apply", None):
+            check_output_file(args.apply, "--apply")
         return args.func(args)
     except DeltaTwinError as exc:
         print(f"ERROR: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print("ERROR: interrupted; earlier results are unchanged", file=sys.stderr)
         return 130
+    except Terminated:
+        print("ERROR: terminated (SIGTERM); earlier results are unchanged", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

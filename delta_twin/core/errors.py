@@ -25,5 +25,9 @@ class BagError(DeltaTwinError):
     """A bag directory that is not a readable rosbag2 bag, or a bag that cannot be written."""
 
 
+class OutputError(DeltaTwinError):
+    """An output location that cannot be written (a file where a folder is asked, no permission)."""
+
+
 class MeasurementError(DeltaTwinError):
     """A measurement file that breaks the contract (shared/measurement-format.md)."""

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from delta_twin.core.errors import OutputError
+
 
 def current_umask() -> int:
     """The process's umask (read by setting it and putting it back)."""
@@ -65,4 +67,33 @@ def save_figure(fig, path: str | Path) -> Path:
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
+    return path
+
+
+def check_output_folder(path: str | Path, what: str = "--out") -> Path:
+    """Refuse, before any work, a folder that cannot be written: a file in its place, or no permission.
+
+    The folder itself need not exist; its nearest existing ancestor must be a writable folder.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{what} {path}: is a file, not a folder")
+    ancestor = path if path.exists() else path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputError(f"{what} {path}: {ancestor} is a file, so the folder cannot be made")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise OutputError(f"{what} {path}: no permission to write in {ancestor}")
+    return path
+
+
+def check_output_file(path: str | Path, what: str) -> Path:
+    """Refuse, before any work, a file that cannot be written (a folder in its place, or no permission)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{what} {path}: is a folder, not a file")
+    check_output_folder(path.parent if str(path.parent) else Path("."), what)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{what} {path}: no permission to write it")
     return path

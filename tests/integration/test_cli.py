@@ -68,3 +68,29 @@ def test_installed_command_finds_its_config_outside_the_source_tree(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     installed = Path(sys.prefix) / "share" / "delta_twin" / "config" / "robot.yaml"
     assert Path(summary["config_sources"][0]) == installed
+
+
+@pytest.mark.parametrize("kind", ["file", "under_a_file", "unwritable"])
+def test_an_output_location_that_cannot_be_written_is_refused_before_the_work(tmp_path, capsys, kind):
+    import os
+
+    if kind == "file":
+        out = tmp_path / "taken"
+        out.write_text("not a folder")
+        match = "is a file, not a folder"
+    elif kind == "under_a_file":
+        (tmp_path / "taken").write_text("not a folder")
+        out = tmp_path / "taken" / "out"
+        match = "is a file, so the folder cannot be made"
+    else:
+        if os.geteuid() == 0:
+            pytest.skip("root writes anywhere")
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        out = locked / "out"
+        match = "no permission to write"
+    t0 = __import__("time").perf_counter()
+    assert main(["run", "S3", "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("ERROR: --out ") and match in err
+    assert __import__("time").perf_counter() - t0 < 5.0          # S3 takes half a minute: nothing was run
