@@ -112,10 +112,12 @@ def main(argv=None) -> int:
         print(f"ERROR: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("ERROR: interrupted; earlier results are unchanged", file=sys.stderr)
+        print("ERROR: interrupted; every output is either its earlier complete result or the new complete one",
+              file=sys.stderr)
         return 130
     except Terminated:
-        print("ERROR: terminated (SIGTERM); earlier results are unchanged", file=sys.stderr)
+        print("ERROR: terminated (SIGTERM); every output is either its earlier complete result or the new complete "
+              "one", file=sys.stderr)
         return 143
     finally:
         if previous is not None:

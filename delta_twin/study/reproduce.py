@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from delta_twin.study import paper
-from delta_twin.io.files import write_json, write_text
+from delta_twin.io.files import replaced_folder, write_json, write_text
 from delta_twin.io.records import write_run_bag
 from delta_twin.core.contract import PAPER_CHANNELS as CHANNELS
 from delta_twin.core.contract import UNITS
@@ -131,18 +131,25 @@ def _run_all(configs: dict, jobs: int, progress: bool, print_fn: Callable) -> di
 
 def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, print_fn: Callable = print,
               scenarios: Sequence[str] | None = None, jobs: int | None = None) -> dict:
-    from delta_twin.study.plots import plot_deviations, plot_reference
-
     if jobs is None:
         jobs = min(2, os.cpu_count() or 1)
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "plots").mkdir(exist_ok=True)
+    final = Path(out)
     cases = select_cases(scenarios)
     wall0 = time.perf_counter()
     names = ["reference"] + [c.name for c in cases]
     configs = {name: scenario_config(name, models) for name in names}   # every config checked before any run
+    with replaced_folder(final, "delta-twin study") as out:             # one folder, one study: all or nothing
+        (out / "plots").mkdir()
+        summary = _study(out, models, progress, cases, names, configs, jobs, wall0, print_fn)
+    print_fn(f"\nstudy done in {summary['study_wall_time_s']:.0f} s: report at {final / 'report.md'}")
+    return summary
+
+
+def _study(out: Path, models, progress, cases, names, configs, jobs, wall0, print_fn) -> dict:
+    """The study's runs and outputs, written into ``out`` (a new folder that replaces --out when complete)."""
+    from delta_twin.study.plots import plot_deviations, plot_reference
+
     results = _run_all(configs, jobs, progress, print_fn)
     for name in names:
         cfg = configs[name]
@@ -200,7 +207,6 @@ def run_study(out: Path, models: Sequence[str] = (), progress: bool = True, prin
     print_fn(format_table(reference_table(summary["reference"])))
     print_fn("")
     print_fn(scenario_table_text(summary, cases))
-    print_fn(f"\nstudy done in {summary['study_wall_time_s']:.0f} s: report at {out / 'report.md'}")
     return summary
 
 

@@ -7,7 +7,7 @@ from typing import Callable, Sequence
 from delta_twin.io.config import load_config, load_yaml, resolve_scenario
 from delta_twin.core.settings import Config
 from delta_twin.core.errors import ConfigError
-from delta_twin.io.files import write_json
+from delta_twin.io.files import replaced_folder, write_json
 from delta_twin.plant.loop import Plant
 from delta_twin.io.progress import sim_time_bar
 from delta_twin.io.records import write_run_bag
@@ -45,18 +45,19 @@ def run_scenario(scenario, models, out: Path, progress: bool = True, print_fn: C
     from delta_twin.study.plots import plot_reference
     from delta_twin.study.summary import format_table, reference_summary, reference_table
 
+    out = Path(out)
     cfg = scenario_config(scenario, models)
-    result, trajectory = simulate_scenario(cfg, progress)
-    name = result.scenario
-    out.mkdir(parents=True, exist_ok=True)
-    command = trajectory.sample(cfg.simulation.output_rate_hz)
-    write_run_bag(out / "bags" / name, result, command, overwrite=True)
-    summary = reference_summary(result, trajectory)
-    plot = out / f"{name}.png"
-    plot_reference(result, plot)
-    doc = {"scenario": name, "config_sources": list(cfg.sources), "reference" if name == "reference" else name: summary,
-           "effects": result.info["effects"], "plot": str(plot)}
-    write_json(out / "summary.json", doc)
+    with replaced_folder(out, f"delta-twin run {scenario}") as work:     # one folder, one run: all or nothing
+        result, trajectory = simulate_scenario(cfg, progress)
+        name = result.scenario
+        command = trajectory.sample(cfg.simulation.output_rate_hz)
+        write_run_bag(work / "bags" / name, result, command, overwrite=True)
+        summary = reference_summary(result, trajectory)
+        plot_reference(result, work / f"{name}.png")
+        doc = {"scenario": name, "config_sources": list(cfg.sources),
+               "reference" if name == "reference" else name: summary,
+               "effects": result.info["effects"], "plot": str(out / f"{name}.png")}
+        write_json(work / "summary.json", doc)
     print_fn(f"{name}: {cfg.scenario_description}  (wall time {result.info['wall_time_s']:.2f} s, "
              f"{result.info['n_steps']} steps)")
     print_fn(format_table(reference_table(summary)))
