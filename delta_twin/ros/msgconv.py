@@ -21,15 +21,15 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from delta_twin.core.errors import DeltaTwinError
-from delta_twin.core.contract import FRAME, MOTOR_NAMES, TOPIC_TYPES
+from delta_twin.core.contract import (CLOCK, EE_POSITION, EE_VELOCITY, FRAME, JOINT_REFERENCE, JOINT_STATES,
+                                      MOTOR_NAMES, TOPIC_TYPES)
 from delta_twin.core.trajectory import JointCommand
 
 NS = 1_000_000_000
 BASE_FRAME = FRAME
 # types whose CDR starts with a std_msgs/Header or a builtin_interfaces/Time that holds the
 # sample time (DiagnosticArray is left out: its stamp is when the report was made, often wall time)
-STAMPED_TYPES = frozenset({TOPIC_TYPES[t] for t in ("/joint_states", "/delta/ee_position", "/delta/ee_velocity",
-                                                     "/delta/joint_reference", "/clock")}
+STAMPED_TYPES = frozenset({TOPIC_TYPES[t] for t in (JOINT_STATES, EE_POSITION, EE_VELOCITY, JOINT_REFERENCE, CLOCK)}
                           | {"builtin_interfaces/msg/Time"})
 
 

@@ -2,8 +2,9 @@
 
 Messages are published raw (the bag's CDR bytes, not re-encoded), in log-time order, each on
 ``topic_prefix`` + its recorded topic (e.g. prefix '/measured' turns a recorded robot into
-the monitor's measurement). Topics recorded as latched (TRANSIENT_LOCAL, e.g. the command on
-/delta/joint_reference) are replayed latched, the others reliable and volatile.
+the monitor's measurement). Topics recorded as latched (their recorded publishers all offered
+TRANSIENT_LOCAL, as the bag's QoS profiles say, e.g. the command on /delta/joint_reference) are
+replayed latched, the others reliable and volatile.
 
 With ``publish_clock`` (default) the player publishes rosgraph_msgs/Clock on ``clock_topic``
 (default ``/clock``, not prefixed) with each new log time before that time's messages, so nodes
@@ -24,44 +25,16 @@ the bag has been played; otherwise it stays up (latched topics stay available).
 """
 from __future__ import annotations
 
-from pathlib import Path
-
-import yaml
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from delta_twin.io.bag import METADATA_FILE, BagReader
 from delta_twin.core import contract
+from delta_twin.io.bag import BagReader
 from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, declare, run_node,
                wait_for_readers)
 from delta_twin.ros.msgconv import MessageError, message_class, time_msg_ns
 
 CLOCK_TOPIC = contract.CLOCK
-
-
-def recorded_latched(bag_path) -> set:
-    """Topics whose recorded publishers all offered TRANSIENT_LOCAL (from metadata.yaml)."""
-    try:
-        info = yaml.safe_load((Path(bag_path) / METADATA_FILE).read_text(encoding="utf-8"))
-        entries = info["rosbag2_bagfile_information"]["topics_with_message_count"] or []
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
-        return set()
-    latched = set()
-    for entry in entries:
-        meta = entry.get("topic_metadata", {}) if isinstance(entry, dict) else {}
-        profiles = meta.get("offered_qos_profiles")
-        if isinstance(profiles, str):  # older rosbag2 stored the list as a YAML string
-            try:
-                profiles = yaml.safe_load(profiles)
-            except yaml.YAMLError:
-                profiles = None
-        if not isinstance(profiles, list) or not profiles:
-            continue
-        durabilities = [p.get("durability") if isinstance(p, dict) else None for p in profiles]
-        if all(d in ("transient_local", DurabilityPolicy.TRANSIENT_LOCAL.value) for d in durabilities):
-            latched.add(str(meta.get("name")))
-    return latched
 
 
 class PlayerNode(Node):
@@ -97,7 +70,7 @@ class PlayerNode(Node):
         names = selected or list(in_bag)
         if self.publish_clock and CLOCK_TOPIC in names:
             names.remove(CLOCK_TOPIC)
-        latched = recorded_latched(self.bag_path)
+        latched = self.reader.latched_topics()
         self.pubs = {}
         for topic in names:
             msgtype = in_bag[topic][0]

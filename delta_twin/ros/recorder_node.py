@@ -14,8 +14,9 @@ is the reporting node's clock) get the newest sample stamp seen so far.
 
 The bag is written to ``bag_path`` on shutdown (Ctrl-C, SIGTERM or node destruction); until
 then it grows in a ``<bag_path>.partial-*`` folder, so a half-written bag never appears under
-the name. An existing bag is kept unless ``overwrite`` is true. Only message types known to
-delta_twin.io.msgdefs can be recorded; other topics are reported and skipped.
+the name. An existing bag is kept unless ``overwrite`` is true. Message types of ROS 2 Jazzy
+(the type store of ``rosbags``, which gives the bag its definitions) can be recorded; other
+topics are reported and skipped.
 """
 from __future__ import annotations
 
@@ -23,9 +24,8 @@ import rclpy.logging
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from delta_twin.io.bag import BagWriter
-from delta_twin.io.msgdefs import MSGDEFS
 from delta_twin.core import contract
+from delta_twin.io.bag import BagWriter, has_definition
 from delta_twin.ros.common import declare, run_node
 from delta_twin.ros.msgconv import MessageError, header_stamp_ns, message_class
 
@@ -69,12 +69,12 @@ class RecorderNode(Node):
         for topic in missing:
             if topic not in available:
                 continue
-            known = [t for t in available[topic] if t in MSGDEFS]
+            known = [t for t in available[topic] if has_definition(t)]
             if not known:
                 if topic not in self._skipped:
                     self._skipped.add(topic)
-                    self.get_logger().error(f"{topic}: type {available[topic]} has no definition in "
-                                            "delta_twin.io.msgdefs; not recorded")
+                    self.get_logger().error(f"{topic}: type {available[topic]} is not a ROS 2 Jazzy "
+                                            "message type, so the bag has no definition for it; not recorded")
                 continue
             msgtype = known[0]
             try:
