@@ -459,7 +459,7 @@ def _read_bag(path: Path):
         xyz = np.empty((len(ts), 3))
         for i, m in enumerate(msgs[topic]):
             if m.header.frame_id not in (FRAME, ""):
-                raise MeasurementError(f"{w(i)}: frame_id '{m.header.frame_id}', expected 'base'")
+                raise MeasurementError(f"{w(i)}: frame_id '{m.header.frame_id}', expected '{FRAME}'")
             v = getattr(m, attr)
             xyz[i] = (v.x, v.y, v.z)
         _check_finite(xyz, w, f"{attr} (x, y, z)")

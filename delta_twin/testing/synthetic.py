@@ -147,9 +147,9 @@ def drop(m: SyntheticMeasurement, *channels: str) -> SyntheticMeasurement:
 # -- writers ------------------------------------------------------------------------------------
 def write_bag(path, m: SyntheticMeasurement, *, with_reference: bool = True, overwrite: bool = False) -> Path:
     """The measurement as a rosbag2 bag (MCAP) in the contract's topics; stamps absolute from t0_abs_s."""
-    from delta_twin.io.bag import BagWriter, ros_time
-    from delta_twin.core.contract import (EE_ACCELERATION, EE_POSITION, EE_VELOCITY, FRAME, JOINT_REFERENCE,
+    from delta_twin.core.contract import (AXES, EE_ACCELERATION, EE_POSITION, EE_VELOCITY, FRAME, JOINT_REFERENCE,
                                           JOINT_STATES, MOTOR_NAMES)
+    from delta_twin.io.bag import BagWriter, ros_time
     from delta_twin.io.records import TOPICS
 
     t0 = int(round(m.t0_abs_s * _NS))
@@ -158,12 +158,12 @@ def write_bag(path, m: SyntheticMeasurement, *, with_reference: bool = True, ove
         return t0 + int(round(float(t) * _NS))
     topics = {"r_P": EE_POSITION, "v_P": EE_VELOCITY, "a_P": EE_ACCELERATION}
     with BagWriter(path, overwrite=overwrite) as bag:
-        bag.add_topic(JOINT_STATES, TOPICS[JOINT_STATES][0], TOPICS[JOINT_STATES][1])
+        bag.add_topic(JOINT_STATES, *TOPICS[JOINT_STATES])
         for name in m.ee:
-            bag.add_topic(topics[name], TOPICS[topics[name]][0], TOPICS[topics[name]][1])
+            bag.add_topic(topics[name], *TOPICS[topics[name]])
         if with_reference:
             c = m.command
-            bag.add_topic(JOINT_REFERENCE, TOPICS[JOINT_REFERENCE][0], TOPICS[JOINT_REFERENCE][1])
+            bag.add_topic(JOINT_REFERENCE, *TOPICS[JOINT_REFERENCE])
             bag.write(JOINT_REFERENCE, ns(c.t[0]), {
                 "header": {"stamp": ros_time(ns(c.t[0])), "frame_id": ""},
                 "joint_names": list(MOTOR_NAMES),
@@ -185,7 +185,7 @@ def write_bag(path, m: SyntheticMeasurement, *, with_reference: bool = True, ove
                 v = m.ee[name][1][i]
                 key = "point" if name == "r_P" else "vector"
                 bag.write(topics[name], t_ns, {"header": {"stamp": stamp, "frame_id": FRAME},
-                                               key: {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}})
+                                               key: {axis: float(x) for axis, x in zip(AXES, v)}})
     return Path(path)
 
 

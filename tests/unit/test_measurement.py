@@ -5,11 +5,14 @@ import warnings
 import numpy as np
 import pytest
 
-from delta_twin.io.bag import BagWriter, ros_time
+from rosbags.highlevel import AnyReader
+
+from delta_twin.core.contract import AXES, EE_POSITION, FRAME, JOINT_REFERENCE, JOINT_STATES, MOTOR_NAMES
 from delta_twin.core.errors import MeasurementError
+from delta_twin.io.bag import BagWriter, ros_time
 from delta_twin.io.measurement import (MeasurementWarning, command_from_angles, difference_weights, load_measurement,
                                     noise_std)
-from delta_twin.io.records import EE_POSITION, JOINT_REFERENCE, JOINT_STATES, TOPICS
+from delta_twin.io.records import TOPICS
 from delta_twin.testing.synthetic import config_with, drop, make_measurement, write_bag, write_csv
 
 T0 = 1_700_000_123.25          # an absolute start, as a real recording has
@@ -30,7 +33,8 @@ def quiet():
 
 
 def test_bag_irregular_rates_and_absolute_start(tmp_path, synth):
-    m = load_measurement(write_bag(tmp_path / "rec", synth))
+    path = write_bag(tmp_path / "rec", synth)
+    m = load_measurement(path)
     assert m.form == "bag" and m.command_source == "joint_reference"
     assert m.t0_abs_s == pytest.approx(T0, abs=1e-6)
     assert m.present == ["q_a", "q_b", "q_c", "r_P", "v_P", "a_P", "TA", "TB", "TC"] and m.missing == []
@@ -43,6 +47,19 @@ def test_bag_irregular_rates_and_absolute_start(tmp_path, synth):
     np.testing.assert_allclose(m.channels["r_P"].values, synth.ee["r_P"][1])
     np.testing.assert_allclose(m.command.ddq, synth.command.ddq)
     assert "r_P (56 samples" in m.describe()
+    # the independent reader (rosbags, definitions from the bag) sees the same stamps and values
+    with AnyReader([path]) as reader:
+        conns = [c for c in reader.connections if c.topic in (JOINT_STATES, EE_POSITION)]
+        got = {JOINT_STATES: [], EE_POSITION: []}
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            got[conn.topic].append((t_ns, reader.deserialize(raw, conn.msgtype)))
+    t0_ns = round(T0 * 1e9)
+    js = got[JOINT_STATES]
+    assert [t for t, _ in js] == [t0_ns + round(t * 1e9) for t in synth.t_joints]
+    assert all(list(msg.name) == list(MOTOR_NAMES) for _, msg in js)
+    np.testing.assert_array_equal([msg.effort for _, msg in js], synth.tau)
+    np.testing.assert_array_equal([[getattr(msg.point, a) for a in AXES] for _, msg in got[EE_POSITION]],
+                                  synth.ee["r_P"][1])
 
 
 def test_csv_takes_the_command_from_the_motor_angles(tmp_path, synth, quiet):
@@ -74,7 +91,7 @@ def test_bag_without_reference_uses_the_motor_angles(tmp_path, synth):
     m = load_measurement(write_bag(tmp_path / "rec", synth, with_reference=False))
     assert m.command_source == "motor_angles"
     assert m.command.t[0] < 0.0 <= m.channels["q_a"].t[0] + 1e-12   # aligned on the first joint state, padded
-    with pytest.raises(MeasurementError, match="no /delta/joint_reference"):
+    with pytest.raises(MeasurementError, match=f"no {JOINT_REFERENCE}"):
         load_measurement(tmp_path / "rec", command_source="joint_reference")
 
 
@@ -156,23 +173,23 @@ def test_csv_unreachable_command(tmp_path):
 
 
 # -- bad input: bags -------------------------------------------------------------------------------
-def _bag(path, joint_rows, names=("motor_a", "motor_b", "motor_c"), reference=None, ee=None):
+def _bag(path, joint_rows, names=MOTOR_NAMES, reference=None, ee=None):
     """A bag from (t [s], position, velocity, effort) rows; reference: (t, q) rows; ee: (t, xyz) rows."""
     base = int(T0 * 1e9)
     with BagWriter(path) as bag:
-        bag.add_topic(JOINT_STATES, *TOPICS[JOINT_STATES][:2])
+        bag.add_topic(JOINT_STATES, *TOPICS[JOINT_STATES])
         if reference is not None:
-            bag.add_topic(JOINT_REFERENCE, *TOPICS[JOINT_REFERENCE][:2])
+            bag.add_topic(JOINT_REFERENCE, *TOPICS[JOINT_REFERENCE])
             bag.write(JOINT_REFERENCE, base, {"header": {"stamp": ros_time(base), "frame_id": ""},
                                               "joint_names": list(names),
                                               "points": [{"positions": q, "time_from_start": ros_time(int(t * 1e9))}
                                                          for t, q in reference]})
         if ee is not None:
-            bag.add_topic(EE_POSITION, *TOPICS[EE_POSITION][:2])
+            bag.add_topic(EE_POSITION, *TOPICS[EE_POSITION])
             for t, p in ee:
                 ns = base + int(round(t * 1e9))
-                bag.write(EE_POSITION, ns, {"header": {"stamp": ros_time(ns), "frame_id": "base"},
-                                            "point": dict(zip("xyz", map(float, p)))})
+                bag.write(EE_POSITION, ns, {"header": {"stamp": ros_time(ns), "frame_id": FRAME},
+                                            "point": dict(zip(AXES, map(float, p)))})
         for i, (t, pos, vel, eff) in enumerate(joint_rows):
             ns = base + int(round(t * 1e9))
             bag.write(JOINT_STATES, base + i * 1000, {"header": {"stamp": ros_time(ns), "frame_id": ""},
@@ -187,14 +204,14 @@ def _rows(n=30):
 
 def test_bag_wrong_joint_names(tmp_path):
     path = _bag(tmp_path / "b", _rows(), names=("joint1", "joint2", "joint3"))
-    with pytest.raises(MeasurementError, match=r"/joint_states sample 0 .*joint names \['joint1'.*lack motor_a"):
+    with pytest.raises(MeasurementError, match=rf"{JOINT_STATES} sample 0 .*joint names \['joint1'.*lack {MOTOR_NAMES[0]}"):
         load_measurement(path)
 
 
 def test_bag_nan_effort(tmp_path):
     rows = _rows()
     rows[7] = (rows[7][0], rows[7][1], [], [1.0, float("nan"), 3.0])
-    with pytest.raises(MeasurementError, match=r"/joint_states sample 7 \(t = 0.007000 s\): effort\[motor_b\] = nan"):
+    with pytest.raises(MeasurementError, match=rf"{JOINT_STATES} sample 7 \(t = 0.007000 s\): effort\[{MOTOR_NAMES[1]}\] = nan"):
         load_measurement(_bag(tmp_path / "b", rows))
 
 
@@ -202,13 +219,13 @@ def test_bag_nan_effort(tmp_path):
 def test_bag_stamps_out_of_order_or_duplicated(tmp_path, stamp, match):
     rows = _rows()
     rows[10] = (stamp,) + rows[10][1:]
-    with pytest.raises(MeasurementError, match=rf"/joint_states sample 10 .*{match}"):
+    with pytest.raises(MeasurementError, match=rf"{JOINT_STATES} sample 10 .*{match}"):
         load_measurement(_bag(tmp_path / "b", rows))
 
 
 def test_bag_unreachable_reference(tmp_path):
     ref = [(i * 1e-3, [3.1 * min(i, 10) / 10, 0.0, 0.0]) for i in range(20)]
-    with pytest.raises(MeasurementError, match=r"/delta/joint_reference sample 1\d .*cannot reach"):
+    with pytest.raises(MeasurementError, match=rf"{JOINT_REFERENCE} sample 1\d .*cannot reach"):
         load_measurement(_bag(tmp_path / "b", _rows(), reference=ref))
 
 
