@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import struct
 import uuid
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
@@ -71,8 +72,10 @@ QOS_PRESETS = {
 }
 # custom_data entry of every bag (see the module docstring)
 CUSTOM_DATA = {"writer": "delta_twin"}
-# what a damaged file or message makes rosbags raise (it reports I/O trouble as OSError)
-_READ_ERRORS = (ReaderError, SerdeError, TypesysError, OSError)
+# what a damaged file or message makes rosbags (and the zstd and struct code under it) raise: its own
+# errors, OSError for I/O, and whatever bytes overwritten in a record header or payload trigger
+_READ_ERRORS = (ReaderError, SerdeError, TypesysError, OSError, ValueError, OverflowError, IndexError, KeyError,
+                EOFError, struct.error, RuntimeError, NotImplementedError, AssertionError, MemoryError)
 # numpy dtype of each CDR primitive, as rosbags' serialiser wants arrays of them
 _DTYPES = {"bool": np.bool_, "byte": np.byte, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
            "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,

@@ -70,6 +70,12 @@ FK_TOLERANCE_M = 5e-3
 #: a reconstructed command "starts at rest" below this fraction of its peak speed; then padded
 REST_SPEED_FRACTION = 0.05
 PAD_SAMPLES = 20
+#: CHOSEN: a step between stamps longer than 50 median steps and 0.1 s is a gap in the recording
+#: (a 250 Hz tracker that drops 50 ms stays far below; an hour's shift is far above)
+GAP_STEPS = 50.0
+GAP_MIN_S = 0.1
+#: CHOSEN: fewer samples than this in a channel make its noise floor and windows unreliable (warned)
+FEW_SAMPLES = 50
 
 _JOINT_STATES = JOINT_STATES
 _EE = {"r_P": (EE_POSITION, "point"), "v_P": (EE_VELOCITY, "vector"), "a_P": (EE_ACCELERATION, "vector")}
@@ -199,6 +205,16 @@ def load_measurement(path, *, command_source: str = "auto", cfg: Mapping | None 
         command, info = command_from_angles(qs, where=str(path))
         used = "motor_angles"
         notes.append(f"command reconstructed from the measured motor angles: {info}")
+    if not any(c in channels for c in CHANNELS):
+        what = f"only {_REFERENCE}" if reference is not None else "no channel of the contract"
+        raise MeasurementError(f"{path}: nothing measured to compare: the {form} holds {what} (no motor angles, "
+                               "torques or tool point; see shared/measurement-format.md)")
+    few = {c: len(ch) for c, ch in channels.items() if c in CHANNELS and len(ch) < FEW_SAMPLES}
+    if few:
+        text = (f"{path}: few samples ({', '.join(f'{c} {n}' for c, n in few.items())}; fewer than {FEW_SAMPLES}): "
+                "noise floors and windows from so few samples are unreliable")
+        notes.append(text)
+        warnings.warn(text, MeasurementWarning, stacklevel=2)
     missing = [c for c in CHANNELS if c not in channels]
     if missing:
         text = f"{path}: not measured, so not compared: {', '.join(missing)}"
@@ -219,7 +235,11 @@ def _check_finite(values: np.ndarray, where_fn, what: str) -> None:
 
 
 def _check_stamps(t: np.ndarray, where_fn) -> None:
-    """Strictly increasing stamps in the order recorded; names the first sample that breaks it."""
+    """Strictly increasing stamps without gaps, in the order recorded; names the first sample that breaks it.
+
+    A gap (a step longer than GAP_STEPS median steps and GAP_MIN_S) means two recordings in one, or
+    a clock that jumped: the plant would simulate the whole gap, so it is refused with where it is.
+    """
     if len(t) < 2:
         return
     dt = np.diff(t)
@@ -228,6 +248,13 @@ def _check_stamps(t: np.ndarray, where_fn) -> None:
         kind = "duplicated stamp (equal to the sample before)" if dt[i - 1] == 0 else \
             f"stamp out of order ({dt[i - 1]:.6g} s before the sample before it)"
         raise MeasurementError(f"{where_fn(i)}: {kind}")
+    median = float(np.median(dt))
+    gaps = dt > max(GAP_STEPS * median, GAP_MIN_S)
+    if gaps.any():
+        i = int(np.argmax(gaps)) + 1
+        raise MeasurementError(f"{where_fn(i)}: the stamps jump by {dt[i - 1]:.6g} s after the sample before "
+                               f"(the median step is {median:.3g} s): a gap in the recording (two recordings in "
+                               "one, or a clock that jumped); split the file at the gap or remove the rows")
 
 
 def _check_radians(path: Path, ch: Channel) -> None:
@@ -572,6 +599,8 @@ def _read_csv(path: Path):
     if "t" not in header:
         raise MeasurementError(f"{path}: no 't' column (the contract's columns: {','.join(CSV_COLUMNS)})")
     n = len(rows) - 1
+    if n == 0:
+        raise MeasurementError(f"{path}: the CSV has its header line only: no samples")
     data = np.full((n, len(header)), np.nan)
     for i, row in enumerate(rows[1:]):
         line = i + 2
