@@ -1,4 +1,6 @@
 """Physical effects the plant can switch on; each lives in its own module (see base.py)."""
-from delta_twin.effects.base import EFFECTS, Effect, Parameter, available_effects, build_effects, effect_class, register  # noqa: F401
+from delta_twin.effects.base import (  # noqa: F401
+    EFFECTS, Effect, FitSpec, Parameter, available_effects, build_effects, effect_class, register)
 
-__all__ = ["EFFECTS", "Effect", "Parameter", "available_effects", "build_effects", "effect_class", "register"]
+__all__ = ["EFFECTS", "Effect", "FitSpec", "Parameter", "available_effects", "build_effects", "effect_class",
+           "register"]

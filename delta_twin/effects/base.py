@@ -28,7 +28,7 @@ import abc
 import importlib
 import importlib.util
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar, Mapping
 
@@ -68,6 +68,38 @@ class Parameter:
             raise ConfigError(f"{where}: '{self.name}' = {value} [{self.unit}] is outside its physical range "
                               f"{lo}{self.lower}, {self.upper}]")
         return value
+
+
+@dataclass(frozen=True)
+class FitSpec:
+    """How ``diagnose`` identifies an effect: read from the effect class, built-in or a user's (``FitSpec.of``).
+
+    An effect class declares, all optional (values in the parameters' units):
+    ``fit_parameters`` (names to identify; default every numeric parameter), ``fit_start``
+    ({name: start value}; also the value of a parameter config/effects.yaml does not give),
+    ``fit_null`` ({name: value at which the effect vanishes}: the nominal run then doubles as the
+    sensitivity run), ``fit_simulation`` (overrides of ``simulation`` for its identification runs,
+    e.g. looser tolerances) and ``fit_chaotic`` (True when its runs do not reproduce in time, e.g.
+    impacts: it is fitted on the low-passed residual).
+    """
+
+    parameters: tuple[str, ...]
+    start: Mapping[str, float] = field(default_factory=dict)
+    null: Mapping[str, float] = field(default_factory=dict)
+    simulation: Mapping[str, float] = field(default_factory=dict)
+    chaotic: bool = False
+    #: forward-difference step of the sensitivity runs, relative to the start value
+    rel_step: float = 0.2
+
+    @classmethod
+    def of(cls, effect: type[Effect]) -> FitSpec:
+        """The fit settings an effect class declares (its ``fit_*`` attributes, defaults where absent)."""
+        names = getattr(effect, "fit_parameters", None)
+        if names is None:
+            names = tuple(p.name for p in effect.parameters if p.choices is None)
+        return cls(tuple(names), dict(getattr(effect, "fit_start", None) or {}),
+                   dict(getattr(effect, "fit_null", None) or {}), dict(getattr(effect, "fit_simulation", None) or {}),
+                   bool(getattr(effect, "fit_chaotic", False)))
 
 
 class Effect(abc.ABC):

@@ -51,6 +51,12 @@ class SphericalJointClearance(Effect):
         Parameter("impact_penetration_m", "m", 0.0, lower_inclusive=False,
                   doc="adams_impact: penetration d at which the damping reaches c_max"),
     )
+    # for diagnose: the gap is fitted, the contact law and material stay; impact timing does not
+    # reproduce (chaotic), and RK45 rtol 1e-4 changes its deviations by < 1e-3 of their size
+    fit_parameters = ("clearance_m",)
+    fit_null = {"clearance_m": 0.0}
+    fit_simulation = {"rtol": 1e-4, "atol": 1e-7}
+    fit_chaotic = True
 
     def configure(self, spec) -> None:
         spec.clearance = True

@@ -158,6 +158,10 @@ class RodFlexibility(Effect):
         Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
                   doc="1: start with the rods in their static sag under gravity; 0: start straight"),
     )
+    # for diagnose: the damping is the only continuous parameter (the rod stiffness is the robot's
+    # E and d); RK45 rtol 1e-5 changes its deviations by < 1e-3 of their size
+    fit_parameters = ("damping_ratio",)
+    fit_simulation = {"rtol": 1e-5, "atol": 1e-8}
 
     def _validate(self, where: str) -> None:
         from delta_twin.core.errors import ConfigError

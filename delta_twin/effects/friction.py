@@ -30,6 +30,10 @@ class SphericalJointFriction(Effect):
         Parameter("regularisation_velocity_rad_s", "rad/s", 0.0, lower_inclusive=False,
                   doc="angular speed below which the torque fades linearly to zero (tanh)"),
     )
+    # for diagnose: the torque is mu |F| r, so only mu r is identifiable; mu stays the paper's
+    # steel/lard-oil value and the lever r is fitted (zero r: no friction)
+    fit_parameters = ("ball_radius_m",)
+    fit_null = {"ball_radius_m": 0.0}
 
     def _validate(self, where: str) -> None:
         from delta_twin.core.errors import ConfigError

@@ -19,6 +19,11 @@ class MotorCoulombFriction(Effect):
         Parameter("regularisation_velocity_rad_s", "rad/s", 0.0, lower_inclusive=False,
                   doc="speed below which the torque fades to zero (tanh)"),
     )
+    # for diagnose: the effect is its parameter (config default 0, the null: hence a start value); the
+    # regularisation speed stays fixed
+    fit_parameters = ("coulomb_N_m",)
+    fit_start = {"coulomb_N_m": 0.2}
+    fit_null = {"coulomb_N_m": 0.0}
 
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))

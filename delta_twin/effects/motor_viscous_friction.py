@@ -15,6 +15,10 @@ class MotorViscousFriction(Effect):
     name = "motor_viscous_friction"
     summary = "viscous friction b dq/dt at each motor"
     parameters = (Parameter("viscous_N_m_s", "N m s/rad", 0.0, doc="coefficient b, the same on the three motors"),)
+    # for diagnose: the effect is its parameter; its config default (0) is the null, hence a start value
+    fit_parameters = ("viscous_N_m_s",)
+    fit_start = {"viscous_N_m_s": 0.05}
+    fit_null = {"viscous_N_m_s": 0.0}
 
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))

@@ -17,6 +17,10 @@ class PayloadMassError(Effect):
     name = "payload_mass"
     summary = "payload mass differs from nominal by mass_error_kg"
     parameters = (Parameter("mass_error_kg", "kg", -100.0, 100.0, doc="real minus nominal payload mass"),)
+    # for diagnose: the effect is its parameter; its config default (0) is the null, hence a start value
+    fit_parameters = ("mass_error_kg",)
+    fit_start = {"mass_error_kg": 0.5}
+    fit_null = {"mass_error_kg": 0.0}
 
     def configure(self, spec) -> None:
         if spec.robot.payload_mass_kg + self.params["mass_error_kg"] <= 0:

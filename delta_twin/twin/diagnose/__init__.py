@@ -6,24 +6,12 @@ residual of the measurement against the nominal model: its parameters are identi
 plant in the loop, it gets an uncertainty, a residual after and a criterion; the best are added
 greedily while they explain a significant part of what is left.
 
-What is fitted (``FIT_TABLE``; an effect class may declare the same with class attributes
-``fit_parameters`` (names), ``fit_start`` ({name: start value}, also the values of parameters
-config/effects.yaml does not give), ``fit_null`` ({name: value at which the effect vanishes}),
-``fit_simulation`` (overrides of ``simulation`` for its runs), ``fit_chaotic`` (bool); without
-them every numeric parameter is fitted from its config default):
-
-=========================  =========================  =================================================
-effect                     fitted                     why
-=========================  =========================  =================================================
-friction                   ball_radius_m (null 0)     torque = mu |F| r: only mu r is identifiable; mu
-                                                      stays the paper's steel/lard-oil value
-payload_mass               mass_error_kg (null 0)     the effect is its parameter
-motor_viscous_friction     viscous_N_m_s (null 0)     idem
-motor_coulomb_friction     coulomb_N_m (null 0)       idem (regularisation speed fixed)
-clearance                  clearance_m (chaotic)      the gap; contact law and material fixed
-flexibility                damping_ratio              the only continuous parameter of the effect;
-                                                      the rod stiffness is the robot's (E, d)
-=========================  =========================  =================================================
+What is fitted is what the effect class declares, built-in and user's alike: its ``fit_*``
+attributes (``fit_parameters`` (names), ``fit_start`` ({name: start value}, also the values of
+parameters config/effects.yaml does not give), ``fit_null`` ({name: value at which the effect
+vanishes}), ``fit_simulation`` (overrides of ``simulation`` for its runs), ``fit_chaotic`` (bool);
+``delta_twin.effects.FitSpec`` reads them); without them every numeric parameter is fitted from
+its config default. The built-in effects say on their classes what they fit and why.
 
 The fit, with few plant runs
 ----------------------------
@@ -54,7 +42,7 @@ in N m and positions in m count by their signal-to-noise ratio; motor angles are
    which noise alone reaches with an estimated floor).
 
 Identification runs of clearance and flexibility use looser integration tolerances (their
-``simulation`` overrides below; RK45 rtol 1e-4/1e-5 changes their deviations by < 1e-3 of
+``fit_simulation``; RK45 rtol 1e-4/1e-5 changes their deviations by < 1e-3 of
 their size) and all runs output only at the measured stamps.
 
 Criterion: BIC = N ln(RSS_w / N) + k ln N with RSS_w the noise-weighted residual sum of squares
@@ -90,7 +78,7 @@ from scipy.optimize import least_squares, lsq_linear
 
 from delta_twin.core.contract import AXES, CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.twin.compare import ModelSamples, evaluate_model, residuals
-from delta_twin.effects import available_effects, build_effects
+from delta_twin.effects import FitSpec, available_effects, build_effects
 from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.io.measurement import Measurement
 
@@ -105,42 +93,6 @@ VERIFY_MARGIN = 50.0
 EXPENSIVE_RUN_S = 5.0
 EXPENSIVE_REFINE_RUNS = 1
 FIT_CHANNELS = PAPER_CHANNELS
-
-
-@dataclass(frozen=True)
-class FitSpec:
-    """How diagnose fits one effect (see the module docstring)."""
-
-    parameters: tuple[str, ...]
-    start: Mapping[str, float] = field(default_factory=dict)
-    null: Mapping[str, float] = field(default_factory=dict)
-    simulation: Mapping[str, float] = field(default_factory=dict)
-    chaotic: bool = False
-    rel_step: float = 0.2
-
-
-FIT_TABLE: dict[str, FitSpec] = {
-    "friction": FitSpec(("ball_radius_m",), null={"ball_radius_m": 0.0}),
-    "payload_mass": FitSpec(("mass_error_kg",), start={"mass_error_kg": 0.5}, null={"mass_error_kg": 0.0}),
-    "motor_viscous_friction": FitSpec(("viscous_N_m_s",), start={"viscous_N_m_s": 0.05},
-                                      null={"viscous_N_m_s": 0.0}),
-    "motor_coulomb_friction": FitSpec(("coulomb_N_m",), start={"coulomb_N_m": 0.2}, null={"coulomb_N_m": 0.0}),
-    "clearance": FitSpec(("clearance_m",), null={"clearance_m": 0.0}, chaotic=True,
-                         simulation={"rtol": 1e-4, "atol": 1e-7}),
-    "flexibility": FitSpec(("damping_ratio",), simulation={"rtol": 1e-5, "atol": 1e-8}),
-}
-
-
-def fit_spec(cls) -> FitSpec:
-    """The FitSpec of an effect class: its own ``fit_parameters`` (and the other fit_* attributes) if it
-    declares them, else its FIT_TABLE entry, else every numeric parameter from its config default."""
-    if getattr(cls, "fit_parameters", None) is None and cls.name in FIT_TABLE:
-        return FIT_TABLE[cls.name]
-    names = getattr(cls, "fit_parameters", None)
-    if names is None:
-        names = tuple(p.name for p in cls.parameters if p.choices is None)
-    return FitSpec(tuple(names), dict(getattr(cls, "fit_start", {}) or {}), dict(getattr(cls, "fit_null", {}) or {}),
-                   dict(getattr(cls, "fit_simulation", {}) or {}), bool(getattr(cls, "fit_chaotic", False)))
 
 
 # -- the weighted residual vector ----------------------------------------------------------------
@@ -379,7 +331,6 @@ def _merge_simulation(specs: Sequence[FitSpec]) -> dict:
 
 def _start_parameters(cls, cfg: Mapping, spec: FitSpec) -> dict:
     params = dict((cfg.get("effect_defaults") or {}).get(cls.name) or {})
-    params.update(getattr(cls, "fit_start", {}) or {})
     params.update(spec.start)
     return params
 
@@ -470,7 +421,7 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     cands: list[Candidate] = []
     for n in names:
         cls = library[n]
-        spec = fit_spec(cls)
+        spec = FitSpec.of(cls)
         params = _start_parameters(cls, cfg, spec)
         try:
             cls(params)
