@@ -18,8 +18,9 @@ A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
 
 A new effect (say, motor viscous friction) is therefore a new module with one subclass that
 declares ``name`` and ``parameters`` and implements ``generalized_force``, plus an entry in a
-config overlay (``effects: {motor_viscous_friction: {...}}``) and, for code outside this
-package, either a ``plugins:`` entry naming the module or file, or an entry point in the
+config overlay (``effects: {motor_viscous_friction: {...}}``). A module in this package is
+found by itself (every module here but this one is imported, and its ``@register`` runs); code
+outside it needs a ``plugins:`` entry naming the module or file, or an entry point in the
 ``delta_twin.effects`` group. See docs/effects.md.
 """
 from __future__ import annotations
@@ -28,6 +29,7 @@ import abc
 import importlib
 import importlib.util
 import math
+import pkgutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar, Mapping
@@ -182,18 +184,28 @@ def load_plugin(spec: str) -> None:
         raise ConfigError(f"plugins: cannot load effect module '{spec}': {exc}") from exc
 
 
-#: the effect modules that ship with delta_twin (imported on first lookup)
-BUILTIN_MODULES = ("clearance", "flexibility", "friction", "payload_mass", "motor_viscous_friction",
-                   "motor_coulomb_friction")
+#: modules of this package that hold the interface and the registry, not effects
+_INTERFACE_MODULES = frozenset({"base"})
+
+
+def _builtin_modules() -> tuple[str, ...]:
+    """Every effect module of this package, found on disk at each lookup (a directory listing: cheap), so
+    that adding one needs no list to edit, nor a reinstall."""
+    package = importlib.import_module(__package__)
+    return tuple(sorted(m.name for m in pkgutil.iter_modules(package.__path__)
+                        if m.name not in _INTERFACE_MODULES and not m.name.startswith("_")))
 
 
 def _load_builtins() -> None:
-    for mod in BUILTIN_MODULES:
-        try:
-            importlib.import_module(f"{__package__}.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__package__}.{mod}":
-                raise
+    """Import the built-in effect modules; their ``@register`` adds them, exactly as a user's module does."""
+    for mod in _builtin_modules():
+        importlib.import_module(f"{__package__}.{mod}")
+
+
+def builtin_effects() -> dict[str, type[Effect]]:
+    """The effects that ship with delta_twin: those registered from a module of this package."""
+    _load_builtins()
+    return {n: cls for n, cls in EFFECTS.items() if cls.__module__.startswith(f"{__package__}.")}
 
 
 def _load_entry_points() -> None:

@@ -813,14 +813,15 @@ def overlay_document(d: Diagnosis, measured: str) -> str:
     """The YAML overlay with the selected effects and their fitted parameters."""
     import yaml
 
-    from delta_twin.effects.base import BUILTIN_MODULES
+    from delta_twin.effects import builtin_effects
 
     effects = {}
     for name in d.selected:
         effects[name] = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
                          for k, v in d.selected_parameters[name].items()}
     doc: dict = {}
-    if any(n not in BUILTIN_MODULES for n in d.selected) and d.plugins:
+    builtin = builtin_effects()
+    if any(n not in builtin for n in d.selected) and d.plugins:     # a user's effect: the overlay loads it too
         doc["plugins"] = list(d.plugins)
     doc["effects"] = effects
     head = [f"# written by delta-twin diagnose from {measured}: the effects it selected, with their fitted",
