@@ -34,22 +34,23 @@ def time_scenario(name: str) -> dict:
             "steps": result.info["n_steps"], "evaluations": result.info["n_evaluations"]}
 
 
-def time_diagnosis() -> dict | None:
-    try:
-        from delta_twin.twin import diagnose
-        from delta_twin.testing import synthetic
-    except ImportError:
-        return None
-    bench = getattr(synthetic, "benchmark_measurement", None)
-    run = getattr(diagnose, "benchmark_diagnosis", None)
-    if bench is None or run is None:
-        return None
+def benchmark_diagnosis(measured, out) -> str:
+    """What the benchmark times: diagnose one measurement over the whole library; returns the verdict."""
+    from delta_twin.twin.diagnose import run_diagnose
+
+    return run_diagnose(measured, (), out, print_fn=lambda *_: None).verdict
+
+
+def time_diagnosis() -> dict:
+    """Wall time [s] and verdict of benchmark_diagnosis on the benchmark's measurement (S1 friction hidden)."""
     import tempfile
 
+    from delta_twin.testing.synthetic import benchmark_measurement
+
     with tempfile.TemporaryDirectory() as tmp:
-        path = bench(Path(tmp))
+        path = benchmark_measurement(Path(tmp))
         t0 = time.perf_counter()
-        verdict = run(path, Path(tmp) / "out")
+        verdict = benchmark_diagnosis(path, Path(tmp) / "out")
         return {"diagnosis_wall_time_s": time.perf_counter() - t0, "verdict": verdict}
 
 
@@ -75,11 +76,8 @@ def main() -> int:
                        "diagnosis_wall_time_s": 60}}
     if args.diagnose:
         diag = time_diagnosis()
-        if diag is None:
-            print("diagnosis: not available")
-        else:
-            print(f"diagnosis    {diag['diagnosis_wall_time_s']:9.2f} s  (verdict {diag['verdict']})")
-            out["diagnosis"] = diag
+        print(f"diagnosis    {diag['diagnosis_wall_time_s']:9.2f} s  (verdict {diag['verdict']})")
+        out["diagnosis"] = diag
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"figures written to {args.out}")
     return 0

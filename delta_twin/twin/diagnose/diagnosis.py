@@ -1,0 +1,143 @@
+"""``diagnose``: the steps put together (package docstring), and ``Diagnosis``, what it returns."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from delta_twin.core.contract import AXES, CHANNELS
+from delta_twin.core.errors import ConfigError, DeltaTwinError
+from delta_twin.effects import available_effects, build_effects
+from delta_twin.io.measurement import Measurement
+from delta_twin.twin.compare import ModelSamples, residuals
+from delta_twin.twin.diagnose.fit import Candidate, parameter_std
+from delta_twin.twin.diagnose.objective import FIT_CHANNELS, Objective
+from delta_twin.twin.diagnose.runner import Runner
+from delta_twin.twin.diagnose.search import linearised_pass, rank, select
+from delta_twin.twin.diagnose.verdict import correlations, deviation_levels, judge
+
+
+@dataclass
+class Diagnosis:
+    """The result of diagnose: the JSON document plus what the report and the overlay need (SI units)."""
+
+    noise_floor: dict
+    residual_rms_before: dict
+    residual_rms_final: dict
+    ranking: list[Candidate]
+    selected: list[str]
+    selected_parameters: dict           # effect -> full parameter dict as fitted in the final model
+    selected_uncertainty: dict
+    verdict: str
+    correlations: dict
+    ladder: list[tuple[str, dict]]      # (label, {channel: rms}) ideal, + each effect in turn
+    ladder_lowpass: list[tuple[str, dict]]
+    noise_lowpass: dict
+    levels: dict
+    runs: int
+    wall_time_s: float
+    notes: list[str]
+    plugins: list
+    final_model: ModelSamples | None = None
+
+    def as_json(self) -> dict:
+        """diagnosis.json: exactly the keys of issue 4 item 8."""
+        return {
+            "noise_floor": self.noise_floor,
+            "residual_rms_before": self.residual_rms_before,
+            "residual_rms_final": self.residual_rms_final,
+            "ranking": [{"effect": c.name,
+                         "parameters": {n: float(v) for n, v in zip(c.fitted, c.values)},
+                         "uncertainty": {n: float(s) for n, s in zip(c.fitted, c.std)},
+                         "criterion": c.criterion,
+                         "residual_rms_after": c.rms_after} for c in self.ranking],
+            "selected": list(self.selected),
+            "verdict": self.verdict,
+        }
+
+    def details(self) -> dict:
+        """diagnosis_details.json: the final model's parameters, the ladders, correlations, run counts."""
+        return {
+            "selected_parameters": self.selected_parameters,
+            "selected_uncertainty": self.selected_uncertainty,
+            "correlations": self.correlations,
+            "ladder": [{"model": label, "residual_rms": rms} for label, rms in self.ladder],
+            "ladder_lowpass": [{"model": label, "residual_rms": rms} for label, rms in self.ladder_lowpass],
+            "noise_floor_lowpass": self.noise_lowpass,
+            "deviation_levels": {k: {"measured": m, "model": s} for k, (m, s) in self.levels.items()},
+            "ranking_notes": {c.name: {"runs": c.runs, "run_time_s": c.run_s, "verified": not c.predicted,
+                                       "note": c.note} for c in self.ranking},
+            "plant_runs": self.runs, "wall_time_s": self.wall_time_s, "notes": self.notes,
+            "criterion": "BIC = N ln(RSS_w/N) + k ln N over the noise-weighted residual",
+        }
+
+
+def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str] | None = None,
+             max_effects: int = 3, refine_runs: int = 4, progress: Callable[[str], None] | None = None,
+             run_cache: dict | None = None) -> Diagnosis:
+    """Try every candidate effect on the residual of measurement against the model of cfg (package docstring).
+
+    candidates: effect names to try (default: the whole library); refine_runs: plant runs
+    least_squares may spend per refinement; run_cache: a dict kept between calls, so that
+    diagnoses of measurements with the same command and stamps share their plant runs.
+    """
+    wall0 = time.perf_counter()
+    build_effects(cfg)                                  # loads the plugins, validates the model's effects
+    library = available_effects()
+    active = set((cfg.get("effects") or {}).keys())
+    notes: list[str] = []
+    names = sorted(library) if candidates is None else list(candidates)
+    unknown = [n for n in names if n not in library]
+    if unknown:
+        raise ConfigError(f"diagnose: unknown candidate effect(s) {', '.join(unknown)} "
+                          f"(known: {', '.join(sorted(library))})")
+    for n in names:
+        if n in active:
+            notes.append(f"{n}: already in the model, not a candidate")
+    names = [n for n in names if n not in active]
+    runner = Runner(cfg, measurement, progress, run_cache)
+
+    base, _ = runner.run({}, None, "nominal model")
+    res0 = residuals(measurement, base, windows=False)
+    noise = {n: ({ax: c.axis_noise_floor[ax] for ax in AXES} if c.is_vector else {"value": c.noise_floor})
+             for n, c in res0.items()}
+    noise_floor = {n: c.noise_floor for n, c in res0.items()}
+    rms_before = {n: c.rms for n, c in res0.items()}
+    obj = Objective(measurement, base, noise)
+    if obj.N == 0:
+        raise DeltaTwinError(f"{measurement.source}: nothing to diagnose: neither torques nor end-effector "
+                             f"channels were measured (present: {', '.join(measurement.present)})")
+    y0 = obj.vector(base)
+    r_base = obj.data - y0
+    fixed_rms = {n: rms_before[n] for n in rms_before if n not in FIT_CHANNELS}
+
+    def rms_of(residual):
+        """Per channel the residual RMS [channel unit]; channels not fitted keep their nominal value."""
+        return {n: (obj.channel_rms(residual).get(n, fixed_rms.get(n))) for n in CHANNELS if n in rms_before}
+
+    cands = linearised_pass(names, library, cfg, runner, obj, y0, notes)
+    bic0 = obj.bic(r_base, 0)
+    cands = rank(cands, runner, obj, bic0, refine_runs, rms_of)
+    sel = select(cands, runner, obj, base, y0, max_effects, refine_runs, rms_of, notes)
+
+    chaotic = any(c.spec.chaotic for c in sel.selected)
+    lp_noise = obj.lowpass_noise()
+    ladder_lp = [(label, obj.lowpass_ratio(r)) for (label, _), r in zip(sel.ladder, sel.ladder_residuals)]
+    levels = deviation_levels(obj, y0, obj.data - sel.residual)
+    verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels)
+    sel_parameters, sel_unc = {}, {}
+    if sel.selected:
+        J = np.column_stack([c.J for c in sel.selected])
+        scale = np.concatenate([c.scale for c in sel.selected])
+        std = parameter_std(J, sel.residual, scale)
+        k = 0
+        for c, th in zip(sel.selected, sel.thetas):
+            sel_parameters[c.name] = c.parameters(th)
+            sel_unc[c.name] = {n: float(s) for n, s in zip(c.fitted, std[k:k + len(c.fitted)])}
+            k += len(c.fitted)
+    return Diagnosis(noise_floor, rms_before, rms_of(sel.residual), cands, [c.name for c in sel.selected],
+                     sel_parameters, sel_unc, verdict, correlations(measurement, obj, sel.residual), sel.ladder,
+                     ladder_lp, lp_noise, levels, runner.runs, time.perf_counter() - wall0, notes,
+                     list(cfg.get("plugins") or []), sel.model)

@@ -1,0 +1,73 @@
+"""Plant runs for diagnose: the nominal model plus some effects, cached, counted and timed.
+
+Each run replays the measured command through the plant (``compare.evaluate_model``) and
+outputs only at the measured stamps. The cache key holds a fingerprint of the command, the
+stamps and the model config, so a cache shared between diagnoses (``run_cache``) only ever
+returns a run of the same model on the same command and stamps.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import time
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from delta_twin.effects import FitSpec
+from delta_twin.io.measurement import Measurement
+from delta_twin.twin.compare import ModelSamples, compared_stamps, evaluate_model
+
+
+class Runner:
+    """Plant runs of the nominal model plus some effects, cached, counted and timed."""
+
+    def __init__(self, cfg: Mapping, measurement: Measurement, progress: Callable | None, cache: dict | None = None):
+        """progress: called with the label of each run actually made; cache: a dict kept between calls."""
+        self.cfg = cfg
+        self.measurement = measurement
+        self.cache: dict = {} if cache is None else cache
+        c = measurement.command
+        _, t_all = compared_stamps(measurement)
+        h = hashlib.sha1()
+        for arr in (c.t, c.q, c.dq, c.ddq, t_all):
+            h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(repr(sorted((k, v) for k, v in cfg.items() if k != "sources")).encode())
+        self.fingerprint = h.hexdigest()
+        self.runs = 0
+        self.wall = 0.0          # [s] spent in plant runs
+        self.progress = progress
+
+    def config(self, effects: Mapping[str, Mapping], simulation: Mapping) -> dict:
+        """The model config plus ``effects`` (name -> parameters) and the ``simulation`` overrides."""
+        cfg = copy.deepcopy(dict(self.cfg))
+        cfg["effects"] = {**(cfg.get("effects") or {}), **copy.deepcopy(dict(effects))}
+        if simulation:
+            cfg["simulation"] = {**cfg["simulation"], **dict(simulation)}
+        return cfg
+
+    def run(self, effects: Mapping[str, Mapping], simulation: Mapping | None = None,
+            label: str = "") -> tuple[ModelSamples, float]:
+        """(model samples, wall time [s] of the run) of the nominal model plus ``effects``; cached."""
+        key = (self.fingerprint, repr(sorted((n, sorted(p.items())) for n, p in effects.items()))
+               + repr(sorted((simulation or {}).items())))
+        if key in self.cache:
+            return self.cache[key]
+        if self.progress is not None:
+            self.progress(label or ", ".join(effects) or "nominal model")
+        t0 = time.perf_counter()
+        model = evaluate_model(self.config(effects, simulation or {}), self.measurement)
+        dt = time.perf_counter() - t0
+        self.runs += 1
+        self.wall += dt
+        self.cache[key] = (model, dt)
+        return model, dt
+
+
+def merge_simulation(specs: Sequence[FitSpec]) -> dict:
+    """The loosest tolerances any of the effects asks for (the slowest effect sets the pace)."""
+    out: dict = {}
+    for s in specs:
+        for k, v in s.simulation.items():
+            out[k] = max(out.get(k, v), v) if isinstance(v, (int, float)) else v
+    return out

@@ -1,0 +1,187 @@
+"""Which effects, in which order: the linearised ranking, the refinement of the best, the greedy selection.
+
+1. *Linearised pass (ranking).* Each candidate is linearised (``fit.linearise``: one run, or
+   one per parameter) and stepped to theta1; one run at theta1 gives the true residual after
+   and the criterion. A candidate whose prediction is not significant (criterion not at least
+   MIN_BIC_DROP below the nominal model's) or far behind the best (by more than VERIFY_MARGIN)
+   keeps the linearised values (marked so in the report) and costs no further run.
+2. *Refinement.* The best candidate (and any within MIN_BIC_DROP of its criterion) is refined
+   on real plant runs (``fit.refine``).
+3. *Greedy selection.* After the first effect, each remaining candidate is added in the
+   linearisation (its sensitivities from step 1, the selected effects' parameters free too:
+   no runs); the best prediction, if significant, is verified with a real run and refined
+   jointly; it is kept by the stop rule (``verdict.significant``). Selection stops there, or
+   after ``max_effects``.
+
+A chaotic effect (impacts) is fitted on the residual low-passed at LOWPASS_HZ; the criterion
+always uses the raw residual, so that candidates compare on the same data.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from delta_twin.core.errors import ConfigError, DeltaTwinError
+from delta_twin.effects import FitSpec
+from delta_twin.twin.compare import ModelSamples
+from delta_twin.twin.diagnose.fit import (Candidate, bounds, linear_step, linearise, lowpassed_columns,
+                                          parameter_std, refine, split_theta, start_parameters, verify)
+from delta_twin.twin.diagnose.objective import Objective
+from delta_twin.twin.diagnose.runner import Runner
+from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, significant
+
+#: a candidate predicted more than this behind the best is not verified with a run
+VERIFY_MARGIN = 50.0
+
+
+def make_candidate(n: str, cls, cfg: Mapping, notes: list[str]) -> Candidate | None:
+    """The candidate of effect n (class cls) at its start values, or None (with a note) if it cannot be fitted."""
+    spec = FitSpec.of(cls)
+    params = start_parameters(cls, cfg, spec)
+    try:
+        cls(params)
+    except ConfigError as exc:
+        notes.append(f"{n}: skipped, no start values for all parameters ({exc}); declare fit_start")
+        return None
+    fitted = tuple(p for p in spec.parameters if p in params)
+    if not fitted:
+        notes.append(f"{n}: skipped, no numeric parameter to fit")
+        return None
+    theta0 = np.array([float(params[p]) for p in fitted])
+    scale = np.array([abs(v) if v != 0 else 1.0 for v in theta0])
+    return Candidate(n, spec, params, fitted, scale, bounds(cls, fitted, scale), theta0 / scale)
+
+
+def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner: Runner, obj: Objective,
+                    y0: np.ndarray, notes: list[str]) -> list[Candidate]:
+    """Step 1 before verification: each candidate linearised and stepped, its criterion predicted (no run more)."""
+    r_base = obj.data - y0
+    cands: list[Candidate] = []
+    for n in names:
+        c = make_candidate(n, library[n], cfg, notes)
+        if c is None:
+            continue
+        try:
+            linearise(c, runner, obj, y0)
+        except DeltaTwinError as exc:
+            notes.append(f"{c.name}: skipped, its plant run failed: {exc}")
+            continue
+        target = obj.lowpass(r_base - c.offset) if c.spec.chaotic else r_base - c.offset
+        Jf = lowpassed_columns(obj, c.J) if c.spec.chaotic else c.J
+        c.theta = linear_step(target, Jf, c.theta0, c.bounds)
+        predicted = r_base - c.offset - c.J @ (c.theta - c.theta0)
+        c.residual, c.criterion, c.predicted = predicted, obj.bic(predicted, len(c.fitted)), True
+        cands.append(c)
+    if not cands:
+        raise DeltaTwinError("diagnose: no candidate effect could be tried (" + "; ".join(notes) + ")")
+    return cands
+
+
+def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, refine_runs: int,
+         rms_of: Callable[[np.ndarray], dict]) -> list[Candidate]:
+    """Steps 1 and 2: verify the competitive predictions, refine the best; the candidates by criterion."""
+    best_pred = min(c.criterion for c in cands)
+    for c in cands:
+        worth = c.criterion < bic0 - MIN_BIC_DROP and c.criterion < best_pred + VERIFY_MARGIN
+        if worth:
+            verify(c, runner, obj)
+        else:
+            c.note = "criterion and residual after from the linearisation (prediction not competitive)"
+        c.rms_after = rms_of(c.residual)
+    cands.sort(key=lambda c: c.criterion)
+    best = cands[0].criterion
+    for c in cands:
+        if c.criterion <= best + MIN_BIC_DROP:
+            if c.predicted:
+                verify(c, runner, obj)
+            refine([c], runner, obj, refine_runs)
+            c.rms_after = rms_of(c.residual)
+    for c in cands:
+        if c.std is None:
+            c.std = parameter_std(c.J, c.residual, c.scale)
+    cands.sort(key=lambda c: c.criterion)
+    return cands
+
+
+def next_effect(cands, selected, sel_params, current_res, runner, obj, refine_runs):
+    """The best next effect: the first from the ranking; then by joint linear prediction, verified and refined.
+
+    Returns (group, thetas, residual, criterion, model) or None when no candidate is left; model
+    is None when even the linear prediction is not significant (then no run is made).
+    """
+    remaining = [c for c in cands if c not in selected]
+    if not remaining:
+        return None
+    if not selected:
+        c = remaining[0]
+        model, _ = runner.run({c.name: c.parameters()}, dict(c.spec.simulation), f"{c.name}: fitted")
+        return [c], [c.theta], c.residual, c.criterion, model
+    J_sel = np.column_stack([c.J for c in selected])
+    u_sel = np.concatenate(sel_params)
+    lo_sel = np.concatenate([c.bounds[0] for c in selected])
+    hi_sel = np.concatenate([c.bounds[1] for c in selected])
+    preds = []
+    for c in remaining:
+        J = np.column_stack([J_sel, c.J])
+        u0 = np.concatenate([u_sel, c.theta0])
+        lo = np.concatenate([lo_sel, c.bounds[0]])
+        hi = np.concatenate([hi_sel, c.bounds[1]])
+        target = current_res - c.offset
+        chaotic = c.spec.chaotic or any(s.spec.chaotic for s in selected)
+        if chaotic:
+            u = linear_step(obj.lowpass(target), lowpassed_columns(obj, J), u0, (lo, hi))
+        else:
+            u = linear_step(target, J, u0, (lo, hi))
+        pred = target - J @ (u - u0)
+        preds.append((obj.bic(pred, len(u)), c, u, J))
+    preds.sort(key=lambda p: p[0])
+    bic_pred, c, u, J = preds[0]
+    group = selected + [c]
+    current_bic = obj.bic(current_res, len(u) - len(c.fitted))
+    if bic_pred > current_bic - MIN_BIC_DROP:
+        pred = current_res - c.offset - J @ (u - np.concatenate([u_sel, c.theta0]))
+        return group, split_theta(u, group), pred, bic_pred, None   # not significant even linearised: no run
+    thetas, r, bic, model = refine(group, runner, obj, refine_runs, thetas=split_theta(u, group), J=J)
+    return group, thetas, r, bic, model
+
+
+@dataclass
+class Selection:
+    """What the greedy selection kept: the effects, their scaled parameters, the model they make."""
+
+    selected: list[Candidate]
+    thetas: list[np.ndarray]
+    residual: np.ndarray                         # weighted, of the final model
+    model: ModelSamples
+    ladder: list[tuple[str, dict]]               # (label, {channel: rms}): ideal model, + each effect
+    ladder_residuals: list[np.ndarray]
+
+
+def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSamples, y0: np.ndarray,
+           max_effects: int, refine_runs: int, rms_of: Callable[[np.ndarray], dict], notes: list[str]) -> Selection:
+    """Step 3: add effects greedily while the stop rule keeps them (at most max_effects)."""
+    r_base = obj.data - y0
+    sel = Selection([], [], r_base, base, [("ideal model", rms_of(r_base))], [r_base])
+    current_bic = obj.bic(r_base, 0)
+    while len(sel.selected) < max_effects:
+        trial = next_effect(cands, sel.selected, sel.thetas, sel.residual, runner, obj, refine_runs)
+        if trial is None:
+            notes.append(f"stopped after {len(sel.selected)} effect(s): no further candidate")
+            break
+        group, thetas, res_new, bic_new, model_new = trial
+        fraction = excess_fraction(obj, sel.residual, res_new)
+        if significant(current_bic, bic_new, fraction):
+            sel.selected, sel.thetas = group, thetas
+            sel.residual, current_bic, sel.model = res_new, bic_new, model_new
+            sel.ladder.append((f"+ {group[-1].name}", rms_of(res_new)))
+            sel.ladder_residuals.append(res_new)
+        else:
+            where = ("at the noise floor (every fitted channel within its limit)" if at_noise_floor(obj, sel.residual)
+                     else "residual left above the noise floor")
+            notes.append(f"stopped after {len(sel.selected)} effect(s), {where}: the best next candidate, "
+                         f"{group[-1].name}, changes the criterion by {bic_new - current_bic:+.1f} and removes "
+                         f"{100 * max(fraction, 0.0):.0f} % of the residual power above the noise (not significant)")
+            break
+    return sel

@@ -1,0 +1,165 @@
+"""When diagnose stops adding effects, its verdict, and what an unexplained residual goes with.
+
+Stop rule: an effect is kept if it lowers the criterion by more than ``MIN_BIC_DROP`` (10,
+"very strong" evidence) and removes at least ``MIN_EXCESS_FRACTION`` (10 %) of the residual
+power above the noise; the notes say whether the residual was then within ``NOISE_STOP`` (1.25)
+times its noise floor on every fitted channel (or 1 + 4 / sqrt(n) for a channel of n samples,
+which noise alone reaches with an estimated floor).
+
+Verdict: "explained" when effects were selected and on every fitted channel whose residual
+stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 4 / sqrt(n) for few samples)
+the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to within that limit. With a
+chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
+position offset, slow levels), and on channels where impacts dominate, the level of the
+deviation from the nominal model is: the model's RMS deviation within a factor
+``LEVEL_FACTOR`` (1.5) of the measured one (less its noise). Otherwise "unexplained", with what
+the remaining residual correlates with: joint position, velocity, acceleration, velocity sign,
+one arm, a dominant frequency.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import lombscargle
+
+from delta_twin.core.contract import PAPER_CHANNELS, VECTOR_CHANNELS
+from delta_twin.io.measurement import Measurement
+from delta_twin.twin.diagnose.objective import Objective, block_key
+
+MIN_BIC_DROP = 10.0
+MIN_EXCESS_FRACTION = 0.10
+NOISE_STOP = 1.25
+EXPLAINED_RATIO = 1.5
+EXPLAINED_FALL = 0.8
+LEVEL_FACTOR = 1.5
+#: the driving torques TA, TB, TC: one per arm A, B, C, in joint order
+TORQUE_CHANNELS = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)
+
+
+# -- stop rule ----------------------------------------------------------------------------------
+def noise_limit(ratio: float, n: int) -> float:
+    """A block ratio limit no smaller than what noise alone reaches with an estimated floor (~3/sqrt(n))."""
+    return max(ratio, 1.0 + 4.0 / math.sqrt(max(n, 1)))
+
+
+def at_noise_floor(obj: Objective, residual: np.ndarray) -> bool:
+    """Every fitted block of the weighted residual within NOISE_STOP of its noise floor."""
+    sizes = obj.block_sizes()
+    return all(v <= noise_limit(NOISE_STOP, sizes[k]) for k, v in obj.block_ratio(residual).items())
+
+
+def excess_fraction(obj: Objective, before: np.ndarray, after: np.ndarray) -> float:
+    """The share of the weighted residual power above the noise (RSS - N) that going before -> after removes."""
+    rss = float(before @ before)
+    excess = rss - obj.N
+    gained = rss - float(after @ after)
+    return gained / excess if excess > gained else 1.0
+
+
+def significant(bic_before: float, bic_after: float, fraction: float) -> bool:
+    """The stop rule: keep an effect only if the criterion falls by > MIN_BIC_DROP and enough power goes."""
+    return bic_after < bic_before - MIN_BIC_DROP and fraction >= MIN_EXCESS_FRACTION
+
+
+# -- verdict ------------------------------------------------------------------------------------
+def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict) -> str:
+    """explained / unexplained (module docstring); levels: {block: (measured, model)} for chaotic effects."""
+    sizes = obj.block_sizes()
+    if not selected:
+        return "explained" if at_noise_floor(obj, r_before) else "unexplained"
+    raw_b, raw_a = obj.block_ratio(r_before), obj.block_ratio(r_after)
+    lp_b = obj.lowpass_ratio(r_before) if chaotic else raw_b
+    lp_a = obj.lowpass_ratio(r_after) if chaotic else raw_a
+    for key in raw_b:
+        limit = noise_limit(EXPLAINED_RATIO, sizes[key])
+        floor = lp_noise[key] if chaotic else 1.0
+        if lp_b[key] > limit * floor:                       # a (low-frequency) residual stood out
+            if lp_a[key] <= (1 - EXPLAINED_FALL) * lp_b[key] or lp_a[key] <= limit * floor:
+                continue
+            if not chaotic:
+                return "unexplained"
+        if chaotic and raw_b[key] > limit:                  # impacts: is their level reproduced?
+            measured, model = levels[key]
+            if not (measured / LEVEL_FACTOR <= model <= measured * LEVEL_FACTOR):
+                return "unexplained"
+        elif lp_b[key] > limit * floor:
+            return "unexplained"
+    return "explained"
+
+
+def deviation_levels(obj: Objective, y0: np.ndarray, y_final: np.ndarray) -> dict:
+    """Per block the RMS level of the deviation from the nominal model: measured (less the noise) and modelled."""
+    dm = obj.data - y0
+    ds = y_final - y0
+    out = {}
+    for (name, k, sl) in obj.blocks:
+        out[block_key(name, k)] = (math.sqrt(max(float(np.mean(dm[sl] ** 2)) - 1.0, 0.0)),
+                                   float(np.sqrt(np.mean(ds[sl] ** 2))))
+    return out
+
+
+# -- what an unexplained residual goes with -------------------------------------------------------
+def correlations(measurement: Measurement, obj: Objective, residual: np.ndarray) -> dict:
+    """What the remaining residual goes with: per torque channel |corr| with the joint's motion; arm; frequency."""
+    cmd = measurement.command
+    out: dict = {"channels": {}}
+    power = {}
+    for (name, k, sl), t in zip(obj.blocks, obj.times):
+        r = residual[sl]
+        power[name] = power.get(name, 0.0) + float(np.mean(r**2)) - 1.0
+        if k is not None:
+            continue
+        j = TORQUE_CHANNELS.index(name)                     # the scalar blocks are the torques
+        q = np.interp(t, cmd.t, cmd.q[:, j])
+        dq = np.interp(t, cmd.t, cmd.dq[:, j])
+        feats = {"position": q - q[0], "velocity": dq, "acceleration": np.interp(t, cmd.t, cmd.ddq[:, j]),
+                 "velocity sign": np.tanh(dq / (0.05 * np.max(np.abs(cmd.dq[:, j])) + 1e-12))}
+        out["channels"][name] = {f: _corr(r, v) for f, v in feats.items()}
+        out["channels"][name]["frequency_Hz"] = _dominant_frequency(t, r)
+    torque = {n: p for n, p in power.items() if n in TORQUE_CHANNELS}
+    total = sum(max(p, 0.0) for p in torque.values())
+    out["arm"] = None
+    if total > 0:
+        arm, p = max(torque.items(), key=lambda kv: kv[1])
+        if p / total > 0.7:
+            out["arm"] = arm[1]                             # TA -> "A"
+    summary = []
+    feats_all = [(abs(v), f, n) for n, d in out["channels"].items() for f, v in d.items()
+                 if f != "frequency_Hz" and v is not None]
+    if feats_all:
+        best = max(feats_all)
+        if best[0] > 0.5:
+            summary.append(f"{best[1]} (|r| = {best[0]:.2f} on {best[2]})")
+    if out["arm"]:
+        share = 100 * torque["T" + out["arm"]] / total
+        summary.append(f"one arm ({out['arm']}: {share:.0f} % of the excess torque power)")
+    freqs = [d["frequency_Hz"] for d in out["channels"].values() if d.get("frequency_Hz")]
+    if freqs:
+        summary.append(f"a frequency ({freqs[0]:.0f} Hz)")
+    out["summary"] = "; ".join(summary) if summary else "nothing simple (no strong correlation, arm or frequency)"
+    return out
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Pearson correlation of two series; None where one is constant."""
+    a = a - a.mean()
+    b = b - b.mean()
+    d = math.sqrt(float(a @ a) * float(b @ b))
+    return float(a @ b / d) if d > 0 else None
+
+
+def _dominant_frequency(t: np.ndarray, r: np.ndarray) -> float | None:
+    """A spectral peak [Hz] above 20 Hz holding > 30 % of the power above 20 Hz (Lomb-Scargle, any stamps)."""
+    if len(t) < 32:
+        return None
+    dt = float(np.median(np.diff(t)))
+    freqs = np.linspace(20.0, 0.5 / dt, 400)
+    x = r - r.mean()
+    p = lombscargle(t, x, 2 * math.pi * freqs)
+    total = float(p.sum())
+    if total <= 0:
+        return None
+    i = int(np.argmax(p))
+    band = p[max(i - 4, 0):i + 5].sum()
+    return float(freqs[i]) if band / total > 0.3 and float(np.mean(x**2)) > 2.0 else None
