@@ -6,16 +6,22 @@ the tests marked ``slow`` try the whole library, clearance and flexibility inclu
 default; `pytest -m "not slow"` skips them in a quick local loop).
 """
 import argparse
+import dataclasses
 import json
+import sys
+import textwrap
 
 import numpy as np
 import pytest
 import yaml
 
+import delta_twin.effects
+import delta_twin.twin.diagnose
+from delta_twin.core.contract import AXES, CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.twin.compare import compare
 from delta_twin.io.config import config_dir, load_config
-from delta_twin.twin.diagnose import diagnose, write_outputs, write_overlay
-from delta_twin.effects import Effect, Parameter
+from delta_twin.twin.diagnose import diagnose, overlay_document, write_outputs, write_overlay
+from delta_twin.effects import Effect, FitSpec, Parameter, available_effects, builtin_effects, effect_class
 from delta_twin.effects.base import EFFECTS, register
 from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.io.measurement import load_measurement
@@ -24,6 +30,8 @@ from delta_twin.cli.twin import add_diagnose_parser
 
 pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
 RIGID = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction"]
+TORQUES = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)      # TA, TB, TC: one per arm
+POSITION = VECTOR_CHANNELS[0]                                                 # r_P
 JSON_KEYS = {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected", "verdict"}
 RUNS: dict = {}               # plant runs shared by the diagnoses (same command and stamps)
 
@@ -56,7 +64,7 @@ def test_each_rigid_effect_alone_is_ranked_first_and_fitted(tmp_path, effect, pa
     assert fit["parameters"][parameter] == pytest.approx(value, rel=0.2)
     assert 0 < fit["uncertainty"][parameter] < 0.15 * value
     assert abs(fit["parameters"][parameter] - value) < 3 * fit["uncertainty"][parameter]
-    for ch in ("TA", "TB", "TC"):              # where these effects act (the motion is prescribed)
+    for ch in TORQUES:                         # where these effects act (the motion is prescribed)
         assert fallen(d, ch), ch
 
 
@@ -68,7 +76,7 @@ def test_a_pair_is_found_in_two_greedy_steps(tmp_path):
     assert d.selected_parameters["payload_mass"]["mass_error_kg"] == pytest.approx(0.05, rel=0.2)
     assert d.selected_parameters["motor_coulomb_friction"]["coulomb_N_m"] == pytest.approx(0.3, rel=0.2)
     assert d.verdict == "explained"
-    for ch in ("TA", "TB", "TC"):
+    for ch in TORQUES:
         assert fallen(d, ch)
         assert d.ladder[2][1][ch] < d.ladder[1][1][ch] < d.ladder[0][1][ch]
 
@@ -97,7 +105,7 @@ def test_an_effect_outside_the_library_is_unexplained(tmp_path, harness_outside_
     assert d.verdict == "unexplained"
     assert "position" in d.correlations["summary"]
     corr = d.correlations["channels"]
-    assert max(abs(corr["TA"]["position"]), abs(corr["TC"]["position"])) > 0.5
+    assert max(abs(corr[TORQUES[0]]["position"]), abs(corr[TORQUES[2]]["position"])) > 0.5
 
 
 def test_outputs_json_overlay_and_the_error_falls(tmp_path):
@@ -107,8 +115,8 @@ def test_outputs_json_overlay_and_the_error_falls(tmp_path):
     paths = write_outputs(d, m, cfg, tmp_path / "diag")
     doc = json.loads(paths["json"].read_text())
     assert set(doc) == JSON_KEYS
-    assert set(doc["noise_floor"]) == set(doc["residual_rms_before"]) == set(doc["residual_rms_final"]) == {
-        "q_a", "q_b", "q_c", "r_P", "v_P", "a_P", "TA", "TB", "TC"}
+    assert set(doc["noise_floor"]) == set(doc["residual_rms_before"]) == set(doc["residual_rms_final"]) == set(CHANNELS)
+    assert len(CHANNELS) == 9
     assert [r["effect"] for r in doc["ranking"]][0] == "motor_viscous_friction" and len(doc["ranking"]) == 4
     for r in doc["ranking"]:
         assert set(r) == {"effect", "parameters", "uncertainty", "criterion", "residual_rms_after"}
@@ -121,10 +129,14 @@ def test_outputs_json_overlay_and_the_error_falls(tmp_path):
     overlay = write_overlay(tmp_path / "fitted.yaml", d, "rec")
     data = yaml.safe_load(overlay.read_text())
     assert data["effects"]["motor_viscous_friction"]["viscous_N_m_s"] == pytest.approx(0.05, rel=0.2)
+    assert "plugins" not in data
+    # a built-in effect needs no plugins line, even when the model loaded some
+    assert "plugins" not in yaml.safe_load(overlay_document(dataclasses.replace(d, plugins=["my.py"]), "rec"))
     before = compare(m, load_config())
     after = compare(m, load_config([overlay]))
-    assert after.channels["TA"].rms < 0.8 * before.channels["TA"].rms
-    assert after.channels["TA"].rms < 1.25 * after.channels["TA"].noise_floor
+    ta = TORQUES[0]
+    assert after.channels[ta].rms < 0.8 * before.channels[ta].rms
+    assert after.channels[ta].rms < 1.25 * after.channels[ta].noise_floor
     with pytest.raises(ConfigError, match="would overwrite"):
         write_overlay(config_dir() / "robot.yaml", d, "rec")
 
@@ -149,6 +161,63 @@ def test_cli(tmp_path, capsys):
         bad.func(bad)
 
 
+# -- fit settings and registration: built-ins as a user's effect ------------------------------------
+def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
+    """One mechanism: diagnose reads FitSpec.of(class); the built-ins declare fit_* like a user's effect."""
+    builtins = builtin_effects()
+    assert set(builtins) == {"clearance", "flexibility", "friction", "payload_mass", "motor_viscous_friction",
+                             "motor_coulomb_friction"}
+    assert not hasattr(delta_twin.twin.diagnose, "FIT_TABLE")          # no second table in diagnose
+    for name, cls in builtins.items():
+        assert "fit_parameters" in vars(cls), name
+        spec = FitSpec.of(cls)
+        numeric = {p.name for p in cls.parameters if p.choices is None}
+        assert spec.parameters == tuple(cls.fit_parameters) and set(spec.parameters) <= numeric, name
+        assert set(spec.null) <= set(spec.parameters) and set(spec.start) <= numeric, name
+        assert spec.start == getattr(cls, "fit_start", {}) and spec.null == getattr(cls, "fit_null", {}), name
+        assert spec.simulation == getattr(cls, "fit_simulation", {}), name
+        assert spec.chaotic == getattr(cls, "fit_chaotic", False), name
+    assert FitSpec.of(builtins["clearance"]).chaotic and not FitSpec.of(builtins["friction"]).chaotic
+
+    class Undeclared(Effect):           # without fit_* attributes: every numeric parameter, from config
+        name = "undeclared"
+        parameters = (Parameter("k_N_m_rad", "N m/rad", 0.0), Parameter("law", "-", choices=("a", "b")))
+
+        def generalized_force(self, state):
+            return np.zeros(len(state.v))
+    assert FitSpec.of(Undeclared) == FitSpec(("k_N_m_rad",))
+    assert not hasattr(delta_twin.effects.base, "BUILTIN_MODULES")
+
+
+def test_an_effect_module_added_to_the_package_is_found_like_a_users(tmp_path, monkeypatch):
+    """Adding a built-in effect is one file in delta_twin/effects/ (+ config): no list, no reinstall."""
+    (tmp_path / "extra_spring.py").write_text(textwrap.dedent('''\
+        import numpy as np
+
+        from delta_twin.effects import Effect, Parameter, register
+
+
+        @register
+        class ExtraSpring(Effect):
+            name = "extra_spring"
+            parameters = (Parameter("k_N_m_rad", "N m/rad", 0.0),)
+            fit_start = {"k_N_m_rad": 1.0}
+
+            def generalized_force(self, state):
+                return np.zeros(len(state.v))
+        '''))
+    try:
+        with monkeypatch.context() as mp:
+            mp.setattr(delta_twin.effects, "__path__", [*delta_twin.effects.__path__, str(tmp_path)])
+            assert effect_class("extra_spring").__module__ == "delta_twin.effects.extra_spring"
+            assert "extra_spring" in builtin_effects() and "extra_spring" in available_effects()
+            assert FitSpec.of(effect_class("extra_spring")) == FitSpec(("k_N_m_rad",), start={"k_N_m_rad": 1.0})
+    finally:
+        EFFECTS.pop("extra_spring", None)
+        sys.modules.pop("delta_twin.effects.extra_spring", None)
+    assert "extra_spring" not in available_effects()
+
+
 # -- the whole library, clearance and flexibility included -------------------------------------------
 @pytest.mark.slow
 def test_flexibility_hidden_whole_library(tmp_path):
@@ -157,7 +226,7 @@ def test_flexibility_hidden_whole_library(tmp_path):
     assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
     assert d.as_json()["ranking"][0]["parameters"]["damping_ratio"] == pytest.approx(0.02, rel=0.2)
     assert d.verdict == "explained"
-    for ch in ("TA", "TB", "TC"):
+    for ch in TORQUES:
         assert fallen(d, ch)
 
 
@@ -169,5 +238,5 @@ def test_clearance_hidden_whole_library(tmp_path):
     assert d.ranking[0].name == "clearance" and d.selected[0] == "clearance"
     assert d.as_json()["ranking"][0]["parameters"]["clearance_m"] == pytest.approx(0.15e-3, rel=0.2)
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[1][1]
-    for axis in ("r_P.x", "r_P.y", "r_P.z"):           # the position offset is reproduced
+    for axis in (f"{POSITION}.{a}" for a in AXES):    # the position offset is reproduced
         assert after[axis] <= 0.2 * before[axis] or after[axis] <= 1.5 * d.noise_lowpass[axis]

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from delta_twin.core.contract import PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.io.config import load_config
 from delta_twin.effects.base import EFFECTS
 from delta_twin.testing.synthetic import make_measurement, write_bag
@@ -57,8 +58,10 @@ def test_the_tutorial_effect_is_found_and_the_error_falls(tutorial_dir):
 
     assert diagnosis.ranking[0].name == "cable_spring"
     assert diagnosis.selected == ["cable_spring"] and diagnosis.verdict == "explained"
-    fitted = yaml.safe_load((tutorial_dir / "fitted.yaml").read_text())["effects"]["cable_spring"]
+    overlay = yaml.safe_load((tutorial_dir / "fitted.yaml").read_text())
+    assert overlay["plugins"] == ["cable_spring.py"]          # a user's effect: the overlay loads its module
+    fitted = overlay["effects"]["cable_spring"]
     assert fitted["stiffness_N_m_rad"] == pytest.approx(1.5, rel=0.2)
-    for ch in ("TA", "TB", "TC"):
+    for ch in (c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS):      # the torques TA, TB, TC
         assert after.channels[ch].rms < 0.5 * before.channels[ch].rms
         assert after.channels[ch].rms < 1.5 * after.channels[ch].noise_floor
