@@ -90,17 +90,10 @@ def compared_stamps(measurement: Measurement) -> tuple[dict[str, np.ndarray], np
     return index, t_all
 
 
-def replay_config(cfg: Mapping, command: JointCommand) -> dict:
-    """cfg with the plant's start pose at the command's first sample (the plant assembles there)."""
-    out = copy.deepcopy(dict(cfg))
-    out["trajectory"] = {**out["trajectory"], "start_deg": [float(x) for x in np.degrees(command.q[0])]}
-    return out
-
-
 def evaluate_model(cfg: Mapping, measurement: Measurement, progress: Callable | None = None) -> ModelSamples:
     """One plant run of cfg on the measured command; the outputs picked at each channel's stamps."""
     index, t_all = compared_stamps(measurement)
-    plant = Plant(replay_config(cfg, measurement.command))
+    plant = Plant.from_config(cfg)                 # starts where the measured command starts
     result = plant.run(measurement.command, t_out=t_all, progress=progress)
     values = {}
     for name, idx in index.items():
@@ -354,7 +347,7 @@ class Comparison:
 def compare(measurement: Measurement, cfg: Mapping, progress: Callable | None = None) -> Comparison:
     """Replay the measured command through the plant of cfg and compute every channel's residual."""
     model = evaluate_model(cfg, measurement, progress=progress)
-    return Comparison(measurement, residuals(measurement, model), list(cfg.get("sources", [])), model.info)
+    return Comparison(measurement, residuals(measurement, model), list(cfg.sources), model.info)
 
 
 # -- output ----------------------------------------------------------------------------------------

@@ -46,7 +46,7 @@ def test_the_tutorial_effect_is_found_and_the_error_falls(tutorial_dir):
     assert yaml.safe_load((tutorial_dir / "my_plugins.yaml").read_text()) == {"plugins": ["cable_spring.py"]}
     # the robot "as built": the harness is there (k = 1.5 N m/rad, slack at the start pose)
     truth = load_config(["my_plugins.yaml"])
-    truth["effects"] = {"cable_spring": {"stiffness_N_m_rad": 1.5, "rest_angle_rad": 0.0}}
+    truth = truth.with_effects({"cable_spring": {"stiffness_N_m_rad": 1.5, "rest_angle_rad": 0.0}})
     write_bag(tutorial_dir / "recording", make_measurement(truth, seed=4))
     spec = importlib.util.spec_from_file_location("tutorial_steps", tutorial_dir / "tutorial_steps.py")
     steps = importlib.util.module_from_spec(spec)

@@ -86,7 +86,7 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     wall0 = time.perf_counter()
     build_effects(cfg)                                  # loads the plugins, validates the model's effects
     library = available_effects()
-    active = set((cfg.get("effects") or {}).keys())
+    active = {e.name for e in cfg.effects}
     notes: list[str] = []
     names = sorted(library) if candidates is None else list(candidates)
     unknown = [n for n in names if n not in library]
@@ -140,4 +140,4 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     return Diagnosis(noise_floor, rms_before, rms_of(sel.residual), cands, [c.name for c in sel.selected],
                      sel_parameters, sel_unc, verdict, correlations(measurement, obj, sel.residual), sel.ladder,
                      ladder_lp, lp_noise, levels, runner.runs, time.perf_counter() - wall0, notes,
-                     list(cfg.get("plugins") or []), sel.model)
+                     list(cfg.plugins), sel.model)

@@ -71,9 +71,9 @@ class Candidate:
         return self.theta * self.scale
 
 
-def start_parameters(cls, cfg: Mapping, spec: FitSpec) -> dict:
-    """Config's defaults for the effect, overridden by the class's fit_start."""
-    params = dict((cfg.get("effect_defaults") or {}).get(cls.name) or {})
+def start_parameters(cls, cfg, spec: FitSpec) -> dict:
+    """What config states for the effect (its defaults, or a user's ``enabled: false`` entry), then the class's fit_start."""
+    params = cfg.effect_parameters(cls.name)
     params.update(spec.start)
     return params
 

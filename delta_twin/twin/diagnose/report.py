@@ -127,11 +127,11 @@ def write_outputs(d: Diagnosis, measurement: Measurement, cfg: Mapping, out) -> 
     out.mkdir(parents=True, exist_ok=True)
     paths = {"ladder": plot_ladder(d, out / "ladder.png")}
     if d.final_model is not None:
-        comp = Comparison(measurement, channel_residuals(measurement, d.final_model), list(cfg.get("sources", [])))
+        comp = Comparison(measurement, channel_residuals(measurement, d.final_model), list(cfg.sources))
         paths["residuals"] = plot_residuals(comp, out / "residuals_final.png",
                                             title="measured - (model + " + (", ".join(d.selected) or "nothing") + ")")
     paths["details"] = write_json(out / "diagnosis_details.json", d.details())
-    paths["report"] = write_text(out / "report.md", report_markdown(d, measurement, cfg.get("sources", [])))
+    paths["report"] = write_text(out / "report.md", report_markdown(d, measurement, list(cfg.sources)))
     paths["json"] = write_json(out / "diagnosis.json", d.as_json())
     return paths
 

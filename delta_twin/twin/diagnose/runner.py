@@ -7,13 +7,14 @@ returns a run of the same model on the same command and stamps.
 """
 from __future__ import annotations
 
-import copy
+import dataclasses
 import hashlib
 import time
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from delta_twin.core.settings import Config
 from delta_twin.effects import FitSpec
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.compare import ModelSamples, compared_stamps, evaluate_model
@@ -22,7 +23,7 @@ from delta_twin.twin.compare import ModelSamples, compared_stamps, evaluate_mode
 class Runner:
     """Plant runs of the nominal model plus some effects, cached, counted and timed."""
 
-    def __init__(self, cfg: Mapping, measurement: Measurement, progress: Callable | None, cache: dict | None = None):
+    def __init__(self, cfg: Config, measurement: Measurement, progress: Callable | None, cache: dict | None = None):
         """progress: called with the label of each run actually made; cache: a dict kept between calls."""
         self.cfg = cfg
         self.measurement = measurement
@@ -32,18 +33,17 @@ class Runner:
         h = hashlib.sha1()
         for arr in (c.t, c.q, c.dq, c.ddq, t_all):
             h.update(np.ascontiguousarray(arr).tobytes())
-        h.update(repr(sorted((k, v) for k, v in cfg.items() if k != "sources")).encode())
+        h.update(repr(dataclasses.replace(cfg, sources=(), raw={})).encode())     # the typed model, not where it came from
         self.fingerprint = h.hexdigest()
         self.runs = 0
         self.wall = 0.0          # [s] spent in plant runs
         self.progress = progress
 
-    def config(self, effects: Mapping[str, Mapping], simulation: Mapping) -> dict:
-        """The model config plus ``effects`` (name -> parameters) and the ``simulation`` overrides."""
-        cfg = copy.deepcopy(dict(self.cfg))
-        cfg["effects"] = {**(cfg.get("effects") or {}), **copy.deepcopy(dict(effects))}
+    def config(self, effects: Mapping[str, Mapping], simulation: Mapping) -> Config:
+        """The model config plus ``effects`` (name -> parameters, over what config states) and the ``simulation`` overrides."""
+        cfg = self.cfg.with_effects(effects) if effects else self.cfg
         if simulation:
-            cfg["simulation"] = {**cfg["simulation"], **dict(simulation)}
+            cfg = cfg.with_simulation(**{k: (v if k == "method" else float(v)) for k, v in simulation.items()})
         return cfg
 
     def run(self, effects: Mapping[str, Mapping], simulation: Mapping | None = None,
