@@ -269,7 +269,6 @@ def _check_radians(path: Path, ch: Channel) -> None:
 
 def _check_kinematics(m: Measurement, cfg: Mapping | None) -> None:
     """Every command sample assembles; the tracker agrees with the motor angles read as radians."""
-    from delta_twin.core.robot import RobotParams
     from delta_twin.io.config import load_config
     from delta_twin.core.kinematics import DeltaKinematics
 

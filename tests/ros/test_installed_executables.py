@@ -6,7 +6,6 @@ interpreter it was installed for and start. DDS stays on loopback, ROS_DOMAIN_ID
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time

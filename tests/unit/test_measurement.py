@@ -231,7 +231,6 @@ def test_bag_unreachable_reference(tmp_path):
 
 def test_bag_degrees_caught_by_the_tracker(tmp_path):
     """Small angles in degrees pass the +-pi test; the tracker shows they are degrees."""
-    from delta_twin.core.robot import RobotParams
     from delta_twin.io.config import load_config
     from delta_twin.core.kinematics import DeltaKinematics
 
