@@ -75,7 +75,8 @@ CUSTOM_DATA = {"writer": "delta_twin"}
 # what a damaged file or message makes rosbags (and the zstd and struct code under it) raise: its own
 # errors, OSError for I/O, and whatever bytes overwritten in a record header or payload trigger
 _READ_ERRORS = (ReaderError, SerdeError, TypesysError, OSError, ValueError, OverflowError, IndexError, KeyError,
-                EOFError, struct.error, RuntimeError, NotImplementedError, AssertionError, MemoryError)
+                EOFError, struct.error, RuntimeError, NotImplementedError, AssertionError, MemoryError,
+                AttributeError, TypeError)       # rosbags trusts metadata.yaml's field types
 # numpy dtype of each CDR primitive, as rosbags' serialiser wants arrays of them
 _DTYPES = {"bool": np.bool_, "byte": np.byte, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
            "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,
@@ -402,8 +403,12 @@ class BagReader:
         for file in self.files:
             self._check_file(file)
         with self._open() as reader:
-            self._connections = list(reader.connections)
-            self.message_count = int(reader.message_count)
+            try:
+                self._connections = list(reader.connections)
+                self.message_count = int(reader.message_count)
+            except _READ_ERRORS as exc:
+                raise BagError(f"{self.path} is not a rosbag2 bag: metadata.yaml garbles its topics or "
+                               f"message counts: {_why(exc)}") from None
         try:
             self.starting_time_ns = int(info["starting_time"]["nanoseconds_since_epoch"])
             self.duration_ns = int(info["duration"]["nanoseconds"])
@@ -486,15 +491,18 @@ class BagReader:
 
     @contextmanager
     def _open(self) -> Iterator[Reader]:
-        reader = Reader(self.path)
         try:
+            reader = Reader(self.path)
             reader.open()
-        except (*_READ_ERRORS, KeyError, TypeError, ValueError) as exc:
+        except _READ_ERRORS as exc:
             raise BagError(f"{self.path} is not a readable rosbag2 bag: {_why(exc)}") from None
         try:
             yield reader
         finally:
-            reader.close()
+            try:
+                reader.close()
+            except _READ_ERRORS as exc:
+                raise BagError(f"{self.path} is not a readable rosbag2 bag: {_why(exc)}") from None
 
     def _records(self, topics: Iterable[str] | None):
         wanted = None if topics is None else set(topics)
