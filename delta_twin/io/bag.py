@@ -58,6 +58,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
 from delta_twin.core.errors import BagError
+from delta_twin.io.files import moment
 
 METADATA_FILE = "metadata.yaml"
 BAG_VERSION = 9
@@ -230,7 +231,8 @@ class BagWriter:
         self._topics = {}
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._partial = self.path.with_name(f"{self.path.name}.partial-{uuid.uuid4().hex[:8]}")
+            self._clean_stale()
+            self._partial = self.path.with_name(f"{self.path.name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}")
             self._partial.mkdir()
             # rosbags names the storage file after its directory: building the bag in
             # <partial>/<name>_0 gives <name>_0.mcap, the name rosbag2 gives the first file
@@ -261,6 +263,7 @@ class BagWriter:
             raise
         shutil.rmtree(self._partial, ignore_errors=True)
         self._writer = self._partial = None
+        moment("bag-complete")
         return self.path
 
     def abort(self) -> None:
@@ -352,6 +355,19 @@ class BagWriter:
         if not is_bag and not (self.path.is_dir() and not any(self.path.iterdir())):
             raise BagError(f"{self.path} exists and is not a rosbag2 bag; not replacing it.")
 
+    def _clean_stale(self) -> None:
+        """Leftovers of a writer killed outright (SIGKILL, power loss) beside path: an old bag the
+        commit had moved away is put back; half-built bags of processes no longer alive go."""
+        olds = sorted(self.path.parent.glob(f"{self.path.name}.old-*"))
+        if olds and not self.path.exists():
+            os.rename(olds[-1], self.path)
+            olds = olds[:-1]
+        for stale in olds + sorted(self.path.parent.glob(f"{self.path.name}.partial-*")):
+            pid = stale.name.rsplit(".partial-", 1)[-1].split("-")[0] if ".partial-" in stale.name else ""
+            if pid.isdigit() and _alive(int(pid)):
+                continue                    # another writer's bag under way
+            shutil.rmtree(stale, ignore_errors=True)
+
     def _commit(self, built: Path) -> None:
         """Rename the finished bag directory to path, replacing an old bag only now."""
         self._check_target()
@@ -366,6 +382,18 @@ class BagWriter:
             os.rename(old, self.path)
             raise
         shutil.rmtree(old, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _fsync(path: Path) -> None:

@@ -484,3 +484,24 @@ def test_a_type_jazzy_lacks_decodes_from_the_bags_definition(tmp_path):
     assert [m.label for *_rest, m in got] == ["s0", "s1", "s2"]
     np.testing.assert_array_equal([m.values for *_rest, m in got], [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]])
     assert all(m.header.frame_id == FRAME and stamp_ns(m.header.stamp) == t for _topic, t, m in got)
+
+
+def test_leftovers_of_a_killed_writer_are_cleaned_at_the_next_bag(tmp_path):
+    """A writer killed outright leaves <name>.partial-<pid>-*; the next writer of that bag removes it
+    (and puts back an old bag a killed commit had moved away), but never a live writer's."""
+    import os
+
+    from delta_twin.core.contract import CLOCK, TOPIC_TYPES
+    from delta_twin.io.bag import BagWriter
+
+    dead = 2 ** 22 + 7                         # above Linux's largest pid (pid_max <= 2^22): no process has it
+    (tmp_path / f"run.partial-{dead}-deadbeef").mkdir()
+    (tmp_path / f"run.partial-{os.getppid()}-cafecafe").mkdir()           # alive: not ours to remove
+    old = tmp_path / "run.old-12345678"
+    old.mkdir()
+    (old / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    with BagWriter(tmp_path / "run", overwrite=True) as bag:
+        bag.add_topic(CLOCK, TOPIC_TYPES[CLOCK])
+        bag.write(CLOCK, 1, {"clock": {"sec": 0, "nanosec": 1}})
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["run", f"run.partial-{os.getppid()}-cafecafe"]
