@@ -37,6 +37,7 @@ def earlier(tmp_path_factory):
 
 
 @pytest.mark.parametrize("moment, signal_name, code", [
+    ("bag-complete", "SIGTERM", 143),         # right after the bag is renamed into place in the new folder
     ("folder-complete", "SIGTERM", 143),      # everything written, not yet in place: the old result stays
     ("folder-complete", "SIGINT", 130),
     ("folder-replaced", "SIGTERM", 143),      # just swapped in: the new result, complete
@@ -53,7 +54,7 @@ def test_interrupted_at_a_precise_moment(tmp_path, earlier, moment, signal_name,
     assert proc.stderr.strip().splitlines()[-1].startswith("ERROR: ")
     assert "Traceback" not in proc.stderr
     after = _digest(out)
-    if moment == "folder-complete":
+    if moment in ("bag-complete", "folder-complete"):
         assert after == before                 # byte-identical old result
     else:
         assert after != before and set(after) == set(before)   # the whole new result, nothing mixed
