@@ -26,6 +26,8 @@ from delta_twin.core.results import PlantResult
 from delta_twin.study.scenarios import scenario_config, simulate_scenario
 from delta_twin.study.summary import format_table, reference_summary, reference_table
 from delta_twin.core.trajectory import QuinticTrajectory
+# e_X and its dominant frequency: the residual engine's (importable from here as before)
+from delta_twin.twin.residuals import deviation_series, dominant_frequency  # noqa: F401
 
 
 
@@ -49,21 +51,6 @@ CASES = (
     StudyCase("S7", ("S1", "S2", "S3"), "S7"),
     StudyCase("S7_preload", ("S1", "S2", "S3_preload"), "S7"),
 )
-
-
-def deviation_series(result: PlantResult, reference: PlantResult) -> dict[str, np.ndarray]:
-    """e_X(t) = X_p - X on the common stamps, X in the paper's six channels."""
-    if result.t.shape != reference.t.shape or np.max(np.abs(result.t - reference.t)) > 1e-9:
-        raise ValueError(f"{result.scenario}: stamps differ from the reference's; cannot form e_X sample by sample")
-    return {ch: result.channel(ch) - reference.channel(ch) for ch in CHANNELS}
-
-
-def dominant_frequency(t: np.ndarray, e: np.ndarray) -> float:
-    """Frequency [Hz] of the largest peak of the deviation's spectrum (mean and linear trend removed)."""
-    x = e - np.polyval(np.polyfit(t, e, 1), t)
-    spectrum = np.abs(np.fft.rfft(x * np.hanning(len(x))))
-    freqs = np.fft.rfftfreq(len(x), d=float(np.mean(np.diff(t))))
-    return float(freqs[1 + int(np.argmax(spectrum[1:]))])
 
 
 def _stats(series: dict[str, np.ndarray]) -> tuple[dict, dict]:
