@@ -45,20 +45,20 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
 
 monitor:
   ros__parameters:
-    twin_prefix: ""             # the twin's topics: /joint_states, /delta/ee_*
-    measured_prefix: "/measured"   # the measurement's: /measured/joint_states, /measured/delta/ee_*
+    twin_prefix: ""             # the twin's topics: /joint_states, /delta/ee_*, /delta/joint_reference
+    measured_prefix: "/measured"   # the measurement's: /measured/joint_states, /measured/delta/ee_*, the command
     stamp_tolerance_s: 1.0e-6   # [s] stamps this close are the same sample
     match_window_s: 0.5         # [s] sim time after which a row missing channels goes out with NaN
                                 # (live twin loop: at least the bag's duration; see monitor_node.py)
-    # max |e| per channel, order r_P [m], v_P [m/s], a_P [m/s^2], TA, TB, TC [N m]
-    warn_thresholds: [0.0005, 0.01, 0.5, 2.0, 2.0, 2.0]
-    error_thresholds: [0.002, 0.05, 2.0, 10.0, 10.0, 10.0]
+    # levels from RMS / noise floor (1 = noise only): OK below warn (and below 1 + 4 / sqrt(n) for
+    # n samples), WARN from warn, ERROR from error; one number for every channel or nine, order
+    # q_a, q_b, q_c, r_P, v_P, a_P, TA, TB, TC (dimensionless ratios; see monitor_node.py)
+    warn_thresholds: [1.25, 1.25, 1.25, 1.25, 1.25, 1.25, 1.25, 1.25, 1.25]
+    error_thresholds: [3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0]
     diagnostics_rate_hz: 1.0    # [Hz] /diagnostics per wall-clock second
     hardware_id: "delta_twin"
-    # a channel's window: the span around its max |e| where |e| >= its warn threshold (half its
-    # max |e| if below the threshold), bridging dips between samples this close [s] ...
-    window_gap_s: 0.01
-    window_history: 600000      # ... over the last this many pairs per channel (10 min at 1 kHz)
+    # pairs kept per channel for its RMS, noise floor and windows (10 min at 1 kHz)
+    window_history: 600000
 
 recorder:
   ros__parameters:

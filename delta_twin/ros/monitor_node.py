@@ -1,51 +1,68 @@
-"""``monitor`` node: deviations of a measurement from the twin, live (core: delta_twin.twin.deviations).
+"""``monitor`` node: the residuals of a measurement against the twin, live (core: delta_twin.twin.monitor).
+
+A thin node over :class:`delta_twin.twin.monitor.ResidualMonitor`, which computes every channel's
+residual with the same engine as ``delta-twin compare`` (delta_twin.twin.residuals): the live
+and the offline twin give the same numbers on the same data.
 
 Subscribes two streams of the same four topics, the twin's under ``twin_prefix`` (default '')
-and the measurement's under ``measured_prefix`` (default '/measured'):
-``/joint_states`` (effort = driving torques), ``/delta/ee_position``, ``/delta/ee_velocity``,
-``/delta/ee_acceleration``. Samples are paired per channel on equal ``header.stamp`` (within
-``stamp_tolerance_s``, default 1e-6 s); e_X = X_measured - X_model for X = |r_P| [m],
-|v_P| [m/s], |a_P| [m/s^2] (magnitudes, as the paper), TA, TB, TC [N m].
+and the measurement's under ``measured_prefix`` (default '/measured'): ``/joint_states``
+(position = motor angles q_a, q_b, q_c [rad]; effort = driving torques TA, TB, TC [N m], required),
+``/delta/ee_position``, ``/delta/ee_velocity``, ``/delta/ee_acceleration`` (r_P [m], v_P [m/s],
+a_P [m/s^2], vectors in `base`). Samples are paired per channel on equal ``header.stamp`` (within
+``stamp_tolerance_s``, default 1e-6 s); residual = measured - model. It also subscribes the
+command, ``/delta/joint_reference`` (latched) under the measured prefix and under the twin's: the
+measured one when it came, else the twin's, labels the windows with the motion phase and sets
+t = 0 of the engine (its header stamp, as compare's); without a command windows have no phase.
 
-``/delta/deviation`` (std_msgs/Float64MultiArray), one message per twin stamp once all six
-channels are paired (or once it lies ``match_window_s`` of sim time behind the newest pair,
-or when input stops; unpaired channels are then NaN). Layout::
+``/delta/deviation`` (std_msgs/Float64MultiArray), one message per twin stamp once every channel
+is paired (or once it lies ``match_window_s`` of sim time behind the newest pair, or when input
+stops; unpaired channels are then NaN). Layout::
 
-    layout.dim[0].label  = "r_P,v_P,a_P,TA,TB,TC"   (the channel order)
-    layout.dim[0].size   = 6,  layout.dim[0].stride = 6
+    layout.dim[0].label  = "q_a,q_b,q_c,r_P.x,r_P.y,r_P.z,v_P.x,v_P.y,v_P.z,a_P.x,a_P.y,a_P.z,TA,TB,TC"
+    layout.dim[0].size   = 15,  layout.dim[0].stride = 15
     layout.data_offset   = 1
-    data = [t, e_r_P, e_v_P, e_a_P, e_TA, e_TB, e_TC]
+    data = [t, e_q_a, e_q_b, e_q_c, e_r_P.x, ..., e_a_P.z, e_TA, e_TB, e_TC]
 
-i.e. data[0] (the element the layout's data_offset skips) is the sample time [s] of the twin's
-stamp, and the six deviations in SI follow in the labelled order.
+i.e. data[0] (the element the layout's data_offset skips) is the twin's stamp [s of sim time],
+then the residuals in SI in the labelled order (``delta_twin.twin.monitor.COLUMNS``).
 
 ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every 1 / ``diagnostics_rate_hz`` wall-clock
-seconds: one status per channel (``delta_twin/monitor/<channel>``: OK, WARN or ERROR as its
-max |e| reaches ``warn_thresholds`` / ``error_thresholds``, six values in SI in the channel
-order; STALE while not compared) with max |e|, its time, RMS and the sample count as values; and
-a summary ``delta_twin/monitor`` at the worst level whose message names the worst channel (the
-largest max |e| relative to its warning threshold), the time of its largest deviation and its
-window, and lists what could not be compared.
+seconds, over the last ``window_history`` pairs of each channel. The engine runs in a thread of
+its own whenever new pairs came (over 10 min at 1 kHz it takes seconds); each message carries its
+latest result, so it may lag the newest samples by one computation:
 
-The window (delta_twin.twin.deviations.stand_out_window) is the span [t_start, t_end] of sim time
-(the samples' stamps, in seconds) around the channel's largest |e| over which |e| stays at or
-above the channel's warning threshold; for a channel that never reached its warning threshold
-(OK), at or above half its max |e|. Dips below that level between two samples at most
-``window_gap_s`` apart do not end it; it is taken over the last ``window_history`` pairs of the
-channel. Values: per channel ``window_start_s``, ``window_end_s``, ``window_level``,
-``window_basis`` ('warn' or 'half_max'); in the summary the same for the worst channel as
-``worst_window_start_s``, ``worst_window_end_s``, ``worst_window_level``, ``worst_window_basis``
-('nan' / '' while there is none), and the message says e.g. "... |e| >= warn threshold 2 N m
-from t = 0.036000 to 0.162000 s".
+* one status per channel, ``delta_twin/monitor/<channel>``; its level from the ratio RMS / noise
+  floor: OK below ``warn_thresholds`` (default 1.25, the ratio noise alone stays under, as
+  diagnose's stop rule; with n samples at least 1 + 4 / sqrt(n)), ERROR from ``error_thresholds``
+  (default 3), WARN between, STALE while not compared (fewer than 6 pairs); an RMS below 1e-9 of
+  the measured values' RMS is OK (rounding between noise-free runs). Both parameters are
+  ratios, one number for every channel or one per channel in the order q_a, q_b, q_c, r_P, v_P,
+  a_P, TA, TB, TC (they were absolute max |e| thresholds before the engine). Values: ``rms``,
+  ``max_abs``, ``t_max_s`` (when |e| is largest), ``noise_floor`` (in the channel's unit), ``ratio``
+  (RMS / noise floor), ``samples``, ``unit``, ``warn_ratio``, ``error_ratio``; for r_P, v_P, a_P
+  ``rms_x``.. and ``noise_floor_x``..; ``windows`` (their count) and per window k = 1.. (in time
+  order) ``window_k_start_s``, ``window_k_end_s``, ``window_k_peak_t_s``, ``window_k_phase``;
+* a summary ``delta_twin/monitor`` at the worst level, whose message names the worst channel (the
+  highest level, then the largest ratio relative to its warning ratio), its RMS, ratio and
+  maximum, and its worst window (the largest excess power over the noise) with the motion phase
+  there, and lists what could not be compared. Values: ``worst_channel``, ``worst_ratio``,
+  ``worst_window_start_s``, ``worst_window_end_s``, ``worst_window_phase`` ('nan' / '' while
+  there is none), ``not_compared``, ``command_topic`` (where the command came from, '' if none),
+  ``t0_ns`` (the engine's t = 0: the command's stamp), ``deviation_rows``, ``pending_rows``,
+  ``model_messages``, ``measured_messages``, ``rejected_messages``.
+
+Times in /diagnostics are sim time [s] (the samples' stamps), as /delta/deviation's; compare's
+report gives the same windows from t0 (``t0_ns``). Windows and noise floor follow the engine's
+rules (delta_twin.twin.residuals: local excess power over the noise in 20 ms windows).
 
 In the live twin loop (a ``player`` playing a measurement under /measured, a ``plant`` driven
 by the played reference) the twin's samples come only once the plant has simulated the whole
 command, after the measured ones: ``match_window_s`` must then cover the bag's duration, so that
-the measured samples wait for their twin (tests/test_live_twin.py).
+the measured samples wait for their twin (tests/ros/test_live_twin.py).
 
-Malformed input (joint names without motor_a/b/c, missing effort, arrays of the wrong length)
-is logged as an error naming the topic and field (once per topic and kind, then counted in
-the diagnostics); the node keeps running.
+Malformed input (joint names without motor_a/b/c, missing effort, arrays of the wrong length, a
+bad command) is logged as an error naming the topic and field (once per topic and kind, then
+counted in the diagnostics); the node keeps running.
 """
 from __future__ import annotations
 
@@ -58,38 +75,42 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory
 
-from delta_twin.twin.deviations import (DEFAULT_TOLERANCE_S, LEVEL_NAMES, UNITS, WARN_THRESHOLD,
-                          DeviationMonitor, assess, thresholds, values_from_sample)
 from delta_twin.core import contract
-from delta_twin.core.contract import PAPER_CHANNELS as CHANNELS
-from delta_twin.ros.common import STREAM_QOS, SUBSCRIBE_QOS, declare, run_node
-from delta_twin.ros.msgconv import MessageError, joint_state_fields, vector_of
+from delta_twin.core.contract import CHANNELS, CHANNEL_TOPICS, UNITS
+from delta_twin.ros.common import LATCHED_QOS, STREAM_QOS, SUBSCRIBE_QOS, Worker, declare, run_node
+from delta_twin.ros.msgconv import MessageError, joint_state_fields, stamp_ns, trajectory_to_command
+from delta_twin.twin.monitor import (COLUMNS, DEFAULT_ERROR_RATIO, DEFAULT_TOLERANCE_S, DEFAULT_WARN_RATIO,
+                                     LEVEL_NAMES, NS, STALE, ResidualMonitor, assess, ratio_thresholds,
+                                     values_from_sample)
+from delta_twin.twin.residuals import worst_window
 
 DEVIATION_TOPIC = contract.DEVIATION
 DIAGNOSTICS_TOPIC = contract.DIAGNOSTICS
-LAYOUT_LABEL = ",".join(CHANNELS)
-DEFAULT_WARN = [5e-4, 1e-2, 0.5, 2.0, 2.0, 2.0]
-DEFAULT_ERROR = [2e-3, 5e-2, 2.0, 10.0, 10.0, 10.0]
-# the four input topics and the channels each gives
+LAYOUT_LABEL = ",".join(COLUMNS)
+DEFAULT_WARN = [DEFAULT_WARN_RATIO] * len(CHANNELS)
+DEFAULT_ERROR = [DEFAULT_ERROR_RATIO] * len(CHANNELS)
+# the four input topics and the message type of each
 INPUTS = {
-    contract.JOINT_STATES: (JointState, ("TA", "TB", "TC")),
-    contract.EE_POSITION: (PointStamped, ("r_P",)),
-    contract.EE_VELOCITY: (Vector3Stamped, ("v_P",)),
-    contract.EE_ACCELERATION: (Vector3Stamped, ("a_P",)),
+    contract.JOINT_STATES: JointState,
+    contract.EE_POSITION: PointStamped,
+    contract.EE_VELOCITY: Vector3Stamped,
+    contract.EE_ACCELERATION: Vector3Stamped,
 }
+_VECTOR_KEY = {contract.EE_POSITION: "p", contract.EE_VELOCITY: "v", contract.EE_ACCELERATION: "a"}
 
 
 def deviation_message(row) -> Float64MultiArray:
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=LAYOUT_LABEL, size=len(CHANNELS), stride=len(CHANNELS))]
+    msg.layout.dim = [MultiArrayDimension(label=LAYOUT_LABEL, size=len(COLUMNS), stride=len(COLUMNS))]
     msg.layout.data_offset = 1
     msg.data = [float(row.t)] + [float(v) for v in row.values]
     return msg
 
 
 class MonitorNode(Node):
-    """Pairs twin and measured samples, publishes deviations and their diagnostics."""
+    """Pairs twin and measured samples, publishes their residuals and the engine's diagnostics."""
 
     def __init__(self, node_name: str = "monitor", **kwargs):
         super().__init__(node_name, **kwargs)
@@ -100,65 +121,88 @@ class MonitorNode(Node):
         window = declare(self, "match_window_s", 0.5, "a deviation row still missing channels is "
                          "published (with NaN) once this much sim time behind the newest pair [s]",
                          minimum=0.0)
-        warn = declare(self, "warn_thresholds", DEFAULT_WARN, "max |e| for WARN per channel, SI "
-                       f"({LAYOUT_LABEL}: m, m/s, m/s^2, N m, N m, N m)", array_of=float)
-        error = declare(self, "error_thresholds", DEFAULT_ERROR, "max |e| for ERROR per channel, SI "
-                        f"({LAYOUT_LABEL})", array_of=float)
+        order = ", ".join(CHANNELS)
+        warn = declare(self, "warn_thresholds", DEFAULT_WARN, "RMS / noise floor from which a channel is "
+                       f"WARN: one for all or one per channel ({order})", array_of=float)
+        error = declare(self, "error_thresholds", DEFAULT_ERROR, "RMS / noise floor from which a channel "
+                        f"is ERROR: one for all or one per channel ({order})", array_of=float)
         rate = declare(self, "diagnostics_rate_hz", 1.0, "diagnostics per wall-clock second [Hz]",
                        minimum=1e-3, maximum=1000.0)
         self.hardware_id = declare(self, "hardware_id", "delta_twin", "hardware_id of the diagnostics")
-        self.window_gap_s = declare(self, "window_gap_s", 0.01, "a channel's window bridges dips "
-                                    "below its level between samples this close [s]", minimum=0.0)
-        history = declare(self, "window_history", 600_000, "pairs kept per channel for its window "
-                          "(600000 = 10 min at 1 kHz)", minimum=1)
-        self.warn = thresholds(warn, "warn_thresholds")
-        self.error = thresholds(error, "error_thresholds")
+        history = declare(self, "window_history", 600_000, "pairs kept per channel for its residual, "
+                          "noise floor and windows (600000 = 10 min at 1 kHz)", minimum=1)
+        self.warn = ratio_thresholds(warn, "warn_thresholds")
+        self.error = ratio_thresholds(error, "error_thresholds")
         low = [c for c in CHANNELS if self.error[c] < self.warn[c]]
         if low:
             raise ValueError(f"error_thresholds below warn_thresholds for {', '.join(low)}")
 
-        self.core = DeviationMonitor(tolerance_s=tol, window_s=window, history=history)
+        self.core = ResidualMonitor(tolerance_s=tol, window_s=window, history=history)
         self.dev_pub = self.create_publisher(Float64MultiArray, DEVIATION_TOPIC, STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.topics = {"model": {}, "measured": {}}
         for side, prefix in (("model", twin), ("measured", measured)):
-            for topic, (msgtype, _channels) in INPUTS.items():
+            for topic, msgtype in INPUTS.items():
                 name = prefix + topic
                 self.topics[side][topic] = name
                 self.create_subscription(msgtype, name, self._callback(side, topic, name), SUBSCRIBE_QOS)
+        # the command: the measured one first (the robot's), else the twin's
+        self.command_topics = list(dict.fromkeys([measured + contract.JOINT_REFERENCE,
+                                                  twin + contract.JOINT_REFERENCE]))
+        self.command_topic = ""
+        for name in self.command_topics:
+            self.create_subscription(JointTrajectory, name, self._command_callback(name), LATCHED_QOS)
         self.received = {"model": 0, "measured": 0}
         self.rejected: dict[str, int] = {}
         self._reported: set = set()
         self.deviations_published = 0
         self.diagnostics_published = 0
         self._input_since_tick = False
+        # the engine runs in a thread of its own: over a long history it takes seconds, while the
+        # samples keep coming; the diagnostics give its latest result
+        self._engine = Worker("monitor-engine", lambda _job, _stop: self.core.residuals(), self.get_logger())
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / rate, self._on_timer, clock=self._steady)
-        self.get_logger().info(f"comparing {measured or '/'}* (measurement) with {twin or '/'}* (twin)")
+        self.get_logger().info(f"comparing {measured or '/'}* (measurement) with {twin or '/'}* (twin); "
+                               f"command from {' or '.join(self.command_topics)}")
 
     # -- input ------------------------------------------------------------------------------
     def _callback(self, side: str, topic: str, name: str):
         if topic == contract.JOINT_STATES:
             def parse(msg):
-                t, fields = joint_state_fields(msg, where=f"{name}: JointState")
-                return t, values_from_sample(tau=fields["effort"])
+                _t, fields = joint_state_fields(msg, where=f"{name}: JointState")
+                return values_from_sample(q=fields["position"], tau=fields["effort"])
         else:
+            key = _VECTOR_KEY[topic]
+
             def parse(msg):
-                t, vec = vector_of(msg)
-                key = {contract.EE_POSITION: "p", contract.EE_VELOCITY: "v",
-                       contract.EE_ACCELERATION: "a"}[topic]
-                return t, values_from_sample(**{key: vec})
+                v = msg.point if hasattr(msg, "point") else msg.vector
+                return values_from_sample(**{key: (v.x, v.y, v.z)})
 
         def callback(msg):
             try:
-                t, values = parse(msg)
+                values = parse(msg)
             except MessageError as exc:
                 self._reject(name, str(exc))
                 return
             self.received[side] += 1
             self._input_since_tick = True
-            for row in self.core.add(side, t, values):
+            for row in self.core.add(side, stamp_ns(msg.header.stamp), values):
                 self._publish_row(row)
+        return callback
+
+    def _command_callback(self, name: str):
+        def callback(msg):
+            try:
+                command = trajectory_to_command(msg)
+            except (MessageError, ValueError) as exc:
+                self._reject(name, str(exc))
+                return
+            rank = self.command_topics.index(name)
+            if self.command_topic and self.command_topics.index(self.command_topic) < rank:
+                return                          # a measured command beats the twin's
+            self.command_topic = name
+            self.core.set_command(command, stamp_ns(msg.header.stamp))
         return callback
 
     def _reject(self, topic: str, text: str) -> None:
@@ -177,85 +221,99 @@ class MonitorNode(Node):
         for row in self.core.flush(everything=not self._input_since_tick):
             self._publish_row(row)
         self._input_since_tick = False
-        self.diag_pub.publish(self.diagnostics())
+        res, fresh = self.core.latest()
+        if not fresh and self._engine.idle():
+            self._engine.submit(None)
+        self.diag_pub.publish(self.diagnostics(res))
         self.diagnostics_published += 1
 
-    def diagnostics(self) -> DiagnosticArray:
-        stats = self.core.stats()
-        levels, worst, overall = assess(stats, self.warn, self.error)
+    def diagnostics(self, res: dict | None = None) -> DiagnosticArray:
+        """The DiagnosticArray of residuals res (default: the engine's, computed now if not fresh)."""
+        res = self.core.residuals() if res is None else res
+        levels, worst, overall = assess(res, self.warn, self.error)
+        origin = self.core.origin_ns
+        t0 = 0.0 if origin is None else origin / NS
+
+        def sim(t: float) -> float:
+            return t0 + t                          # engine time (from the command) -> sim time
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         not_compared = []
-        windows = {name: self.core.window(name, self.warn[name], self.window_gap_s)
-                   for name in CHANNELS if stats[name].n}
         for name in CHANNELS:
-            s = stats[name]
-            w = windows.get(name)
+            c = res.get(name)
             unit = UNITS[name]
             st = DiagnosticStatus(name=f"delta_twin/monitor/{name}", hardware_id=self.hardware_id)
             st.level = bytes([levels[name]])
-            if s.n == 0:
-                topic = next(t for t, (_m, chans) in INPUTS.items() if name in chans)
+            values = [("samples", str(0 if c is None else len(c.t))), ("unit", unit),
+                      ("warn_ratio", _num(self.warn[name])), ("error_ratio", _num(self.error[name]))]
+            if c is None:
+                topic = CHANNEL_TOPICS[name]
                 not_compared.append(name)
                 st.message = (f"not compared: no samples on equal stamps on {self.topics['model'][topic]} "
                               f"and {self.topics['measured'][topic]}")
             else:
-                st.message = (f"{LEVEL_NAMES[levels[name]]}: max |e| = {s.max_abs:.4g} {unit} at "
-                              f"t = {s.t_max_s:.6f} s, rms {s.rms:.4g} {unit} over {s.n} samples"
-                              + _window_text(w))
-            st.values = [KeyValue(key=k, value=v) for k, v in (
-                ("max_abs", _num(s.max_abs)), ("t_max_s", _num(s.t_max_s)), ("rms", _num(s.rms)),
-                ("mean", _num(s.mean)), ("samples", str(s.n)), ("unit", unit),
-                ("warn_threshold", _num(self.warn[name])), ("error_threshold", _num(self.error[name])),
-                *_window_values(w))]
+                few = ", too few for a noise floor" if levels[name] == STALE else ""
+                st.message = (f"{LEVEL_NAMES[levels[name]]}: RMS {c.rms:.4g} {unit} = {c.ratio:.3g} x noise "
+                              f"floor {c.noise_floor:.4g} {unit}, max |e| = {c.max:.4g} {unit} at "
+                              f"t = {sim(c.t_max):.6f} s over {len(c.t)} samples{few}; windows: "
+                              + ("; ".join(_window_text(w, sim) for w in c.windows) or "none"))
+                values += [("rms", _num(c.rms)), ("max_abs", _num(c.max)), ("t_max_s", _num(sim(c.t_max))),
+                           ("noise_floor", _num(c.noise_floor)), ("ratio", _num(c.ratio))]
+                for ax, s in c.axis_stats().items():
+                    values += [(f"rms_{ax}", _num(s["rms"])), (f"noise_floor_{ax}", _num(s["noise_floor"]))]
+                values.append(("windows", str(len(c.windows))))
+                for k, w in enumerate(c.windows, start=1):
+                    values += [(f"window_{k}_start_s", _num(sim(w.t_start))), (f"window_{k}_end_s", _num(sim(w.t_end))),
+                               (f"window_{k}_peak_t_s", _num(sim(w.t_peak))), (f"window_{k}_phase", w.phase)]
+            st.values = [KeyValue(key=k, value=v) for k, v in values]
             arr.status.append(st)
         summary = DiagnosticStatus(name="delta_twin/monitor", hardware_id=self.hardware_id)
         summary.level = bytes([overall])
+        w = worst_window(res[worst].windows) if worst else None
         if worst is None:
-            summary.message = "no samples compared yet"
+            summary.message = "no channel compared on enough samples yet"
         else:
-            s = stats[worst]
-            summary.message = (f"{LEVEL_NAMES[overall]}: worst channel {worst}, max |e| = {s.max_abs:.4g} "
-                               f"{UNITS[worst]} at t = {s.t_max_s:.6f} s "
-                               f"({s.max_abs / self.warn[worst]:.3g} x warn threshold)"
-                               + _window_text(windows.get(worst)))
-            if not_compared:
-                summary.message += f"; not compared: {', '.join(not_compared)}"
-        summary.values = [
-            KeyValue(key="worst_channel", value=worst or ""),
-            *(KeyValue(key=k, value=v) for k, v in
-              _window_values(windows.get(worst) if worst else None, "worst_")),
-            KeyValue(key="not_compared", value=",".join(not_compared)),
-            KeyValue(key="deviation_rows", value=str(self.deviations_published)),
-            KeyValue(key="pending_rows", value=str(self.core.pending())),
-            KeyValue(key="model_messages", value=str(self.received["model"])),
-            KeyValue(key="measured_messages", value=str(self.received["measured"])),
-            KeyValue(key="rejected_messages", value=str(sum(self.rejected.values()))),
-        ]
+            c = res[worst]
+            u = UNITS[worst]
+            summary.message = (f"{LEVEL_NAMES[overall]}: worst channel {worst}, RMS {c.rms:.4g} {u} = "
+                               f"{c.ratio:.3g} x noise floor {c.noise_floor:.4g} {u}, max |e| = {c.max:.4g} {u} "
+                               f"at t = {sim(c.t_max):.6f} s; "
+                               + (f"worst window {_window_text(w, sim)}" if w else "no window stands out"))
+        if not_compared:
+            summary.message += f"; not compared: {', '.join(not_compared)}"
+        nan = math.nan
+        summary.values = [KeyValue(key=k, value=v) for k, v in (
+            ("worst_channel", worst or ""),
+            ("worst_ratio", _num(res[worst].ratio if worst else nan)),
+            ("worst_window_start_s", _num(sim(w.t_start) if w else nan)),
+            ("worst_window_end_s", _num(sim(w.t_end) if w else nan)),
+            ("worst_window_phase", w.phase if w else ""),
+            ("not_compared", ",".join(not_compared)),
+            ("command_topic", self.command_topic),
+            ("t0_ns", "" if origin is None else str(origin)),
+            ("deviation_rows", str(self.deviations_published)),
+            ("pending_rows", str(self.core.pending())),
+            ("model_messages", str(self.received["model"])),
+            ("measured_messages", str(self.received["measured"])),
+            ("rejected_messages", str(sum(self.rejected.values()))),
+        )]
         arr.status.insert(0, summary)
         return arr
 
+    def destroy_node(self):
+        self._engine.stop()
+        return super().destroy_node()
+
 
 def _num(x: float) -> str:
-    return "nan" if not math.isfinite(x) else repr(float(x))
+    """A number as a diagnostics value: repr (exact), 'nan', 'inf'."""
+    return "nan" if math.isnan(x) else repr(float(x))
 
 
-def _window_values(w, prefix: str = "") -> list:
-    """(key, value) pairs of a window (delta_twin.twin.deviations.Window; None: 'nan' and '')."""
-    nan = math.nan
-    return [(prefix + k, v) for k, v in (
-        ("window_start_s", _num(w.t_start_s if w else nan)),
-        ("window_end_s", _num(w.t_end_s if w else nan)),
-        ("window_level", _num(w.level if w else nan)),
-        ("window_basis", w.basis if w else ""))]
-
-
-def _window_text(w) -> str:
-    if w is None:
-        return ""
-    what = "warn threshold" if w.basis == WARN_THRESHOLD else "half its max"
-    return (f"; |e| >= {what} {w.level:.4g} {UNITS[w.channel]} from t = {w.t_start_s:.6f} "
-            f"to {w.t_end_s:.6f} s")
+def _window_text(w, sim) -> str:
+    """'0.036000 to 0.165000 s (acceleration peak (joint A))', in sim time."""
+    phase = f" ({w.phase})" if w.phase else ""
+    return f"{sim(w.t_start):.6f} to {sim(w.t_end):.6f} s{phase}"
 
 
 def main(args=None) -> int:

@@ -257,10 +257,14 @@ def find_windows(t: np.ndarray, series: np.ndarray, noise: float, command: Joint
         m = i + int(np.argmax(np.abs(series[seg])))
         t0, t1 = float(t[i] - half), float(t[j] + half)
         t0, t1 = max(t0, float(t[0])), min(t1, float(t[-1]))
-        phase, phases = label_phase(command, t0, t1, float(t[k])) if command is not None else ("", [])
-        found.append(Window(t0, t1, float(t[m]), float(abs(series[m])), float(math.sqrt(excess[k])), phase, phases))
-    found.sort(key=lambda w: -w.excess_rms)
-    return sorted(found[:max_windows], key=lambda w: w.t_start)
+        found.append((Window(t0, t1, float(t[m]), float(abs(series[m])), float(math.sqrt(excess[k])), "", []),
+                      float(t[k])))
+    found.sort(key=lambda wk: -wk[0].excess_rms)
+    kept = found[:max_windows]
+    if command is not None:             # only the kept ones: a long noisy record has hundreds of runs
+        for w, t_k in kept:
+            w.phase, w.phases = label_phase(command, w.t_start, w.t_end, t_k)
+    return sorted((w for w, _t_k in kept), key=lambda w: w.t_start)
 
 
 def _command_at(command: JointCommand, t: np.ndarray):

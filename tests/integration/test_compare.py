@@ -1,4 +1,4 @@
-"""compare: residuals at each channel's stamps, noise floor, windows with phases, outputs, CLI."""
+"""compare: residuals at each channel's stamps, noise floor, windows with phases (the residual engine), outputs, CLI."""
 import argparse
 import json
 import math
@@ -6,7 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from delta_twin.twin.compare import compare, find_windows, format_table, label_phase, run_compare, write_outputs
+from delta_twin.core.contract import AXES, CHANNELS, VECTOR_CHANNELS
+from delta_twin.twin import compare as compare_module
+from delta_twin.twin import residuals as engine
+from delta_twin.twin.compare import compare, format_table, run_compare, write_outputs
+from delta_twin.twin.residuals import find_windows, label_phase
 from delta_twin.core.errors import DeltaTwinError
 from delta_twin.io.measurement import load_measurement
 from delta_twin.testing.synthetic import config_with, drop, make_measurement, write_bag
@@ -32,7 +36,7 @@ def test_friction_shows_in_the_torques_only(against_ideal, friction_bag):
     c = against_ideal.channels
     noise = friction_bag[1].noise.std()
     # the motion is prescribed: motor angles and P match to the noise; the torques do not
-    for name in ("q_a", "q_b", "q_c", "r_P", "v_P", "a_P"):
+    for name in CHANNELS[:6]:                       # q_a, q_b, q_c, r_P, v_P, a_P
         assert c[name].rms < 1.3 * c[name].noise_floor, name
     assert c["TA"].rms > 1.3 * c["TA"].noise_floor
     # noise floors: torque 0.2 N m, tracker 10 um per axis (vector floor sqrt(3) x); the MAD of N
@@ -40,10 +44,21 @@ def test_friction_shows_in_the_torques_only(against_ideal, friction_bag):
     for name in ("TA", "TB", "TC"):
         assert c[name].noise_floor == pytest.approx(noise[name], rel=0.25)
     assert c["r_P"].noise_floor == pytest.approx(math.sqrt(3) * noise["r_P"], rel=0.3)
-    for name in ("r_P", "v_P", "a_P"):
-        for ax in "xyz":
+    for name in VECTOR_CHANNELS:
+        for ax in AXES:
             assert c[name].axis_noise_floor[ax] == pytest.approx(noise[name], rel=0.5)
     assert len(c["TA"].t) == len(friction_bag[1].t_joints) and len(c["r_P"].t) == len(friction_bag[1].ee["r_P"][0])
+
+
+def test_compare_computes_with_the_engine(against_ideal):
+    """compare's residuals are the engine's on the measured stamps (the names diagnose imports stay)."""
+    for name in ("residuals", "ModelSamples", "evaluate_model", "compared_stamps"):
+        assert hasattr(compare_module, name)
+    assert compare_module.find_windows is engine.find_windows and compare_module.Window is engine.Window
+    m = against_ideal.measurement
+    for name, c in against_ideal.channels.items():
+        same = engine.channel_residual(name, c.t, c.measured, c.model, m.command)
+        assert (same.rms, same.noise_floor, same.windows) == (c.rms, c.noise_floor, c.windows), name
 
 
 def test_windows_carry_motion_phases(against_ideal):

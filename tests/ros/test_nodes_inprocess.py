@@ -27,6 +27,8 @@ from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.core.kinematics import DeltaKinematics  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS  # noqa: E402
 from delta_twin.ros.monitor_node import LAYOUT_LABEL, MonitorNode  # noqa: E402
+from delta_twin.core.contract import CHANNELS, JOINT_REFERENCE  # noqa: E402
+from delta_twin.twin.monitor import COLUMNS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, duration_msg, stamp_ns  # noqa: E402
 from delta_twin.ros.plant_node import PlantNode  # noqa: E402
 from delta_twin.ros.trajectory_node import TrajectoryNode  # noqa: E402
@@ -136,25 +138,31 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     np.testing.assert_allclose(v, V, atol=1e-5)
     np.testing.assert_allclose(a, A, atol=1e-3)
 
-    # deviations of the twin from itself: one row per stamp, all zero
+    # residuals of the twin against itself: one row per stamp, every channel component, all zero
     rows = col.msgs["/delta/deviation"]
     assert len(rows) == n
-    assert rows[0].layout.dim[0].label == LAYOUT_LABEL == "r_P,v_P,a_P,TA,TB,TC"
-    assert rows[0].layout.data_offset == 1 and rows[0].layout.dim[0].size == 6
+    assert rows[0].layout.dim[0].label == LAYOUT_LABEL == ",".join(COLUMNS)
+    assert COLUMNS == ("q_a", "q_b", "q_c", "r_P.x", "r_P.y", "r_P.z", "v_P.x", "v_P.y", "v_P.z",
+                       "a_P.x", "a_P.y", "a_P.z", "TA", "TB", "TC")
+    assert rows[0].layout.data_offset == 1 and rows[0].layout.dim[0].size == len(COLUMNS) == 15
     data = np.array([r.data for r in rows])
+    assert data.shape == (n, 1 + len(COLUMNS))
     assert sorted(np.round(data[:, 0] * 1e9).astype(int).tolist()) == expected_ns
     assert np.all(data[:, 1:] == 0.0)
 
-    # diagnostics: every channel compared on every sample, all OK
+    # diagnostics: every channel compared on every sample, all OK; the command (the twin's) known
     last = col.msgs["/diagnostics"][-1]
     summary = _summary(last)
     assert summary.level == OK, summary.message
+    summary_values = {kv.key: kv.value for kv in summary.values}
+    assert summary_values["command_topic"] == JOINT_REFERENCE and summary_values["t0_ns"] == "0"
     per_channel = {s.name.rsplit("/", 1)[1]: s for s in last.status if s.name != "delta_twin/monitor"}
-    assert set(per_channel) == {"r_P", "v_P", "a_P", "TA", "TB", "TC"}
+    assert set(per_channel) == set(CHANNELS)
     for name, st in per_channel.items():
         values = {kv.key: kv.value for kv in st.values}
         assert st.level == OK, (name, st.message)
         assert values["samples"] == str(n) and float(values["max_abs"]) == 0.0
+        assert float(values["rms"]) == 0.0 and float(values["ratio"]) == 0.0 and values["windows"] == "0"
 
 
 def test_plant_survives_malformed_commands(harness_factory):
@@ -230,19 +238,29 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
     rows = np.array([m.data for m in col.msgs["/delta/deviation"]])
     assert len(rows) == n
-    # the motion is prescribed: P the same (to integration noise); the heavier payload needs
-    # other torques
-    assert np.max(np.abs(rows[:, 1:3])) < 1e-9 and np.max(np.abs(rows[:, 3])) < 1e-6
-    assert np.max(np.abs(rows[:, 4:])) > 10.0
+
+    def cols(*names):
+        return [1 + COLUMNS.index(c) for c in names]
+    # the motion is prescribed: motor angles and P the same (to integration noise); the heavier
+    # payload needs other torques
+    position = cols("q_a", "q_b", "q_c", "r_P.x", "r_P.y", "r_P.z", "v_P.x", "v_P.y", "v_P.z")
+    assert np.max(np.abs(rows[:, position])) < 1e-9
+    assert np.max(np.abs(rows[:, cols("a_P.x", "a_P.y", "a_P.z")])) < 1e-6
+    assert np.max(np.abs(rows[:, cols("TA", "TB", "TC")])) > 10.0
     summary = _summary(col.msgs["/diagnostics"][-1])
     assert summary.level == ERROR
     values = {kv.key: kv.value for kv in summary.values}
     worst = values["worst_channel"]
     assert worst in ("TA", "TB", "TC") and f"worst channel {worst}" in summary.message
-    k = 4 + "ABC".index(worst[1])
-    t_max = rows[np.argmax(np.abs(rows[:, k])), 0]
+    t_max = rows[np.argmax(np.abs(rows[:, cols(worst)[0]])), 0]
     assert f"t = {t_max:.6f} s" in summary.message
+    assert values["worst_window_phase"] and f"({values['worst_window_phase']})" in summary.message
     assert values["rejected_messages"] == "2"
+    # the channels the payload leaves alone differ by rounding only: OK, whatever their floor
+    last = col.msgs["/diagnostics"][-1]
+    per_channel = {s.name.rsplit("/", 1)[1]: s for s in last.status if s.name != "delta_twin/monitor"}
+    for name in CHANNELS:
+        assert per_channel[name].level == (ERROR if name in ("TA", "TB", "TC") else OK), per_channel[name].message
 
 
 def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
