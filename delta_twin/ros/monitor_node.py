@@ -67,6 +67,7 @@ counted in the diagnostics); the node keeps running.
 from __future__ import annotations
 
 import math
+import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -80,7 +81,7 @@ from trajectory_msgs.msg import JointTrajectory
 from delta_twin.core import contract
 from delta_twin.core.contract import CHANNELS, CHANNEL_TOPICS, UNITS
 from delta_twin.ros.common import LATCHED_QOS, STREAM_QOS, SUBSCRIBE_QOS, Worker, declare, run_node
-from delta_twin.ros.msgconv import MessageError, joint_state_fields, stamp_ns, trajectory_to_command
+from delta_twin.ros.msgconv import MessageError, joint_state_fields, stamp_ns, trajectory_to_command, vector_of
 from delta_twin.twin.monitor import (COLUMNS, DEFAULT_ERROR_RATIO, DEFAULT_TOLERANCE_S, DEFAULT_WARN_RATIO,
                                      LEVEL_NAMES, NS, STALE, ResidualMonitor, assess, ratio_thresholds,
                                      values_from_sample)
@@ -158,6 +159,10 @@ class MonitorNode(Node):
         self.deviations_published = 0
         self.diagnostics_published = 0
         self._input_since_tick = False
+        # a callback in flight when the node is destroyed (removed from a running executor) must
+        # not publish on destroyed publishers: callbacks hold this lock, destroy_node waits for it
+        self._callback_lock = threading.Lock()
+        self._closing = False
         # the engine runs in a thread of its own: over a long history it takes seconds, while the
         # samples keep coming; the diagnostics give its latest result
         self._engine = Worker("monitor-engine", lambda _job, _stop: self.core.residuals(), self.get_logger())
@@ -176,8 +181,7 @@ class MonitorNode(Node):
             key = _VECTOR_KEY[topic]
 
             def parse(msg):
-                v = msg.point if hasattr(msg, "point") else msg.vector
-                return values_from_sample(**{key: (v.x, v.y, v.z)})
+                return values_from_sample(**{key: vector_of(msg)[1]})
 
         def callback(msg):
             try:
@@ -185,10 +189,13 @@ class MonitorNode(Node):
             except MessageError as exc:
                 self._reject(name, str(exc))
                 return
-            self.received[side] += 1
-            self._input_since_tick = True
-            for row in self.core.add(side, stamp_ns(msg.header.stamp), values):
-                self._publish_row(row)
+            with self._callback_lock:
+                if self._closing:
+                    return
+                self.received[side] += 1
+                self._input_since_tick = True
+                for row in self.core.add(side, stamp_ns(msg.header.stamp), values):
+                    self._publish_row(row)
         return callback
 
     def _command_callback(self, name: str):
@@ -218,20 +225,23 @@ class MonitorNode(Node):
 
     # -- periodic ---------------------------------------------------------------------------
     def _on_timer(self) -> None:
-        for row in self.core.flush(everything=not self._input_since_tick):
-            self._publish_row(row)
-        self._input_since_tick = False
-        res, fresh = self.core.latest()
-        if not fresh and self._engine.idle():
-            self._engine.submit(None)
-        self.diag_pub.publish(self.diagnostics(res))
-        self.diagnostics_published += 1
+        with self._callback_lock:
+            if self._closing:
+                return
+            for row in self.core.flush(everything=not self._input_since_tick):
+                self._publish_row(row)
+            self._input_since_tick = False
+            res, fresh = self.core.latest()
+            if not fresh and self._engine.idle():
+                self._engine.submit(None)
+            self.diag_pub.publish(self.diagnostics(res))
+            self.diagnostics_published += 1
 
     def diagnostics(self, res: dict | None = None) -> DiagnosticArray:
-        """The DiagnosticArray of residuals res (default: the engine's, computed now if not fresh)."""
+        """The DiagnosticArray of the engine's latest residuals res (default: computed now if not fresh)."""
         res = self.core.residuals() if res is None else res
         levels, worst, overall = assess(res, self.warn, self.error)
-        origin = self.core.origin_ns
+        origin = self.core.result_origin_ns
         t0 = 0.0 if origin is None else origin / NS
 
         def sim(t: float) -> float:
@@ -301,6 +311,8 @@ class MonitorNode(Node):
         return arr
 
     def destroy_node(self):
+        with self._callback_lock:
+            self._closing = True
         self._engine.stop()
         return super().destroy_node()
 

@@ -17,8 +17,10 @@ Rows: each model stamp gives one row of residuals, one column per channel compon
 (:data:`COLUMNS`), returned by ``add`` once every channel has been paired, or by
 :meth:`ResidualMonitor.flush` once it lies ``window_s`` behind the newest paired stamp (channels
 not paired stay NaN). Unpaired samples wait ``window_s`` behind the newest stamp of their
-channel (at most ``max_pending`` per channel and side). The last ``history`` pairs per channel
-are kept for the residuals.
+channel (at most ``max_pending`` per channel and side); two waiting samples of one side closer
+than the tolerance are one sample, the newer replaces the older. The last ``history`` pairs per
+channel are kept for the residuals; a stamp paired twice (a run played again) counts once, with
+its latest pair.
 
 Levels (:func:`assess`), per channel from the ratio RMS / noise floor (1 = noise only): OK below
 the warning ratio (default ``NOISE_STOP`` = 1.25, diagnose's stop rule; for n samples at least
@@ -47,9 +49,9 @@ DEFAULT_TOLERANCE_S = 1e-6
 #: fewer pairs than this: no noise floor (4th differences need 6 samples), the channel is STALE
 MIN_SAMPLES = 6
 DEFAULT_WARN_RATIO = NOISE_STOP
+DEFAULT_ERROR_RATIO = 3.0
 #: an RMS below this fraction of the measured values' RMS is numerically zero: OK whatever its floor
 RESOLUTION = 1e-9
-DEFAULT_ERROR_RATIO = 3.0
 # diagnostic levels (the numbers of diagnostic_msgs/DiagnosticStatus)
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
@@ -78,7 +80,7 @@ def values_from_sample(q=None, p=None, v=None, a=None, tau=None) -> dict:
         if vec is not None:
             vec = np.asarray(vec, dtype=float).ravel()
             out.update({name: float(vec[k]) for k, name in enumerate(names)})
-    for name, vec in (("r_P", p), ("v_P", v), ("a_P", a)):
+    for name, vec in zip(VECTOR_CHANNELS, (p, v, a)):          # r_P, v_P, a_P
         if vec is not None:
             out[name] = np.asarray(vec, dtype=float).ravel().copy()
     return out
@@ -103,7 +105,7 @@ def level(residual: ChannelResidual | None, warn: float, error: float) -> int:
     if residual is None or len(residual.t) < MIN_SAMPLES:
         return STALE
     ratio = residual.ratio
-    if not ratio == ratio:          # NaN
+    if math.isnan(ratio):
         return STALE
     if residual.rms <= RESOLUTION * float(np.sqrt(np.mean(residual.measured ** 2))):
         return OK                   # numerically zero (a noise-free twin against itself): nothing to judge
@@ -229,7 +231,7 @@ class ResidualMonitor:
         self.command: JointCommand | None = None
         self.command_t0_ns: int | None = None
         self._version = 0
-        self._cache: tuple | None = None            # (version, residuals) of the last computation
+        self._cache: tuple | None = None            # (version, residuals, t = 0) of the last computation
         # add / flush / set_command and the snapshot residuals() takes may run in different threads
         self._lock = threading.RLock()
 
@@ -378,8 +380,14 @@ class ResidualMonitor:
             out[name] = channel_residual(name, t, meas, model, command)
         with self._lock:
             if self._cache is None or self._cache[0] < version:
-                self._cache = (version, out)
+                self._cache = (version, out, origin)
         return out
+
+    @property
+    def result_origin_ns(self) -> int | None:
+        """The t = 0 [ns] of the residuals last computed (the command may have come since)."""
+        with self._lock:
+            return self._cache[2] if self._cache is not None else self.origin_ns
 
     def latest(self) -> tuple[dict[str, ChannelResidual], bool]:
         """The residuals last computed (never computes; {} before the first) and whether they are

@@ -27,7 +27,7 @@ from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.core.kinematics import DeltaKinematics  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS  # noqa: E402
 from delta_twin.ros.monitor_node import LAYOUT_LABEL, MonitorNode  # noqa: E402
-from delta_twin.core.contract import CHANNELS, JOINT_REFERENCE  # noqa: E402
+from delta_twin.core.contract import CHANNELS, DEVIATION, DIAGNOSTICS, JOINT_REFERENCE  # noqa: E402
 from delta_twin.twin.monitor import COLUMNS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, duration_msg, stamp_ns  # noqa: E402
 from delta_twin.ros.plant_node import PlantNode  # noqa: E402
@@ -81,6 +81,12 @@ def _summary(diag: DiagnosticArray):
     return next(s for s in diag.status if s.name == "delta_twin/monitor")
 
 
+def _counted(diag, n: int) -> bool:
+    """A /diagnostics message whose every channel was judged over n samples."""
+    return diag is not None and all({kv.key: kv.value for kv in s.values}.get("samples") == str(n)
+                                    for s in diag.status if s.name != "delta_twin/monitor")
+
+
 def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, reference):
     cfg, command, result = reference
     n = len(command.t)
@@ -102,6 +108,8 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
                what="deviation rows")
     diag_seen = col.count("/diagnostics")
     h.wait_for(lambda: col.count("/diagnostics") > diag_seen + 1, what="fresh diagnostics")
+    # the monitor's engine runs in its own thread: wait for its result over every sample
+    h.wait_for(lambda: _counted(col.last(DIAGNOSTICS), n), what="diagnostics over every sample")
     time.sleep(0.2)  # anything extra would arrive now
 
     # no message lost at start-up, none duplicated
@@ -139,7 +147,7 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     np.testing.assert_allclose(a, A, atol=1e-3)
 
     # residuals of the twin against itself: one row per stamp, every channel component, all zero
-    rows = col.msgs["/delta/deviation"]
+    rows = col.msgs[DEVIATION]
     assert len(rows) == n
     assert rows[0].layout.dim[0].label == LAYOUT_LABEL == ",".join(COLUMNS)
     assert COLUMNS == ("q_a", "q_b", "q_c", "r_P.x", "r_P.y", "r_P.z", "v_P.x", "v_P.y", "v_P.z",
@@ -151,7 +159,7 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     assert np.all(data[:, 1:] == 0.0)
 
     # diagnostics: every channel compared on every sample, all OK; the command (the twin's) known
-    last = col.msgs["/diagnostics"][-1]
+    last = col.msgs[DIAGNOSTICS][-1]
     summary = _summary(last)
     assert summary.level == OK, summary.message
     summary_values = {kv.key: kv.value for kv in summary.values}
@@ -216,7 +224,7 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     heavy = tmp_path / "heavy.yaml"
     heavy.write_text("robot:\n  payload:\n    mass_kg: 6.0\n")
     h = harness_factory(44)
-    col = h.add(Collector(["/delta/deviation", "/diagnostics"], **h.kw()))
+    col = h.add(Collector([DEVIATION, DIAGNOSTICS], **h.kw()))
     monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
     # malformed measurement first: wrong joint names, then no effort
     bad_node = h.add(rclpy.create_node("bad_measurement", context=h.context))
@@ -233,10 +241,11 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
                                           settle_s=0.3)))
     h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
     n = int(round(0.2 * RATE_HZ)) + 1
-    h.wait_for(lambda: col.count("/delta/deviation") >= n, what="deviation rows")
-    seen = col.count("/diagnostics")
-    h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
-    rows = np.array([m.data for m in col.msgs["/delta/deviation"]])
+    h.wait_for(lambda: col.count(DEVIATION) >= n, what="deviation rows")
+    seen = col.count(DIAGNOSTICS)
+    h.wait_for(lambda: col.count(DIAGNOSTICS) > seen + 1, what="fresh diagnostics")
+    h.wait_for(lambda: _counted(col.last(DIAGNOSTICS), n), what="diagnostics over every sample")
+    rows = np.array([m.data for m in col.msgs[DEVIATION]])
     assert len(rows) == n
 
     def cols(*names):
@@ -247,7 +256,7 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     assert np.max(np.abs(rows[:, position])) < 1e-9
     assert np.max(np.abs(rows[:, cols("a_P.x", "a_P.y", "a_P.z")])) < 1e-6
     assert np.max(np.abs(rows[:, cols("TA", "TB", "TC")])) > 10.0
-    summary = _summary(col.msgs["/diagnostics"][-1])
+    summary = _summary(col.msgs[DIAGNOSTICS][-1])
     assert summary.level == ERROR
     values = {kv.key: kv.value for kv in summary.values}
     worst = values["worst_channel"]
@@ -257,7 +266,7 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     assert values["worst_window_phase"] and f"({values['worst_window_phase']})" in summary.message
     assert values["rejected_messages"] == "2"
     # the channels the payload leaves alone differ by rounding only: OK, whatever their floor
-    last = col.msgs["/diagnostics"][-1]
+    last = col.msgs[DIAGNOSTICS][-1]
     per_channel = {s.name.rsplit("/", 1)[1]: s for s in last.status if s.name != "delta_twin/monitor"}
     for name in CHANNELS:
         assert per_channel[name].level == (ERROR if name in ("TA", "TB", "TC") else OK), per_channel[name].message

@@ -24,7 +24,7 @@ confine_dds_to_loopback()
 
 
 from ros_harness import stop_process  # noqa: E402
-from test_nodes_inprocess import Collector, _summary  # noqa: E402
+from test_nodes_inprocess import Collector, _counted, _summary  # noqa: E402
 
 NODES = ("trajectory", "plant", "monitor", "recorder", "player")
 PIPELINE_RATE_HZ = 5000.0  # 1001 ticks of the built-in 0.2 s motion: a burst of 5 x 1001 messages per plant
@@ -157,6 +157,8 @@ trajectory:
                    timeout=60, what="the pipeline's output")
         seen = col.count("/diagnostics")
         h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
+        # the monitor's engine runs in its own thread: its result over every tick
+        h.wait_for(lambda: _counted(col.last("/diagnostics"), N_TICKS), what="diagnostics over every tick")
     except AssertionError:
         logs = "\n".join(f"--- {n}\n{procs.log(n)[-3000:]}" for n, _p in procs.procs)
         raise AssertionError(f"pipeline incomplete: {col.count('/joint_states')} joint states, "

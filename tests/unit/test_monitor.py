@@ -146,9 +146,13 @@ def test_arrival_order_does_not_matter_and_the_command_gives_phases():
         mon.add("model", int(stamps[k]), {"TA": 0.0})
     no_phase = mon.residuals()["TA"]
     assert len(no_phase.windows) == 1 and no_phase.windows[0].phase == "" and no_phase.windows[0].phases == []
+    assert mon.result_origin_ns == int(stamps.min())                 # the earliest pair, without a command
+    mon.set_command(cmd, t0_ns + 5)
+    assert mon.origin_ns == t0_ns + 5 and not mon.latest()[1]
+    assert mon.result_origin_ns == int(stamps.min())                 # the last result's t = 0 until recomputed
     mon.set_command(cmd, t0_ns)
-    assert mon.origin_ns == t0_ns
     r = mon.residuals()["TA"]
+    assert mon.result_origin_ns == mon.origin_ns == t0_ns
     same = channel_residual("TA", (stamps - t0_ns) / 1e9, e, np.zeros(t.size), cmd)
     assert r.t.tolist() == same.t.tolist() and r.noise_floor == same.noise_floor
     assert r.windows == same.windows and r.windows[0].phase
