@@ -27,6 +27,8 @@ from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.core.kinematics import DeltaKinematics  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS  # noqa: E402
 from delta_twin.ros.monitor_node import LAYOUT_LABEL, MonitorNode  # noqa: E402
+from delta_twin.core.contract import CHANNELS, DEVIATION, DIAGNOSTICS, JOINT_REFERENCE  # noqa: E402
+from delta_twin.twin.monitor import COLUMNS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, duration_msg, stamp_ns  # noqa: E402
 from delta_twin.ros.plant_node import PlantNode  # noqa: E402
 from delta_twin.ros.trajectory_node import TrajectoryNode  # noqa: E402
@@ -79,6 +81,12 @@ def _summary(diag: DiagnosticArray):
     return next(s for s in diag.status if s.name == "delta_twin/monitor")
 
 
+def _counted(diag, n: int) -> bool:
+    """A /diagnostics message whose every channel was judged over n samples."""
+    return diag is not None and all({kv.key: kv.value for kv in s.values}.get("samples") == str(n)
+                                    for s in diag.status if s.name != "delta_twin/monitor")
+
+
 def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, reference):
     cfg, command, result = reference
     n = len(command.t)
@@ -100,6 +108,8 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
                what="deviation rows")
     diag_seen = col.count("/diagnostics")
     h.wait_for(lambda: col.count("/diagnostics") > diag_seen + 1, what="fresh diagnostics")
+    # the monitor's engine runs in its own thread: wait for its result over every sample
+    h.wait_for(lambda: _counted(col.last(DIAGNOSTICS), n), what="diagnostics over every sample")
     time.sleep(0.2)  # anything extra would arrive now
 
     # no message lost at start-up, none duplicated
@@ -136,25 +146,31 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     np.testing.assert_allclose(v, V, atol=1e-5)
     np.testing.assert_allclose(a, A, atol=1e-3)
 
-    # deviations of the twin from itself: one row per stamp, all zero
-    rows = col.msgs["/delta/deviation"]
+    # residuals of the twin against itself: one row per stamp, every channel component, all zero
+    rows = col.msgs[DEVIATION]
     assert len(rows) == n
-    assert rows[0].layout.dim[0].label == LAYOUT_LABEL == "r_P,v_P,a_P,TA,TB,TC"
-    assert rows[0].layout.data_offset == 1 and rows[0].layout.dim[0].size == 6
+    assert rows[0].layout.dim[0].label == LAYOUT_LABEL == ",".join(COLUMNS)
+    assert COLUMNS == ("q_a", "q_b", "q_c", "r_P.x", "r_P.y", "r_P.z", "v_P.x", "v_P.y", "v_P.z",
+                       "a_P.x", "a_P.y", "a_P.z", "TA", "TB", "TC")
+    assert rows[0].layout.data_offset == 1 and rows[0].layout.dim[0].size == len(COLUMNS) == 15
     data = np.array([r.data for r in rows])
+    assert data.shape == (n, 1 + len(COLUMNS))
     assert sorted(np.round(data[:, 0] * 1e9).astype(int).tolist()) == expected_ns
     assert np.all(data[:, 1:] == 0.0)
 
-    # diagnostics: every channel compared on every sample, all OK
-    last = col.msgs["/diagnostics"][-1]
+    # diagnostics: every channel compared on every sample, all OK; the command (the twin's) known
+    last = col.msgs[DIAGNOSTICS][-1]
     summary = _summary(last)
     assert summary.level == OK, summary.message
+    summary_values = {kv.key: kv.value for kv in summary.values}
+    assert summary_values["command_topic"] == JOINT_REFERENCE and summary_values["t0_ns"] == "0"
     per_channel = {s.name.rsplit("/", 1)[1]: s for s in last.status if s.name != "delta_twin/monitor"}
-    assert set(per_channel) == {"r_P", "v_P", "a_P", "TA", "TB", "TC"}
+    assert set(per_channel) == set(CHANNELS)
     for name, st in per_channel.items():
         values = {kv.key: kv.value for kv in st.values}
         assert st.level == OK, (name, st.message)
         assert values["samples"] == str(n) and float(values["max_abs"]) == 0.0
+        assert float(values["rms"]) == 0.0 and float(values["ratio"]) == 0.0 and values["windows"] == "0"
 
 
 def test_plant_survives_malformed_commands(harness_factory):
@@ -208,7 +224,7 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     heavy = tmp_path / "heavy.yaml"
     heavy.write_text("robot:\n  payload:\n    mass_kg: 6.0\n")
     h = harness_factory(44)
-    col = h.add(Collector(["/delta/deviation", "/diagnostics"], **h.kw()))
+    col = h.add(Collector([DEVIATION, DIAGNOSTICS], **h.kw()))
     monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
     # malformed measurement first: wrong joint names, then no effort
     bad_node = h.add(rclpy.create_node("bad_measurement", context=h.context))
@@ -225,24 +241,35 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
                                           settle_s=0.3)))
     h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
     n = int(round(0.2 * RATE_HZ)) + 1
-    h.wait_for(lambda: col.count("/delta/deviation") >= n, what="deviation rows")
-    seen = col.count("/diagnostics")
-    h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
-    rows = np.array([m.data for m in col.msgs["/delta/deviation"]])
+    h.wait_for(lambda: col.count(DEVIATION) >= n, what="deviation rows")
+    seen = col.count(DIAGNOSTICS)
+    h.wait_for(lambda: col.count(DIAGNOSTICS) > seen + 1, what="fresh diagnostics")
+    h.wait_for(lambda: _counted(col.last(DIAGNOSTICS), n), what="diagnostics over every sample")
+    rows = np.array([m.data for m in col.msgs[DEVIATION]])
     assert len(rows) == n
-    # the motion is prescribed: P the same (to integration noise); the heavier payload needs
-    # other torques
-    assert np.max(np.abs(rows[:, 1:3])) < 1e-9 and np.max(np.abs(rows[:, 3])) < 1e-6
-    assert np.max(np.abs(rows[:, 4:])) > 10.0
-    summary = _summary(col.msgs["/diagnostics"][-1])
+
+    def cols(*names):
+        return [1 + COLUMNS.index(c) for c in names]
+    # the motion is prescribed: motor angles and P the same (to integration noise); the heavier
+    # payload needs other torques
+    position = cols("q_a", "q_b", "q_c", "r_P.x", "r_P.y", "r_P.z", "v_P.x", "v_P.y", "v_P.z")
+    assert np.max(np.abs(rows[:, position])) < 1e-9
+    assert np.max(np.abs(rows[:, cols("a_P.x", "a_P.y", "a_P.z")])) < 1e-6
+    assert np.max(np.abs(rows[:, cols("TA", "TB", "TC")])) > 10.0
+    summary = _summary(col.msgs[DIAGNOSTICS][-1])
     assert summary.level == ERROR
     values = {kv.key: kv.value for kv in summary.values}
     worst = values["worst_channel"]
     assert worst in ("TA", "TB", "TC") and f"worst channel {worst}" in summary.message
-    k = 4 + "ABC".index(worst[1])
-    t_max = rows[np.argmax(np.abs(rows[:, k])), 0]
+    t_max = rows[np.argmax(np.abs(rows[:, cols(worst)[0]])), 0]
     assert f"t = {t_max:.6f} s" in summary.message
+    assert values["worst_window_phase"] and f"({values['worst_window_phase']})" in summary.message
     assert values["rejected_messages"] == "2"
+    # the channels the payload leaves alone differ by rounding only: OK, whatever their floor
+    last = col.msgs[DIAGNOSTICS][-1]
+    per_channel = {s.name.rsplit("/", 1)[1]: s for s in last.status if s.name != "delta_twin/monitor"}
+    for name in CHANNELS:
+        assert per_channel[name].level == (ERROR if name in ("TA", "TB", "TC") else OK), per_channel[name].message
 
 
 def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
