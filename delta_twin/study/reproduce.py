@@ -199,7 +199,6 @@ def _study(out: Path, models, progress, cases, names, configs, jobs, wall0, prin
 
 def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, progress: bool) -> dict:
     """Checks against analytic cases and under step refinement, recorded beside the results."""
-    from delta_twin.core.robot import RobotParams
     from delta_twin.effects.flexibility import euler_bernoulli_free_free, free_free_frequencies
     from delta_twin.core.kinematics import DeltaKinematics
     from delta_twin.plant.loop import energy_balance_rel_error

@@ -17,7 +17,6 @@ table, report, plot and files, and ``run_compare`` (``delta-twin compare``).
 """
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,6 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from delta_twin.core.contract import AXES, CHANNELS, UNITS
-from delta_twin.core.trajectory import JointCommand
 from delta_twin.io.measurement import Measurement
 from delta_twin.plant.loop import Plant
 # the engine's names, importable from here as before (diagnose and the tests use them)

@@ -321,12 +321,16 @@ def label_phase(command: JointCommand, t0: float, t1: float, t_peak: float) -> t
 
 
 # -- spectrum --------------------------------------------------------------------------------------
-def dominant_frequency(t: np.ndarray, r: np.ndarray) -> float:
+def dominant_frequency(t: np.ndarray, r: np.ndarray, *, above_hz: float = 0.0,
+                       min_share: float = 0.0) -> float | None:
     """Frequency [Hz] of the largest peak of a residual's spectrum (mean and linear trend removed).
 
-    Hann-windowed FFT of r on its stamps t [s] (the study's estimator: its report prints this
-    for the deviations e_X). Irregular stamps (steps more than 1 % off their mean) are first
-    interpolated onto as many regular ones over the same span. NaN for fewer than 4 samples.
+    Hann-windowed FFT of r on its stamps t [s] (the study's estimator: its report prints this for
+    the deviations e_X). Irregular stamps (steps more than 1 % off their mean) are first
+    interpolated onto as many regular ones over the same span. Only frequencies above
+    ``above_hz`` (and above zero) count; with ``min_share`` > 0 the peak (its bin and four on each
+    side) must hold that share of the power above ``above_hz``, else None: "no dominant
+    frequency" (diagnose asks this of an unexplained residual). NaN for fewer than 4 samples.
     """
     t = np.asarray(t, dtype=float)
     e = np.asarray(r, dtype=float)
@@ -339,7 +343,17 @@ def dominant_frequency(t: np.ndarray, r: np.ndarray) -> float:
     x = e - np.polyval(np.polyfit(t, e, 1), t)
     spectrum = np.abs(np.fft.rfft(x * np.hanning(len(x))))
     freqs = np.fft.rfftfreq(len(x), d=float(np.mean(np.diff(t))))
-    return float(freqs[1 + int(np.argmax(spectrum[1:]))])
+    band = np.flatnonzero(freqs > max(above_hz, 0.0))
+    if len(band) == 0:
+        return None if min_share > 0 else math.nan
+    k = band[int(np.argmax(spectrum[band]))]
+    if min_share > 0:
+        power = spectrum**2
+        total = float(power[band].sum())
+        near = float(power[max(k - 4, band[0]):k + 5].sum())
+        if total <= 0 or near / total <= min_share:
+            return None
+    return float(freqs[k])
 
 
 # -- the paper's deviations (the study) -----------------------------------------------------------

@@ -22,7 +22,6 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from delta_twin.core.robot import RobotParams
 from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.core.kinematics import DeltaKinematics  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS  # noqa: E402

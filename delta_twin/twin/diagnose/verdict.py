@@ -21,15 +21,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lombscargle
 
 from delta_twin.core.contract import PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.diagnose.objective import Objective, block_key
+from delta_twin.twin.residuals import NOISE_STOP, dominant_frequency, noise_limit
 
 MIN_BIC_DROP = 10.0
 MIN_EXCESS_FRACTION = 0.10
-NOISE_STOP = 1.25
 EXPLAINED_RATIO = 1.5
 EXPLAINED_FALL = 0.8
 LEVEL_FACTOR = 1.5
@@ -38,11 +37,6 @@ TORQUE_CHANNELS = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)
 
 
 # -- stop rule ----------------------------------------------------------------------------------
-def noise_limit(ratio: float, n: int) -> float:
-    """A block ratio limit no smaller than what noise alone reaches with an estimated floor (~3/sqrt(n))."""
-    return max(ratio, 1.0 + 4.0 / math.sqrt(max(n, 1)))
-
-
 def at_noise_floor(obj: Objective, residual: np.ndarray) -> bool:
     """Every fitted block of the weighted residual within NOISE_STOP of its noise floor."""
     sizes = obj.block_sizes()
@@ -150,16 +144,8 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float | None:
 
 
 def _dominant_frequency(t: np.ndarray, r: np.ndarray) -> float | None:
-    """A spectral peak [Hz] above 20 Hz holding > 30 % of the power above 20 Hz (Lomb-Scargle, any stamps)."""
-    if len(t) < 32:
+    """A spectral peak [Hz] above 20 Hz holding > 30 % of the power above 20 Hz (the residual engine's
+    estimator), reported only for a residual of some size (mean square above 2 in weighted units)."""
+    if len(t) < 32 or float(np.mean((r - r.mean()) ** 2)) <= 2.0:
         return None
-    dt = float(np.median(np.diff(t)))
-    freqs = np.linspace(20.0, 0.5 / dt, 400)
-    x = r - r.mean()
-    p = lombscargle(t, x, 2 * math.pi * freqs)
-    total = float(p.sum())
-    if total <= 0:
-        return None
-    i = int(np.argmax(p))
-    band = p[max(i - 4, 0):i + 5].sum()
-    return float(freqs[i]) if band / total > 0.3 and float(np.mean(x**2)) > 2.0 else None
+    return dominant_frequency(t, r, above_hz=20.0, min_share=0.3)
