@@ -16,7 +16,7 @@ t = 0 of the engine (its header stamp, as compare's); without a command windows 
 
 ``/delta/deviation`` (std_msgs/Float64MultiArray), one message per twin stamp once every channel
 is paired (or once it lies ``match_window_s`` of sim time behind the newest pair, or when input
-stops; unpaired channels are then NaN). Layout::
+stops for a second, QUIET_FLUSH_S; unpaired channels are then NaN). Layout::
 
     layout.dim[0].label  = "q_a,q_b,q_c,r_P.x,r_P.y,r_P.z,v_P.x,v_P.y,v_P.z,a_P.x,a_P.y,a_P.z,TA,TB,TC"
     layout.dim[0].size   = 15,  layout.dim[0].stride = 15
@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -87,6 +88,8 @@ from delta_twin.twin.monitor import (COLUMNS, DEFAULT_ERROR_RATIO, DEFAULT_TOLER
                                      values_from_sample)
 from delta_twin.twin.residuals import worst_window
 
+#: CHOSEN: a second without input means the input stopped (rows still incomplete are then published)
+QUIET_FLUSH_S = 1.0
 DEVIATION_TOPIC = contract.DEVIATION
 DIAGNOSTICS_TOPIC = contract.DIAGNOSTICS
 LAYOUT_LABEL = ",".join(COLUMNS)
@@ -158,7 +161,7 @@ class MonitorNode(Node):
         self._reported: set = set()
         self.deviations_published = 0
         self.diagnostics_published = 0
-        self._input_since_tick = False
+        self._last_input_s = time.monotonic()
         # a callback in flight when the node is destroyed (removed from a running executor) must
         # not publish on destroyed publishers: callbacks hold this lock, destroy_node waits for it
         self._callback_lock = threading.Lock()
@@ -193,7 +196,7 @@ class MonitorNode(Node):
                 if self._closing:
                     return
                 self.received[side] += 1
-                self._input_since_tick = True
+                self._last_input_s = time.monotonic()
                 for row in self.core.add(side, stamp_ns(msg.header.stamp), values):
                     self._publish_row(row)
         return callback
@@ -228,9 +231,12 @@ class MonitorNode(Node):
         with self._callback_lock:
             if self._closing:
                 return
-            for row in self.core.flush(everything=not self._input_since_tick):
+            # input stopped: publish the rows still missing channels (NaN there). "Stopped" is a
+            # second of silence, not one timer period: a loaded machine delivers a burst with pauses,
+            # and a row flushed early would come again, complete, when its last channel arrives
+            quiet = time.monotonic() - self._last_input_s >= QUIET_FLUSH_S
+            for row in self.core.flush(everything=quiet):
                 self._publish_row(row)
-            self._input_since_tick = False
             res, fresh = self.core.latest()
             if not fresh and self._engine.idle():
                 self._engine.submit(None)
