@@ -240,24 +240,32 @@ def write_outputs(comparison: Comparison, out: Path) -> dict[str, Path]:
 def run_compare(measured, models: Sequence = (), out=None, *, command_source: str = "auto",
                 progress: bool = False, print_fn: Callable = print) -> Comparison:
     """What ``delta-twin compare`` does: load, stack the configs, replay, report."""
-    from delta_twin.io.config import load_config
+    from contextlib import nullcontext
+
     from delta_twin.effects import build_effects
+    from delta_twin.io.config import load_config
+    from delta_twin.io.files import replaced_folder
     from delta_twin.io.measurement import load_measurement
 
     cfg = load_config(list(models))
     build_effects(cfg)                  # bad effect parameters fail before the run
-    measurement = load_measurement(measured, command_source=command_source, cfg=cfg)
-    callback, close = _progress(progress, "compare")
-    try:
-        comparison = compare(measurement, cfg, progress=callback)
-    finally:
-        close()
-    print_fn(format_table(comparison))
-    if comparison.not_compared:
-        print_fn(f"not compared (not measured): {', '.join(comparison.not_compared)}")
+    # one folder, one comparison: DIR is checked now and replaced as a whole once complete
+    folder = replaced_folder(out, f"delta-twin compare {measured}") if out is not None else nullcontext()
+    with folder as work:
+        measurement = load_measurement(measured, command_source=command_source, cfg=cfg)
+        callback, close = _progress(progress, "compare")
+        try:
+            comparison = compare(measurement, cfg, progress=callback)
+        finally:
+            close()
+        print_fn(format_table(comparison))
+        if comparison.not_compared:
+            print_fn(f"not compared (not measured): {', '.join(comparison.not_compared)}")
+        if work is not None:
+            paths = write_outputs(comparison, work)
     if out is not None:
-        paths = write_outputs(comparison, Path(out))
-        print_fn(f"wrote {paths['report']}, {paths['json']}, {paths['plot']}")
+        final = {k: Path(out) / Path(p).name for k, p in paths.items()}
+        print_fn(f"wrote {final['report']}, {final['json']}, {final['plot']}")
     return comparison
 
 
