@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from delta_twin.core import contract  # noqa: E402
 from delta_twin.ros.env import confine_dds_to_loopback
 
 confine_dds_to_loopback()
@@ -41,17 +42,17 @@ TIMEOUT_S = 30.0
 OK, WARN, ERROR, STALE = b"\x00", b"\x01", b"\x02", b"\x03"
 
 TOPIC_TYPES = {
-    "/clock": Clock,
-    "/joint_states": JointState,
-    "/delta/ee_position": PointStamped,
-    "/delta/ee_velocity": Vector3Stamped,
-    "/delta/ee_acceleration": Vector3Stamped,
-    "/delta/joint_reference_stream": JointState,
-    "/measured/joint_states": JointState,
-    "/measured/delta/ee_position": PointStamped,
-    "/delta/deviation": Float64MultiArray,
-    "/diagnostics": DiagnosticArray,
-    "/delta/joint_reference": JointTrajectory,
+    contract.CLOCK: Clock,
+    contract.JOINT_STATES: JointState,
+    contract.EE_POSITION: PointStamped,
+    contract.EE_VELOCITY: Vector3Stamped,
+    contract.EE_ACCELERATION: Vector3Stamped,
+    contract.JOINT_REFERENCE_STREAM: JointState,
+    contract.MEASURED_PREFIX + contract.JOINT_STATES: JointState,
+    contract.MEASURED_PREFIX + contract.EE_POSITION: PointStamped,
+    contract.DEVIATION: Float64MultiArray,
+    contract.DIAGNOSTICS: DiagnosticArray,
+    contract.JOINT_REFERENCE: JointTrajectory,
     "/replay/joint_states": JointState,
     "/replay/delta/ee_acceleration": Vector3Stamped,
     "/replay/delta/deviation": Float64MultiArray,
@@ -63,7 +64,7 @@ class Collector(MessageCollector):
     """Keeps every message of the given topics (KEEP_ALL, reliable; the reference latched)."""
 
     def __init__(self, topics, reference=False, latched=(), **kwargs):
-        latched = list(latched) + (["/delta/joint_reference"] if reference else [])
+        latched = list(latched) + ([contract.JOINT_REFERENCE] if reference else [])
         super().__init__("collector", {t: TOPIC_TYPES[t] for t in topics}, {t: TOPIC_TYPES[t] for t in latched},
                          **kwargs)
 
@@ -90,8 +91,8 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     cfg, command, result = reference
     n = len(command.t)
     h = harness_factory(41)
-    topics = ["/clock", "/joint_states", "/delta/ee_position", "/delta/ee_velocity",
-              "/delta/ee_acceleration", "/measured/joint_states", "/delta/deviation", "/diagnostics"]
+    topics = [contract.CLOCK, contract.JOINT_STATES, contract.EE_POSITION, contract.EE_VELOCITY,
+              contract.EE_ACCELERATION, contract.MEASURED_PREFIX + contract.JOINT_STATES, contract.DEVIATION, contract.DIAGNOSTICS]
     col = h.add(Collector(topics, reference=True, **h.kw()))
     monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
     # the measurement is the twin itself: a second plant on /measured, same config
@@ -101,12 +102,12 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
 
     h.wait_for(lambda: twin.runs_published == 1 and meas.runs_published == 1, what="both plants")
-    h.wait_for(lambda: col.count("/joint_states") >= n and col.count("/delta/ee_acceleration") >= n
-               and col.count("/measured/joint_states") >= n, what="all ticks")
-    h.wait_for(lambda: monitor.deviations_published >= n and col.count("/delta/deviation") >= n,
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) >= n and col.count(contract.EE_ACCELERATION) >= n
+               and col.count(contract.MEASURED_PREFIX + contract.JOINT_STATES) >= n, what="all ticks")
+    h.wait_for(lambda: monitor.deviations_published >= n and col.count(contract.DEVIATION) >= n,
                what="deviation rows")
-    diag_seen = col.count("/diagnostics")
-    h.wait_for(lambda: col.count("/diagnostics") > diag_seen + 1, what="fresh diagnostics")
+    diag_seen = col.count(contract.DIAGNOSTICS)
+    h.wait_for(lambda: col.count(contract.DIAGNOSTICS) > diag_seen + 1, what="fresh diagnostics")
     # the monitor's engine runs in its own thread: wait for its result over every sample
     h.wait_for(lambda: _counted(col.last(DIAGNOSTICS), n), what="diagnostics over every sample")
     time.sleep(0.2)  # anything extra would arrive now
@@ -115,26 +116,26 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     for topic in topics[:6]:
         assert col.count(topic) == n, topic
     expected_ns = [int(round(i * 1e9 / RATE_HZ)) for i in range(n)]
-    assert [stamp_ns(m.clock) for m in col.msgs["/clock"]] == expected_ns
+    assert [stamp_ns(m.clock) for m in col.msgs[contract.CLOCK]] == expected_ns
     for topic in topics[1:6]:
         assert [stamp_ns(m.header.stamp) for m in col.msgs[topic]] == expected_ns, topic
 
     # the latched command: all points, as sampled
-    ref = col.msgs["/delta/joint_reference"]
-    assert len(ref) == 1 and list(ref[0].joint_names) == ["motor_a", "motor_b", "motor_c"]
+    ref = col.msgs[contract.JOINT_REFERENCE]
+    assert len(ref) == 1 and list(ref[0].joint_names) == list(contract.MOTOR_NAMES)
     assert np.array_equal([p.positions for p in ref[0].points], command.q)
     assert np.array_equal([p.accelerations for p in ref[0].points], command.ddq)
 
     # values: what the core computes directly
-    js = col.msgs["/joint_states"]
-    assert all(list(m.name) == ["motor_a", "motor_b", "motor_c"] for m in js)
+    js = col.msgs[contract.JOINT_STATES]
+    assert all(list(m.name) == list(contract.MOTOR_NAMES) for m in js)
     np.testing.assert_allclose([m.position for m in js], result.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose([m.velocity for m in js], result.dq, rtol=0, atol=1e-12)
     np.testing.assert_allclose([m.effort for m in js], result.tau, rtol=1e-12, atol=1e-9)
-    p = np.array([[m.point.x, m.point.y, m.point.z] for m in col.msgs["/delta/ee_position"]])
-    v = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in col.msgs["/delta/ee_velocity"]])
-    a = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in col.msgs["/delta/ee_acceleration"]])
-    assert all(m.header.frame_id == "base" for m in col.msgs["/delta/ee_position"])
+    p = np.array([[m.point.x, m.point.y, m.point.z] for m in col.msgs[contract.EE_POSITION]])
+    v = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in col.msgs[contract.EE_VELOCITY]])
+    a = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in col.msgs[contract.EE_ACCELERATION]])
+    assert all(m.header.frame_id == contract.FRAME for m in col.msgs[contract.EE_POSITION])
     np.testing.assert_allclose(p, result.p, rtol=0, atol=1e-12)
     np.testing.assert_allclose(v, result.v, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a, result.a, rtol=0, atol=1e-9)
@@ -175,18 +176,18 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
 def test_plant_survives_malformed_commands(harness_factory):
     h = harness_factory(42)
     plant = h.add(PlantNode(**h.kw()))
-    col = h.add(Collector(["/joint_states"], **h.kw()))
+    col = h.add(Collector([contract.JOINT_STATES], **h.kw()))
     pub_node = h.add(rclpy.create_node("bad_commander", context=h.context))
-    pub = pub_node.create_publisher(JointTrajectory, "/delta/joint_reference", LATCHED_QOS)
+    pub = pub_node.create_publisher(JointTrajectory, contract.JOINT_REFERENCE, LATCHED_QOS)
     h.wait_for(lambda: pub.get_subscription_count() >= 1, what="plant subscribed")
 
     good = command_to_trajectory(QuinticTrajectory.from_config(load_config()).sample(RATE_HZ))
     wrong_names = command_to_trajectory(QuinticTrajectory.from_config(load_config()).sample(RATE_HZ))
     wrong_names.joint_names = ["motor_a", "motor_b", "elbow"]
-    no_positions = JointTrajectory(joint_names=["motor_a", "motor_b", "motor_c"], points=[
+    no_positions = JointTrajectory(joint_names=list(contract.MOTOR_NAMES), points=[
         JointTrajectoryPoint(time_from_start=duration_msg(0.0)),
         JointTrajectoryPoint(positions=[0.1, 0.1, 0.1], time_from_start=duration_msg(0.1))])
-    backwards = JointTrajectory(joint_names=["motor_a", "motor_b", "motor_c"], points=[
+    backwards = JointTrajectory(joint_names=list(contract.MOTOR_NAMES), points=[
         JointTrajectoryPoint(positions=[0.0, 0.0, 0.0], time_from_start=duration_msg(0.1)),
         JointTrajectoryPoint(positions=[0.1, 0.1, 0.1], time_from_start=duration_msg(0.1))])
     for i, (bad, field) in enumerate([(wrong_names, "joint_names"), (no_positions, "positions"),
@@ -198,25 +199,25 @@ def test_plant_survives_malformed_commands(harness_factory):
     # still alive: a good command is simulated and published
     pub.publish(good)
     h.wait_for(lambda: plant.runs_published == 1, what="run after the bad commands")
-    h.wait_for(lambda: col.count("/joint_states") == len(good.points), what="joint states")
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) == len(good.points), what="joint states")
 
 
 def test_trajectory_stream(harness_factory):
     cfg = load_config()
     command = QuinticTrajectory.from_config(cfg).sample(500.0)
     h = harness_factory(43)
-    col = h.add(Collector(["/delta/joint_reference_stream"], reference=True, **h.kw()))
+    col = h.add(Collector([contract.JOINT_REFERENCE_STREAM], reference=True, **h.kw()))
     traj = h.add(TrajectoryNode(**h.kw(sample_rate_hz=500.0, stream=True, wait_for_subscribers=1,
                                        settle_s=0.3, publish_rate_hz=5000.0)))
     n = len(command.t)
-    h.wait_for(lambda: traj.streamed == n and col.count("/delta/joint_reference_stream") == n,
+    h.wait_for(lambda: traj.streamed == n and col.count(contract.JOINT_REFERENCE_STREAM) == n,
                what="streamed reference")
-    h.wait_for(lambda: col.count("/delta/joint_reference") == 1, what="latched reference")
-    msgs = col.msgs["/delta/joint_reference_stream"]
+    h.wait_for(lambda: col.count(contract.JOINT_REFERENCE) == 1, what="latched reference")
+    msgs = col.msgs[contract.JOINT_REFERENCE_STREAM]
     assert [stamp_ns(m.header.stamp) for m in msgs] == [i * 2_000_000 for i in range(n)]
     np.testing.assert_array_equal([m.position for m in msgs], command.q)
     np.testing.assert_array_equal([m.velocity for m in msgs], command.dq)
-    assert len(col.msgs["/delta/joint_reference"][0].points) == n
+    assert len(col.msgs[contract.JOINT_REFERENCE][0].points) == n
 
 
 def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_factory, tmp_path):
@@ -227,10 +228,10 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
     # malformed measurement first: wrong joint names, then no effort
     bad_node = h.add(rclpy.create_node("bad_measurement", context=h.context))
-    bad = bad_node.create_publisher(JointState, "/measured/joint_states", 10)
+    bad = bad_node.create_publisher(JointState, contract.MEASURED_PREFIX + contract.JOINT_STATES, 10)
     h.wait_for(lambda: bad.get_subscription_count() >= 1, what="monitor subscribed")
     bad.publish(JointState(name=["a", "b", "c"], position=[0.0] * 3, effort=[0.0] * 3))
-    bad.publish(JointState(name=["motor_a", "motor_b", "motor_c"], position=[0.0] * 3))
+    bad.publish(JointState(name=list(contract.MOTOR_NAMES), position=[0.0] * 3))
     h.wait_for(lambda: sum(monitor.rejected.values()) == 2, what="two rejections")
     bad_node.destroy_publisher(bad)
 
@@ -291,22 +292,22 @@ def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
     h.add(TrajectoryNode(**h.kw(sample_rate_hz=RATE_HZ)))
     h.wait_for(lambda: twin.runs_published == 1 and meas.runs_published == 1, what="both plants")
     h.wait_for(lambda: all(recorder.counts.get(t, 0) >= n for t in (
-        "/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
-        "/delta/deviation")) and recorder.counts.get("/delta/joint_reference") == 1
-        and recorder.counts.get("/diagnostics", 0) >= 1, what="recorded messages")
+        contract.JOINT_STATES, contract.EE_POSITION, contract.EE_VELOCITY, contract.EE_ACCELERATION,
+        contract.DEVIATION)) and recorder.counts.get(contract.JOINT_REFERENCE) == 1
+        and recorder.counts.get(contract.DIAGNOSTICS, 0) >= 1, what="recorded messages")
     assert monitor.deviations_published == n
     h.remove(recorder)  # finishes the bag
     assert bag.is_dir() and not list(tmp_path.glob("run_bag.partial-*"))
 
     # our reader and an independent one (rosbags) agree on the content
     topics = BagReader(bag).topics()
-    for topic in ("/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
-                  "/delta/deviation"):
+    for topic in (contract.JOINT_STATES, contract.EE_POSITION, contract.EE_VELOCITY, contract.EE_ACCELERATION,
+                  contract.DEVIATION):
         assert topics[topic][1] == n, topic
-    assert topics["/delta/joint_reference"] == ("trajectory_msgs/msg/JointTrajectory", 1)
+    assert topics[contract.JOINT_REFERENCE] == ("trajectory_msgs/msg/JointTrajectory", 1)
     store = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == "/joint_states"]
+        conns = [c for c in reader.connections if c.topic == contract.JOINT_STATES]
         log_ns, stamps, efforts = [], [], []
         for conn, t_ns, raw in reader.messages(connections=conns):
             msg = store.deserialize_cdr(raw, conn.msgtype)
@@ -320,7 +321,7 @@ def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
     # play it back under /replay, at twice the recorded speed
     for node in list(h.nodes):
         h.remove(node)
-    col = h.add(Collector(["/clock", "/replay/joint_states", "/replay/delta/ee_acceleration",
+    col = h.add(Collector([contract.CLOCK, "/replay/joint_states", "/replay/delta/ee_acceleration",
                            "/replay/delta/deviation"], latched=["/replay/delta/joint_reference"],
                           **h.kw()))
     t_start = time.monotonic()
@@ -331,12 +332,12 @@ def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
     h.wait_for(lambda: col.count("/replay/delta/deviation") == n
                and col.count("/replay/delta/joint_reference") == 1, what="replayed messages")
     time.sleep(0.1)
-    for topic in ("/joint_states", "/delta/ee_acceleration", "/delta/deviation"):
+    for topic in (contract.JOINT_STATES, contract.EE_ACCELERATION, contract.DEVIATION):
         assert player.played[topic] == n and col.count("/replay" + topic) == n, topic
     replayed = col.msgs["/replay/joint_states"]
     assert [stamp_ns(m.header.stamp) for m in replayed] == expected_ns
     np.testing.assert_allclose([m.effort for m in replayed], efforts, rtol=0, atol=0)
-    clock_ns = [stamp_ns(m.clock) for m in col.msgs["/clock"]]
+    clock_ns = [stamp_ns(m.clock) for m in col.msgs[contract.CLOCK]]
     assert clock_ns == expected_ns  # one per distinct log time, in order
     assert len(col.msgs["/replay/delta/joint_reference"][0].points) == n
 
@@ -354,8 +355,8 @@ def test_nodes_yaml_sets_every_parameter_of_every_node(harness_factory, tmp_path
     sections = yaml.safe_load(path.read_text())
     bag = tmp_path / "tiny_bag"
     with BagWriter(bag) as w:
-        w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
-        w.write("/joint_states", 0, {"name": ["motor_a", "motor_b", "motor_c"],
+        w.add_topic(contract.JOINT_STATES, "sensor_msgs/msg/JointState")
+        w.write(contract.JOINT_STATES, 0, {"name": list(contract.MOTOR_NAMES),
                                      "position": [0.0, 0.0, 0.0]})
     extra = {"recorder": ["-p", f"bag_path:={tmp_path / 'rec_bag'}"], "player": ["-p", f"bag_path:={bag}"]}
     classes = {"trajectory": TrajectoryNode, "plant": PlantNode, "plant_measured": PlantNode,

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from delta_twin.core import contract  # noqa: E402
 from delta_twin.ros.env import confine_dds_to_loopback, node_env
 
 confine_dds_to_loopback()
@@ -144,7 +145,7 @@ trajectory:
     sample_rate_hz: {PIPELINE_RATE_HZ}
 """)
     h = harness_factory(domain)
-    col = h.add(Collector(["/joint_states", "/delta/ee_position", "/delta/deviation", "/diagnostics",
+    col = h.add(Collector([contract.JOINT_STATES, contract.EE_POSITION, contract.DEVIATION, contract.DIAGNOSTICS,
                            "/replay/joint_states"], **h.kw()))
     recorder = procs.start("recorder", "recorder", domain, "--params-file", str(params))
     monitor = procs.start("monitor", "monitor", domain, "--params-file", str(params))
@@ -153,21 +154,21 @@ trajectory:
     traj = procs.start("trajectory", "trajectory", domain, "--params-file", str(params))
 
     try:
-        h.wait_for(lambda: col.count("/joint_states") >= N_TICKS and col.count("/delta/deviation") >= N_TICKS,
+        h.wait_for(lambda: col.count(contract.JOINT_STATES) >= N_TICKS and col.count(contract.DEVIATION) >= N_TICKS,
                    timeout=60, what="the pipeline's output")
-        seen = col.count("/diagnostics")
-        h.wait_for(lambda: col.count("/diagnostics") > seen + 1, what="fresh diagnostics")
+        seen = col.count(contract.DIAGNOSTICS)
+        h.wait_for(lambda: col.count(contract.DIAGNOSTICS) > seen + 1, what="fresh diagnostics")
         # the monitor's engine runs in its own thread: its result over every tick
-        h.wait_for(lambda: _counted(col.last("/diagnostics"), N_TICKS), what="diagnostics over every tick")
+        h.wait_for(lambda: _counted(col.last(contract.DIAGNOSTICS), N_TICKS), what="diagnostics over every tick")
     except AssertionError:
         logs = "\n".join(f"--- {n}\n{procs.log(n)[-3000:]}" for n, _p in procs.procs)
         raise AssertionError(f"pipeline incomplete: {col.count('/joint_states')} joint states, "
                              f"{col.count('/delta/deviation')} deviations\n{logs}") from None
     time.sleep(0.2)
-    assert col.count("/joint_states") == N_TICKS and col.count("/delta/ee_position") == N_TICKS
-    assert col.count("/delta/deviation") == N_TICKS
-    assert all(v == 0.0 for m in col.msgs["/delta/deviation"] for v in m.data[1:])
-    summary = _summary(col.msgs["/diagnostics"][-1])
+    assert col.count(contract.JOINT_STATES) == N_TICKS and col.count(contract.EE_POSITION) == N_TICKS
+    assert col.count(contract.DEVIATION) == N_TICKS
+    assert all(v == 0.0 for m in col.msgs[contract.DEVIATION] for v in m.data[1:])
+    summary = _summary(col.msgs[contract.DIAGNOSTICS][-1])
     assert summary.level == OK, summary.message
     for proc in (traj, monitor):
         assert proc.poll() is None, "a node died"
@@ -177,10 +178,10 @@ trajectory:
     from delta_twin.io.bag import BagReader
 
     topics = BagReader(bag).topics()
-    for topic in ("/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
-                  "/delta/deviation"):
+    for topic in (contract.JOINT_STATES, contract.EE_POSITION, contract.EE_VELOCITY, contract.EE_ACCELERATION,
+                  contract.DEVIATION):
         assert topics[topic][1] == N_TICKS, (topic, topics)
-    assert topics["/delta/joint_reference"][1] == 1
+    assert topics[contract.JOINT_REFERENCE][1] == 1
     for name, proc in list(procs.procs):
         if name != "recorder":
             assert procs.stop(proc) == 0, procs.log(name)
@@ -192,7 +193,7 @@ trajectory:
     assert player.wait(60) == 0, procs.log("player")
     h.wait_for(lambda: col.count("/replay/joint_states") == N_TICKS, what="replayed joint states")
     replayed = [m.header.stamp for m in col.msgs["/replay/joint_states"]]
-    original = [m.header.stamp for m in col.msgs["/joint_states"]]
+    original = [m.header.stamp for m in col.msgs[contract.JOINT_STATES]]
     assert replayed == original
 
 
@@ -200,8 +201,8 @@ def test_executable_started_by_ros2_run_path_publishes(procs, harness_factory):
     h = harness_factory(52)
     col = h.add(Collector([], reference=True, **h.kw()))
     procs.start("trajectory", "trajectory", 52, "-p", "sample_rate_hz:=100.0")
-    h.wait_for(lambda: col.count("/delta/joint_reference") == 1, timeout=30, what="the command")
-    assert len(col.msgs["/delta/joint_reference"][0].points) == 21
+    h.wait_for(lambda: col.count(contract.JOINT_REFERENCE) == 1, timeout=30, what="the command")
+    assert len(col.msgs[contract.JOINT_REFERENCE][0].points) == 21
 
 
 def test_bad_config_file_fails_with_the_file_named(procs, tmp_path):
