@@ -40,11 +40,18 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
 
 
 class MessageCollector(Node):
-    """Keeps every message of the given topics ({topic: type}; KEEP_ALL reliable, or latched)."""
+    """Keeps every message of the given topics ({topic: type}; KEEP_ALL reliable, or latched).
 
-    def __init__(self, name: str, reliable: dict, latched: dict | None = None, **kwargs):
+    /diagnostics carries every node's status (the monitor's and the plant's): a DiagnosticArray is
+    kept only when one of its statuses is named ``diagnostics_from`` (default: the monitor's), or
+    every one with ``diagnostics_from=None``.
+    """
+
+    def __init__(self, name: str, reliable: dict, latched: dict | None = None,
+                 diagnostics_from: str | None = "delta_twin/monitor", **kwargs):
         super().__init__(name, **kwargs)
         latched = latched or {}
+        self.diagnostics_from = diagnostics_from
         self.msgs = {t: [] for t in [*reliable, *latched]}
         self._lock = threading.Lock()
         for topic, msg_type in reliable.items():
@@ -54,6 +61,9 @@ class MessageCollector(Node):
 
     def _keep(self, topic):
         def cb(msg):
+            if (self.diagnostics_from is not None and hasattr(msg, "status")
+                    and not any(s.name == self.diagnostics_from for s in msg.status)):
+                return
             with self._lock:
                 self.msgs[topic].append(msg)
         return cb

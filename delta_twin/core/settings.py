@@ -12,18 +12,41 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any, Mapping
 
 from delta_twin.core.errors import ConfigError
 from delta_twin.core.robot import RobotParams
 
 
+class FrozenMapping(Mapping):
+    """A read-only mapping that pickles (the study sends configs to worker processes)."""
+
+    def __init__(self, data: Mapping | None = None):
+        self._data = dict(data or {})
+
+    def __getitem__(self, key):
+        return self._data[key]
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"FrozenMapping({self._data!r})"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Mapping) and dict(self.items()) == dict(other.items())
+
+    __hash__ = None
+
+
 def frozen_mapping(mapping: Mapping | None) -> Mapping:
     """A read-only copy (nested mappings and lists frozen too)."""
     def freeze(v):
         if isinstance(v, Mapping):
-            return MappingProxyType({k: freeze(x) for k, x in v.items()})
+            return FrozenMapping({k: freeze(x) for k, x in v.items()})
         if isinstance(v, list):
             return tuple(freeze(x) for x in v)
         return v
@@ -113,7 +136,7 @@ class Config:
     #: every effect named in config, in the order first named (enabled or not)
     effect_settings: tuple[EffectSettings, ...] = ()
     #: config/effects.yaml: the default parameters of every built-in effect
-    effect_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: MappingProxyType({}))
+    effect_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=FrozenMapping)
     scenario_name: str = "reference"
     scenario_description: str = "ideal rigid model"
     #: user effect modules (dotted names or .py files)
@@ -121,7 +144,7 @@ class Config:
     #: the files stacked, base first
     sources: tuple[str, ...] = ()
     #: the merged YAML as read (read-only), for what no typed field covers (``monitor``)
-    raw: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    raw: Mapping[str, Any] = field(default_factory=FrozenMapping)
 
     # -- effects ---------------------------------------------------------------------------------
     @property
@@ -173,6 +196,6 @@ class Config:
 
     @property
     def monitor(self) -> Mapping[str, Any]:
-        return self.raw.get("monitor", MappingProxyType({}))
+        return self.raw.get("monitor", FrozenMapping())
 
 

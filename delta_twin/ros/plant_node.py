@@ -28,7 +28,10 @@ from __future__ import annotations
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -87,11 +90,37 @@ class PlantNode(Node):
         self.runs_published = 0
         self.ticks_published = 0
         self.last_result = None
+        self.failed = 0
         self._worker = Worker("plant-run", self._run, self.get_logger())
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
+        # what the node took, dropped and why, for an operator (and for a node that keeps running)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
+        rate = declare(self, "diagnostics_rate_hz", 1.0, "plant status on /diagnostics per wall-clock "
+                       "second [Hz]", minimum=1e-3, maximum=1000.0)
+        self.create_timer(1.0 / rate, self._publish_diagnostics,
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"scenario '{self.cfg.scenario_name}' ({' + '.join(self.cfg.sources)}); "
             f"waiting for a command on {reference}")
+
+    def diagnostics(self) -> DiagnosticArray:
+        """Status ``delta_twin/plant``: OK, WARN once a command was dropped, ERROR after a failed run."""
+        st = DiagnosticStatus(name="delta_twin/plant", hardware_id="delta_twin")
+        level = 2 if self.failed else (1 if self.rejected else 0)
+        st.level = bytes([level])
+        st.message = (f"{self.received} commands run, {self.rejected} dropped, {self.failed} failed"
+                      + (f"; last: {self.last_error}" if self.last_error else ""))
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("commands_received", self.received), ("commands_dropped", self.rejected),
+            ("runs_failed", self.failed), ("runs_published", self.runs_published),
+            ("ticks_published", self.ticks_published), ("last_error", self.last_error),
+            ("scenario", self.cfg.scenario_name))]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        return arr
+
+    def _publish_diagnostics(self) -> None:
+        self.diag_pub.publish(self.diagnostics())
 
     def _error(self, text: str) -> None:
         self.last_error = text
@@ -117,6 +146,7 @@ class PlantNode(Node):
             result = simulate(self.cfg, command)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             what = "" if isinstance(exc, DeltaTwinError) else f"{type(exc).__name__}: "
+            self.failed += 1
             self._error(f"plant failed: {what}{exc}")
             return
         self.last_result = result

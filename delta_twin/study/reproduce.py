@@ -100,8 +100,10 @@ def _run_all(configs: dict, jobs: int, progress: bool, print_fn: Callable) -> di
         "(each takes about a minute)")
 
     # the longest runs (clearance with flexibility) first, so that the workers finish together
-    order = sorted(configs, key=lambda n: -(("clearance" in configs[n]["effects"]) * 2
-                                            + ("flexibility" in configs[n]["effects"])))
+    def weight(name):
+        on = {e.name for e in configs[name].effects}
+        return -(("clearance" in on) * 2 + ("flexibility" in on))
+    order = sorted(configs, key=weight)
     try:
         if jobs <= 1:
             for name in order:

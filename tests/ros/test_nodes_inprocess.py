@@ -196,6 +196,11 @@ def test_plant_survives_malformed_commands(harness_factory):
         h.wait_for(lambda: plant.rejected == i, what=f"rejection {i}")
         assert field in plant.last_error, plant.last_error
     assert plant.received == 0
+    # and says what it dropped, in /diagnostics
+    status = plant.diagnostics().status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.name == "delta_twin/plant" and status.level == b"\x01"
+    assert values["commands_dropped"] == "3" and "time_from_start" in values["last_error"]
     # still alive: a good command is simulated and published
     pub.publish(good)
     h.wait_for(lambda: plant.runs_published == 1, what="run after the bad commands")

@@ -81,6 +81,9 @@ def test_config_is_frozen(reference_cfg):
         reference_cfg.simulation.rtol = 1.0
     with pytest.raises(TypeError):
         reference_cfg.raw["robot"]["rod"]["mass_kg"] = 1.0
+    import pickle
+
+    assert pickle.loads(pickle.dumps(reference_cfg)) == reference_cfg      # the study sends it to workers
     tighter = reference_cfg.with_simulation(rtol=1e-9)
     assert tighter.simulation.rtol == 1e-9 and reference_cfg.simulation.rtol == 1e-7
 
