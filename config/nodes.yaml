@@ -30,6 +30,7 @@ plant:
     frame_id: "base"            # frame of /delta/ee_* (the measurement contract's `base`)
     reference_topic: "/delta/joint_reference"   # where the command comes from; the live twin
                                                 # loop: "/measured/delta/joint_reference" (the played measurement)
+    diagnostics_rate_hz: 1.0    # [Hz] plant status (commands run, dropped, failed) on /diagnostics
 
 plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
   ros__parameters:
@@ -42,6 +43,7 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
     wait_timeout_s: 30.0
     frame_id: "base"
     reference_topic: "/delta/joint_reference"
+    diagnostics_rate_hz: 1.0
 
 monitor:
   ros__parameters:
