@@ -22,19 +22,21 @@ Why not Pinocchio's ``constraintDynamics``: the motors' motion is prescribed (as
 paper), so the motor coordinates leave the unknowns and their torques become outputs; the
 partitioned KKT system above does that with Pinocchio's CRBA, RNEA and frame Jacobians.
 
-The state [q_u, v_u] is integrated by scipy's ``solve_ivp`` (error-controlled; method, rtol,
-atol and max_step from ``simulation`` in config). Outputs are evaluated at the output times
-from the dense solution.
+The state [q_u, v_u] is integrated by one of scipy's error-controlled ``OdeSolver`` classes
+(method, rtol, atol and max_step from ``simulation`` in config), stepped one step at a time
+(``Plant.stream``): each step's dense output gives the outputs at the output times it covers,
+as soon as it is taken, so a node can publish them while the run goes on. ``run`` collects the
+stream; its outputs equal solve_ivp's dense solution on the same stamps.
 """
 from __future__ import annotations
 
 import time
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Iterator, Protocol, Sequence
 
 import numpy as np
 import pinocchio as pin
 import scipy.linalg
-from scipy.integrate import solve_ivp
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 from scipy.interpolate import BPoly
 
 from delta_twin.core.robot import RobotParams
@@ -47,6 +49,8 @@ from delta_twin.core.results import PlantResult
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
 
 LWA = pin.LOCAL_WORLD_ALIGNED
+#: the integrators of simulation.method (scipy's OdeSolver classes, as solve_ivp names them)
+SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau, "BDF": BDF, "LSODA": LSODA}
 #: CHOSEN: the command's path is checked against the workspace at 2 kHz (a 0.5 ms grid: the
 #: paper's motion moves less than 0.4 degree per sample)
 PATH_CHECK_RATE_HZ = 2000.0
@@ -288,9 +292,8 @@ class Plant:
         return self._evaluate(t, y, command, full=True)
 
     # -- a whole run -------------------------------------------------------------------------
-    def run(self, command, t_out: np.ndarray | None = None,
-            progress: Callable[[float, float], None] | None = None) -> PlantResult:
-        """Integrate over the command; outputs at t_out (default: the command's own stamps or the output rate)."""
+    def _prepare(self, command, t_out):
+        """(command as a MotorCommand, output stamps, t_start, t_end) of a run."""
         if isinstance(command, JointCommand):
             t_out = command.t if t_out is None else t_out
             command = SampledCommand(command)
@@ -300,11 +303,25 @@ class Plant:
             n = int(round((t_end - t_start) * self.output_rate_hz)) + 1
             t_out = np.linspace(t_start, t_end, n)
         t_out = np.asarray(t_out, dtype=float)
+        if len(t_out) > 1 and np.any(np.diff(t_out) < 0):
+            raise SimulationError(f"{self.name}: output stamps must be in increasing order")
+        return command, t_out, t_start, t_end
+
+    def stream(self, command, t_out: np.ndarray | None = None,
+               progress: Callable[[float, float], None] | None = None) -> Iterator[tuple[float, dict]]:
+        """The run as it is computed: (t, outputs) at each output stamp, as soon as the integrator has passed it.
+
+        Steps scipy's OdeSolver (the method of ``simulation.method``) one step at a time and
+        samples each step's dense output at the stamps it covers, so the first outputs come
+        after the first step, not after the whole run (the ``plant`` node publishes them at once).
+        ``run`` is built on it. Outputs as in ``evaluate`` (tau, p, v, a, q, dq, ddq, energy,
+        joint_forces, closure_error); after the last one, ``self.last_stream_info`` holds the
+        integrator's statistics.
+        """
+        command, t_out, t_start, t_end = self._prepare(command, t_out)
         self.check_reachable(command, t_start - self.settle_s, t_end)
         y0 = self.start_state(command, t_start - self.settle_s)
-        wall0 = time.perf_counter()
         self.n_evaluations = 0
-
         budget = self.simulation.evaluation_budget_per_s * (t_end - t_start + self.settle_s)
 
         def fun(t, y):
@@ -318,27 +335,59 @@ class Plant:
                     "a contact too stiff for the tolerances, or a pose near a singularity")
             return self._evaluate(t, y, command)
 
+        solver_class = SOLVERS.get(self.method)
+        if solver_class is None:
+            raise SimulationError(f"{self.name}: simulation.method '{self.method}' is not one of "
+                                  f"{', '.join(SOLVERS)}")
+        # a stamp on a step boundary belongs to the step before it, except for BDF and LSODA
+        # (as scipy's OdeSolution decides, so that run() equals solve_ivp's dense solution)
+        after = solver_class in (BDF, LSODA)
         t0 = t_start - self.settle_s
+        i, n, steps = 0, len(t_out), 1
         try:
-            sol = solve_ivp(fun, (t0, t_end), y0, method=self.method, rtol=self.rtol, atol=self.atol,
-                            max_step=self.max_step, dense_output=True)
+            solver = solver_class(fun, t0, y0, t_end, rtol=self.rtol, atol=self.atol, max_step=self.max_step)
+            while solver.status == "running":
+                message = solver.step()
+                if solver.status == "failed":
+                    raise SimulationError(f"{self.name}: integration stopped at t = {solver.t:.6f} s: {message}")
+                steps += 1
+                dense = solver.dense_output()
+                last = solver.status == "finished"
+                # the last step also serves stamps past t_end (extrapolated, as OdeSolution does)
+                while i < n and (t_out[i] < solver.t or last or (t_out[i] == solver.t and not after)):
+                    yield float(t_out[i]), self._output(float(t_out[i]), dense(t_out[i]), command)
+                    i += 1
         except SimulationError:
             raise
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise SimulationError(f"{self.name}: integration failed: {exc}") from exc
-        if sol.status != 0:
-            raise SimulationError(f"{self.name}: integration stopped at t = {sol.t[-1]:.6f} s: {sol.message}")
-        Y = sol.sol(t_out)
-        rows = [self._evaluate(t, Y[:, i], command, full=True)[1] for i, t in enumerate(t_out)]
-        wall = time.perf_counter() - wall0
+        self.last_stream_info = {"n_steps": steps, "n_evaluations": int(self.n_evaluations)}
+
+    def _output(self, t: float, y: np.ndarray, command) -> dict:
+        row = self._evaluate(t, y, command, full=True)[1]
+        if row["closure_error"] > 1e-6:
+            raise SimulationError(f"{self.name}: loop closure opened by {row['closure_error']:.3e} m at "
+                                  f"t = {t:.6f} s; tighten rtol/atol")
+        return row
+
+    def run(self, command, t_out: np.ndarray | None = None,
+            progress: Callable[[float, float], None] | None = None) -> PlantResult:
+        """Integrate over the command; outputs at t_out (default: the command's own stamps or the output rate)."""
+        wall0 = time.perf_counter()
+        samples = list(self.stream(command, t_out, progress))
+        return self.result(samples, time.perf_counter() - wall0)
+
+    def result(self, samples: Sequence[tuple[float, dict]], wall_time_s: float = float("nan")) -> PlantResult:
+        """The PlantResult of a streamed run: its (t, outputs) samples, in order."""
+        t_out = np.array([t for t, _row in samples])
+        rows = [row for _t, row in samples]
+        wall = wall_time_s
         stack = {k: np.array([r[k] for r in rows]) for k in ("q", "dq", "ddq", "tau", "p", "v", "a", "energy")}
         closure_error = max(r["closure_error"] for r in rows)
-        if closure_error > 1e-6:
-            raise SimulationError(f"{self.name}: loop closure opened by {closure_error:.3e} m; tighten rtol/atol")
         info = {
             "wall_time_s": wall,
-            "n_steps": int(len(sol.t)),
-            "n_evaluations": int(self.n_evaluations),
+            "n_steps": self.last_stream_info["n_steps"],
+            "n_evaluations": self.last_stream_info["n_evaluations"],
             "method": self.method,
             "rtol": self.rtol,
             "max_closure_error_m": closure_error,

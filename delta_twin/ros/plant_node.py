@@ -1,8 +1,9 @@
-"""``plant`` node: the core plant (delta_twin.plant.simulate) driven by a ROS command.
+"""``plant`` node: the core plant (delta_twin.plant.loop.Plant) driven by a ROS command.
 
 Subscribes ``/delta/joint_reference`` (trajectory_msgs/JointTrajectory, latched QoS; parameter
-``reference_topic``). For each command received it runs the plant over the whole command, in a
-background thread, and then publishes the result tick by tick in sim time, the stamps being
+``reference_topic``). For each command received it runs the plant over the command in a
+background thread and publishes each tick as soon as the integrator has passed it
+(``Plant.stream``), in sim time, the stamps being
 the command's start (its ``header.stamp``) plus its own sample times (``time_from_start``), in
 integer nanoseconds: from 0 for the ``trajectory`` node's command (stamp zero); a command replayed
 from a recording (stamped with the recording's start) gives stamps in the recording's time base,
@@ -22,7 +23,8 @@ Parameters: ``config_files`` (scenario/overlay YAMLs on the built-in robot), ``p
 on /joint_states matched, plus ``settle_s``; give up after ``wait_timeout_s``).
 
 A malformed JointTrajectory (wrong joint names, missing positions, non-increasing times) or a
-failed simulation is logged as an error naming the field or the cause; the node keeps running.
+failed simulation is logged as an error naming the field or the cause, and counted on
+``/diagnostics`` (status ``delta_twin/plant``); the node keeps running.
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from delta_twin.io.config import load_config
 from delta_twin.core.errors import DeltaTwinError
-from delta_twin.plant.loop import simulate
+from delta_twin.plant.loop import Plant
 from delta_twin.core import contract
 from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, declare, run_node,
                wait_for_readers)
@@ -140,41 +142,49 @@ class PlantNode(Node):
     def _run(self, job, stop) -> None:
         command, start_ns = job
         log = self.get_logger()
-        log.info(f"simulating {len(command.t)} samples over {command.duration_s:.3f} s")
-        wall0 = time.perf_counter()
         try:
-            result = simulate(self.cfg, command)
+            plant = Plant.from_config(self.cfg)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
-            what = "" if isinstance(exc, DeltaTwinError) else f"{type(exc).__name__}: "
-            self.failed += 1
-            self._error(f"plant failed: {what}{exc}")
+            self._failed(exc)
             return
-        self.last_result = result
-        log.info(f"simulated '{result.scenario}' in {time.perf_counter() - wall0:.2f} s")
+        # the readers first: each tick then goes out as soon as the plant has computed it
         if stop.is_set() or not wait_for_readers(
                 self.joint_pub, self.wait_for_subscribers, self.wait_timeout_s, self.settle_s, stop,
                 log, self.joint_pub.topic_name):
             return
-        wall1 = time.perf_counter()
+        log.info(f"simulating and publishing {len(command.t)} samples over {command.duration_s:.3f} s")
+        wall0 = time.perf_counter()
         ticks = TickPublisher(self.publish_rate_hz, stop, self.context.ok)
         frame = self.frame_id
-        for i, t in enumerate(result.t):
-            if not ticks.tick():
-                return
-            stamp = time_msg_ns(start_ns + to_ns(t))
-            msgs = (joint_state(t, result.q[i], result.dq[i], result.tau[i]),
-                    point_stamped(t, result.p[i], frame), vector3_stamped(t, result.v[i], frame),
-                    vector3_stamped(t, result.a[i], frame))
-            if self.clock_pub is not None:
-                ticks.publish(self.clock_pub, Clock(clock=stamp))
-            for pub, msg in zip((self.joint_pub, self.pos_pub, self.vel_pub, self.acc_pub), msgs):
-                msg.header.stamp = stamp
-                ticks.publish(pub, msg)
-            self.ticks_published += 1
+        samples = []
+        try:
+            for t, row in plant.stream(command):
+                if not ticks.tick():
+                    return
+                stamp = time_msg_ns(start_ns + to_ns(t))
+                msgs = (joint_state(t, row["q"], row["dq"], row["tau"]),
+                        point_stamped(t, row["p"], frame), vector3_stamped(t, row["v"], frame),
+                        vector3_stamped(t, row["a"], frame))
+                if self.clock_pub is not None:
+                    ticks.publish(self.clock_pub, Clock(clock=stamp))
+                for pub, msg in zip((self.joint_pub, self.pos_pub, self.vel_pub, self.acc_pub), msgs):
+                    msg.header.stamp = stamp
+                    ticks.publish(pub, msg)
+                self.ticks_published += 1
+                samples.append((t, row))
+        except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
+            self._failed(exc, f" after {len(samples)} ticks")
+            return
+        self.last_result = plant.result(samples, time.perf_counter() - wall0)
         self.runs_published += 1
-        log.info(f"published {len(result.t)} ticks of '{result.scenario}' on "
+        log.info(f"simulated and published {len(samples)} ticks of '{plant.name}' on "
                  f"{self.joint_pub.topic_name} and {self.prefix}/delta/ee_* in "
-                 f"{time.perf_counter() - wall1:.2f} s")
+                 f"{time.perf_counter() - wall0:.2f} s")
+
+    def _failed(self, exc: Exception, where: str = "") -> None:
+        what = "" if isinstance(exc, DeltaTwinError) else f"{type(exc).__name__}: "
+        self.failed += 1
+        self._error(f"plant failed{where}: {what}{exc}")
 
     def destroy_node(self):
         self._worker.stop()

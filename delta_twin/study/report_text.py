@@ -42,7 +42,7 @@ def model_notes(summary: dict) -> str:
         "* Clearance: 0.1 mm radial in all 12 balls, steel Hertz contact (K = 1.5e11 N/m^1.5) with "
         "Hunt-Crossley damping (e = 0.9); the *_preload variants add 1000 N springs pressing each rod pair "
         "together at both ends.",
-        "* Integration: scipy solve_ivp (RK45, error-controlled); outputs at 10 kHz.",
+        "* Integration: scipy's RK45 (error-controlled), stepped as solve_ivp does; outputs at 10 kHz.",
     ])
 
 

@@ -122,3 +122,17 @@ def test_a_crawling_integrator_is_stopped_with_where_and_why(overlay):
     cfg = load_config([overlay({"simulation": {"evaluation_budget_per_s": 1000.0}})])
     with pytest.raises(SimulationError, match=r"reference: the integrator is crawling: \d+ evaluations by t = 0\.\d+ s"):
         simulate(cfg)
+
+
+def test_the_plant_streams_its_outputs_as_it_integrates(reference_cfg, reference_run):
+    """Plant.stream gives each output once the integrator has passed it; run() is the same stream, collected."""
+    plant = Plant.from_config(reference_cfg)
+    stream = plant.stream(QuinticTrajectory.from_config(reference_cfg))
+    t0, first = next(stream)
+    assert t0 == 0.0 and plant.n_evaluations < 20          # after the first step, not after the whole run
+    samples = [(t0, first)] + list(stream)
+    streamed = plant.result(samples)
+    np.testing.assert_array_equal(streamed.t, reference_run.t)
+    np.testing.assert_allclose(streamed.tau, reference_run.tau, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(streamed.p, reference_run.p, rtol=0, atol=1e-15)
+    assert plant.last_stream_info["n_steps"] == reference_run.info["n_steps"]
