@@ -354,9 +354,14 @@ class Plant:
                 dense = solver.dense_output()
                 last = solver.status == "finished"
                 # the last step also serves stamps past t_end (extrapolated, as OdeSolution does)
-                while i < n and (t_out[i] < solver.t or last or (t_out[i] == solver.t and not after)):
-                    yield float(t_out[i]), self._output(float(t_out[i]), dense(t_out[i]), command)
-                    i += 1
+                j = i
+                while j < n and (t_out[j] < solver.t or last or (t_out[j] == solver.t and not after)):
+                    j += 1
+                if j > i:                   # the step's stamps in one call, as OdeSolution evaluates them
+                    Y = dense(t_out[i:j])
+                    for k in range(i, j):
+                        yield float(t_out[k]), self._output(float(t_out[k]), Y[:, k - i], command)
+                    i = j
         except SimulationError:
             raise
         except (np.linalg.LinAlgError, ValueError) as exc:
