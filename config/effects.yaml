@@ -38,3 +38,7 @@ effects:
   motor_coulomb_friction:                  # delta_twin/effects/motor_coulomb_friction.py
     coulomb_N_m: 0.0
     regularisation_velocity_rad_s: 0.05    # CHOSEN: 1 % of the motors' peak 5.7 rad/s (C), far below it
+  encoder_offset:                          # delta_twin/effects/encoder_offset.py (acts on the measured angles only)
+    offset_a_rad: 0.0                      # CHOSEN: 0, the nominal robot's encoders read true; a homing or mounting
+    offset_b_rad: 0.0                      # error shows as a constant measured-minus-commanded angle (diagnose
+    offset_c_rad: 0.0                      # fits it); 19-bit encoders resolve 1.2e-5 rad

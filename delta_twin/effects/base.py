@@ -21,6 +21,13 @@ A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
    coordinate is something the motor must overcome: it shows in the driving torque.
 5. ``report()`` - once, after the run: parameters and whatever the effect counted.
 
+An effect on the *measurement* rather than on the dynamics (an encoder's offset) sets
+``acts_on_measurement = True``, keeps ``generalized_force`` zero and implements
+``measured(channel, values)``: what a sensor reports of a channel (``contract.CHANNELS``) given
+its true values. The plant's motion is unchanged; the twin applies it where the model's outputs
+are sampled for comparison (``twin.compare.evaluate_model``) and the synthetic recordings where
+they are recorded (``testing.synthetic.make_measurement``).
+
 A new effect (say, motor viscous friction) is therefore a new module with one subclass that
 declares ``name`` and ``parameters`` and implements ``generalized_force``, plus an entry in a
 config overlay (``effects: {motor_viscous_friction: {...}}``). A module in this package is
@@ -160,8 +167,10 @@ class FitSpec:
     ({name: start value}; also the value of a parameter config/effects.yaml does not give),
     ``fit_null`` ({name: value at which the effect vanishes}: the nominal run then doubles as the
     sensitivity run), ``fit_simulation`` (overrides of ``simulation`` for its identification runs,
-    e.g. looser tolerances) and ``fit_chaotic`` (True when its runs do not reproduce in time, e.g.
-    impacts: it is fitted on the low-passed residual).
+    e.g. looser tolerances), ``fit_chaotic`` (True when its runs do not reproduce in time, e.g.
+    impacts: it is fitted on the low-passed residual) and ``fit_significant`` ({name: smallest |value|
+    worth reporting}: a fit below it on every parameter named is physically negligible and is not
+    selected, however strong the statistics; default none: statistical significance only).
     """
 
     parameters: tuple[str, ...]
@@ -171,6 +180,12 @@ class FitSpec:
     chaotic: bool = False
     #: forward-difference step of the sensitivity runs, relative to the start value
     rel_step: float = 0.2
+    significant: Mapping[str, float] = field(default_factory=dict)
+
+    def negligible(self, values: Mapping[str, float]) -> bool:
+        """Whether fitted values are below the smallest size worth reporting on every parameter that declares one."""
+        named = [n for n in self.significant if n in values]
+        return bool(named) and all(abs(float(values[n])) < self.significant[n] for n in named)
 
     @classmethod
     def of(cls, effect: type[Effect]) -> FitSpec:
@@ -180,7 +195,8 @@ class FitSpec:
             names = tuple(p.name for p in effect.parameters if p.choices is None)
         return cls(tuple(names), dict(getattr(effect, "fit_start", None) or {}),
                    dict(getattr(effect, "fit_null", None) or {}), dict(getattr(effect, "fit_simulation", None) or {}),
-                   bool(getattr(effect, "fit_chaotic", False)))
+                   bool(getattr(effect, "fit_chaotic", False)),
+                   significant={n: float(v) for n, v in (getattr(effect, "fit_significant", None) or {}).items()})
 
 
 class Effect(abc.ABC):
@@ -196,6 +212,8 @@ class Effect(abc.ABC):
     summary: ClassVar[str] = ""
     #: reads ``state.joint_forces``: the plant then computes every joint's reaction force first
     uses_joint_forces: ClassVar[bool] = False
+    #: acts on what the sensors report (``measured``), not on the dynamics: generalized_force stays zero
+    acts_on_measurement: ClassVar[bool] = False
 
     def __init__(self, params: Mapping | None = None, *, where: str | None = None):
         where = where or f"effects.{self.name}"
@@ -228,6 +246,11 @@ class Effect(abc.ABC):
     @abc.abstractmethod
     def generalized_force(self, state: PlantState) -> np.ndarray:
         """Generalized force [N, N m] of length model.nv that this effect adds at ``state``."""
+
+    def measured(self, channel: str, values: np.ndarray) -> np.ndarray:
+        """What the sensor of ``channel`` (a name of ``contract.CHANNELS``) reports for the true ``values``
+        ((N,) or (N, 3), the channel's unit). Default: the truth (an effect on the dynamics only)."""
+        return values
 
     def report(self) -> dict:
         return {"parameters": dict(self.params), **self.stats}

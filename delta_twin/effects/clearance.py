@@ -57,6 +57,9 @@ class SphericalJointClearance(Effect):
     fit_null = {"clearance_m": 0.0}
     fit_simulation = {"rtol": 1e-4, "atol": 1e-7}
     fit_chaotic = True
+    # smallest clearance worth reporting: 10 um, a tenth of the paper's 0.1 mm (S3), the order of a ball
+    # joint's own manufacturing tolerance
+    fit_significant = {"clearance_m": 1e-5}
 
     def configure(self, spec) -> None:
         spec.clearance = True

@@ -163,6 +163,9 @@ class RodFlexibility(Effect):
     # E and d); RK45 rtol 1e-5 changes its deviations by < 1e-3 of their size
     fit_parameters = ("damping_ratio",)
     fit_simulation = {"rtol": 1e-5, "atol": 1e-8}
+    # no smallest size (statistical significance only): the fitted damping ratio does not measure how much
+    # the rods bend (their stiffness is fixed), so a small damping ratio is no small effect
+    fit_significant: dict = {}
 
     def _validate(self, where: str) -> None:
         from delta_twin.core.errors import ConfigError

@@ -34,6 +34,9 @@ class SphericalJointFriction(Effect):
     # steel/lard-oil value and the lever r is fitted (zero r: no friction)
     fit_parameters = ("ball_radius_m",)
     fit_null = {"ball_radius_m": 0.0}
+    # smallest lever worth reporting: 0.1 mm, a tenth of the nominal mu r (the paper's 1 mm ball at its mu):
+    # about 0.05 N m on T_A's peak, a quarter of a drive's torque noise
+    fit_significant = {"ball_radius_m": 1e-4}
 
     def _validate(self, where: str) -> None:
         from delta_twin.core.errors import ConfigError

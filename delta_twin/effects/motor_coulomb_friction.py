@@ -24,6 +24,9 @@ class MotorCoulombFriction(Effect):
     fit_parameters = ("coulomb_N_m",)
     fit_start = {"coulomb_N_m": 0.2}
     fit_null = {"coulomb_N_m": 0.0}
+    # smallest friction torque worth reporting: 0.1 N m on every driving torque (half a drive's 0.2 N m torque
+    # noise, 1e-4 of the ~1 kN m torque peak of the reference motion), as for motor viscous friction
+    fit_significant = {"coulomb_N_m": 0.1}
 
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))

@@ -19,6 +19,9 @@ class MotorViscousFriction(Effect):
     fit_parameters = ("viscous_N_m_s",)
     fit_start = {"viscous_N_m_s": 0.05}
     fit_null = {"viscous_N_m_s": 0.0}
+    # smallest coefficient worth reporting: one that changes a driving torque by 0.1 N m at the motors' peak
+    # 11.5 rad/s (half a drive's 0.2 N m torque noise, 1e-4 of the ~1 kN m torque peak of the reference motion)
+    fit_significant = {"viscous_N_m_s": 0.01}
 
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))

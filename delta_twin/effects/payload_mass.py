@@ -21,6 +21,9 @@ class PayloadMassError(Effect):
     fit_parameters = ("mass_error_kg",)
     fit_start = {"mass_error_kg": 0.5}
     fit_null = {"mass_error_kg": 0.0}
+    # smallest error worth reporting: 20 g, 0.4 % of the nominal 5 kg payload (below the ~1 % a payload's
+    # mass is usually known to, yet 1.4 N m on T_A's torque peak, 68 N m/kg on the reference motion)
+    fit_significant = {"mass_error_kg": 0.02}
 
     def configure(self, spec) -> None:
         if spec.robot.payload_mass_kg + self.params["mass_error_kg"] <= 0:

@@ -30,8 +30,9 @@ from typing import Mapping
 
 import numpy as np
 
-from delta_twin.plant.loop import Plant
+from delta_twin.core.contract import CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
+from delta_twin.plant.loop import Plant
 
 _NS = 1_000_000_000
 
@@ -102,6 +103,11 @@ def make_measurement(cfg: Mapping, *, command: JointCommand | None = None, joint
                      progress=None) -> SyntheticMeasurement:
     """Run the plant of cfg (with its hidden effects) and sample it as a recording would.
 
+    Effects on the measurement (``Effect.acts_on_measurement``: an encoder offset) change what is
+    recorded exactly as the twin's ``compare.evaluate_model`` applies them to the model: each
+    channel's ``measured`` values, before the sensor's noise and quantisation; ``truth`` keeps
+    the plant's true values.
+
     tracker_rate_hz None: no end-effector topics; velocity / acceleration: whether the tracker
     also gives /delta/ee_velocity and /delta/ee_acceleration (at the tracker's stamps).
     """
@@ -111,14 +117,27 @@ def make_measurement(cfg: Mapping, *, command: JointCommand | None = None, joint
     t_j = stamps(joint_rate_hz, t_end, jitter, rng) + float(command.t[0])
     t_e = stamps(tracker_rate_hz, t_end, jitter, rng) + float(command.t[0]) if tracker_rate_hz else np.zeros(0)
     t_all = np.unique(np.concatenate([t_j, t_e]))
-    result = Plant.from_config(cfg).run(command, t_out=t_all, progress=progress)
+    plant = Plant.from_config(cfg)
+    result = plant.run(command, t_out=t_all, progress=progress)
     ij = np.searchsorted(t_all, t_j)
     ie = np.searchsorted(t_all, t_e)
+    sensing = [e for e in plant.effects if e.acts_on_measurement]
+
+    def sensed(channel: str, values: np.ndarray) -> np.ndarray:
+        """What the sensor reads before its noise: the effects on the measurement applied (an encoder offset)."""
+        for e in sensing:
+            values = np.asarray(e.measured(channel, values))
+        return values
+
+    angles = tuple(c for c in CHANNELS if c not in PAPER_CHANNELS)          # q_a, q_b, q_c
+    torques = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)   # TA, TB, TC
     step = noise.encoder_step_rad
     q_true = result.q[ij]
-    q = np.round(q_true / step) * step if step > 0 else q_true.copy()
+    q_read = np.column_stack([sensed(ch, q_true[:, k]) for k, ch in enumerate(angles)])
+    q = np.round(q_read / step) * step if step > 0 else q_read.copy()
     dq = result.dq[ij] + rng.normal(0.0, noise.rate_rad_s, q.shape) if noise.rate_rad_s else result.dq[ij].copy()
-    tau = result.tau[ij] + rng.normal(0.0, noise.torque_N_m, q.shape) if noise.torque_N_m else result.tau[ij].copy()
+    tau_read = np.column_stack([sensed(ch, result.tau[ij][:, k]) for k, ch in enumerate(torques)])
+    tau = tau_read + rng.normal(0.0, noise.torque_N_m, q.shape) if noise.torque_N_m else tau_read.copy()
     truth = {"q": q_true, "dq": result.dq[ij], "tau": result.tau[ij]}
     ee = {}
     if tracker_rate_hz:
@@ -127,7 +146,8 @@ def make_measurement(cfg: Mapping, *, command: JointCommand | None = None, joint
                                      ("a_P", result.a, noise.acceleration_m_s2, acceleration)):
             if on:
                 clean = arr[ie]
-                ee[name] = (t_e, clean + rng.normal(0.0, sigma, clean.shape) if sigma else clean.copy())
+                read = sensed(name, clean)
+                ee[name] = (t_e, read + rng.normal(0.0, sigma, clean.shape) if sigma else read.copy())
                 truth[name] = clean
     info = {"effects": result.info.get("effects", {}), "wall_time_s": result.info.get("wall_time_s"),
             "seed": seed, "jitter": jitter}

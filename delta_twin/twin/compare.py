@@ -9,8 +9,9 @@ acceleration r_P, v_P, a_P as vectors, driving torques TA..TC), its RMS, maximum
 and the windows where it stands out, labelled with the motion phase, all come from the one
 residual engine, :mod:`delta_twin.twin.residuals` (its docstring has the rules), which the live
 ``monitor`` uses too. Motor angles compare against the plant's, which follows the command
-exactly: that is the measured tracking error (or, with a command reconstructed from the motor
-angles, what the smoothing removed).
+exactly, as the model's sensors read them (an effect on the measurement, an encoder offset, adds
+to them: :func:`as_measured`): that is the measured tracking error (or, with a command
+reconstructed from the motor angles, what the smoothing removed).
 
 Here: the model at the measured stamps (:func:`evaluate_model`), the :class:`Comparison` and its
 table, report, plot and files, and ``run_compare`` (``delta-twin compare``).
@@ -71,7 +72,20 @@ def evaluate_model(cfg: Mapping, measurement: Measurement, progress: Callable | 
         values[name] = arr if col is None else arr[:, col]
     info = {"wall_time_s": result.info.get("wall_time_s"), "n_steps": result.info.get("n_steps"),
             "effects": result.info.get("effects", {}), "n_stamps": len(t_all)}
-    return ModelSamples(values, index, info)
+    return as_measured(ModelSamples(values, index, info), plant.effects)
+
+
+def as_measured(model: ModelSamples, effects: Sequence) -> ModelSamples:
+    """The model's samples as its sensors report them: each effect's ``measured`` applied per channel.
+
+    Effects on the dynamics leave them unchanged (the identity); an effect on the measurement (an
+    encoder offset) changes what the model's sensors read, not its motion. Returns a new ModelSamples.
+    """
+    values = dict(model.values)
+    for effect in effects:
+        if effect.acts_on_measurement:
+            values = {name: np.asarray(effect.measured(name, v)) for name, v in values.items()}
+    return ModelSamples(values, model.index, model.info)
 
 
 # -- residuals ---------------------------------------------------------------------------------

@@ -32,7 +32,8 @@ pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.Measu
 RIGID = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction"]
 TORQUES = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)      # TA, TB, TC: one per arm
 POSITION = VECTOR_CHANNELS[0]                                                 # r_P
-JSON_KEYS = {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected", "verdict"}
+JSON_KEYS = {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected", "verdict",
+             "standing_out"}                                                  # issue 9: added, none renamed
 RUNS: dict = {}               # plant runs shared by the diagnoses (same command and stamps)
 
 
@@ -166,7 +167,7 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
     """One mechanism: diagnose reads FitSpec.of(class); the built-ins declare fit_* like a user's effect."""
     builtins = builtin_effects()
     assert set(builtins) == {"clearance", "flexibility", "friction", "payload_mass", "motor_viscous_friction",
-                             "motor_coulomb_friction"}
+                             "motor_coulomb_friction", "encoder_offset"}
     assert not hasattr(delta_twin.twin.diagnose, "FIT_TABLE")          # no second table in diagnose
     for name, cls in builtins.items():
         assert "fit_parameters" in vars(cls), name
@@ -177,6 +178,11 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
         assert spec.start == getattr(cls, "fit_start", {}) and spec.null == getattr(cls, "fit_null", {}), name
         assert spec.simulation == getattr(cls, "fit_simulation", {}), name
         assert spec.chaotic == getattr(cls, "fit_chaotic", False), name
+        # issue 9: each built-in states the smallest size worth reporting (flexibility: none, said why)
+        assert "fit_significant" in vars(cls), name
+        assert spec.significant == getattr(cls, "fit_significant") and set(spec.significant) <= set(spec.parameters)
+        assert all(v > 0 for v in spec.significant.values()), name
+        assert bool(spec.significant) == (name != "flexibility"), name
     assert FitSpec.of(builtins["clearance"]).chaotic and not FitSpec.of(builtins["friction"]).chaotic
 
     class Undeclared(Effect):           # without fit_* attributes: every numeric parameter, from config
@@ -186,6 +192,7 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
         def generalized_force(self, state):
             return np.zeros(len(state.v))
     assert FitSpec.of(Undeclared) == FitSpec(("k_N_m_rad",))
+    assert FitSpec.of(Undeclared).significant == {} and not FitSpec.of(Undeclared).negligible({"k_N_m_rad": 1e-30})
     assert not hasattr(delta_twin.effects.base, "BUILTIN_MODULES")
 
 

@@ -1,8 +1,9 @@
 """``diagnose``: the steps put together (package docstring), and ``Diagnosis``, what it returns."""
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -11,12 +12,12 @@ from delta_twin.core.contract import AXES, CHANNELS
 from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.effects import available_effects, build_effects
 from delta_twin.io.measurement import Measurement
-from delta_twin.twin.compare import ModelSamples, residuals
+from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
 from delta_twin.twin.diagnose.fit import Candidate, parameter_std
-from delta_twin.twin.diagnose.objective import FIT_CHANNELS, Objective
+from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
 from delta_twin.twin.diagnose.search import linearised_pass, rank, select
-from delta_twin.twin.diagnose.verdict import correlations, deviation_levels, judge
+from delta_twin.twin.diagnose.verdict import correlations, describe, deviation_levels, judge, judged_blocks
 
 
 @dataclass
@@ -41,9 +42,12 @@ class Diagnosis:
     notes: list[str]
     plugins: list
     final_model: ModelSamples | None = None
+    standing_out: dict = field(default_factory=dict)   # block -> ratios, explained, what its residual looks like
 
     def as_json(self) -> dict:
-        """diagnosis.json: exactly the keys of issue 4 item 8."""
+        """diagnosis.json: the keys of issue 4 item 8, and ``standing_out`` (issue 9): per channel (and axis)
+        whose residual stood out, RMS / noise floor before and after, whether the final model explains
+        it, and what its residual looks like (shape, offset, drift, frequency, strongest window, text)."""
         return {
             "noise_floor": self.noise_floor,
             "residual_rms_before": self.residual_rms_before,
@@ -55,6 +59,7 @@ class Diagnosis:
                          "residual_rms_after": c.rms_after} for c in self.ranking],
             "selected": list(self.selected),
             "verdict": self.verdict,
+            "standing_out": self.standing_out,
         }
 
     def details(self) -> dict:
@@ -103,15 +108,22 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     res0 = residuals(measurement, base, windows=False)
     noise = {n: ({ax: c.axis_noise_floor[ax] for ax in AXES} if c.is_vector else {"value": c.noise_floor})
              for n, c in res0.items()}
+    for n in ANGLE_CHANNELS:
+        if n in res0:       # an encoder's counts: at rest the 4th differences see none of its uniform error
+            noise[n]["value"] = max(noise[n]["value"], quantisation_step(res0[n].measured) / math.sqrt(12.0))
+    if measurement.command_source != "joint_reference":
+        notes.append("motor angles not judged: the command was rebuilt from them (their residual is the "
+                     "reconstruction's), so an encoder offset cannot be seen")
     noise_floor = {n: c.noise_floor for n, c in res0.items()}
     rms_before = {n: c.rms for n, c in res0.items()}
     obj = Objective(measurement, base, noise)
     if obj.N == 0:
         raise DeltaTwinError(f"{measurement.source}: nothing to diagnose: neither torques nor end-effector "
-                             f"channels were measured (present: {', '.join(measurement.present)})")
+                             f"channels were measured, nor motor angles against a recorded command "
+                             f"(present: {', '.join(measurement.present)})")
     y0 = obj.vector(base)
     r_base = obj.data - y0
-    fixed_rms = {n: rms_before[n] for n in rms_before if n not in FIT_CHANNELS}
+    fixed_rms = {n: rms_before[n] for n in rms_before if n not in fitted_channels(measurement)}
 
     def rms_of(residual):
         """Per channel the residual RMS [channel unit]; channels not fitted keep their nominal value."""
@@ -127,6 +139,11 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     ladder_lp = [(label, obj.lowpass_ratio(r)) for (label, _), r in zip(sel.ladder, sel.ladder_residuals)]
     levels = deviation_levels(obj, y0, obj.data - sel.residual)
     verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels)
+    standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels)
+    for key, b in standing.items():
+        b.update(describe(obj, sel.residual, key, measurement.command))
+    if verdict == "unexplained":
+        notes.append("unexplained: " + "; ".join(b["text"] for b in standing.values() if not b["explained"]))
     sel_parameters, sel_unc = {}, {}
     if sel.selected:
         J = np.column_stack([c.J for c in sel.selected])
@@ -140,4 +157,4 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     return Diagnosis(noise_floor, rms_before, rms_of(sel.residual), cands, [c.name for c in sel.selected],
                      sel_parameters, sel_unc, verdict, correlations(measurement, obj, sel.residual), sel.ladder,
                      ladder_lp, lp_noise, levels, runner.runs, time.perf_counter() - wall0, notes,
-                     list(cfg.plugins), sel.model)
+                     list(cfg.plugins), sel.model, standing)

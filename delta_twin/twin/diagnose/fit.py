@@ -139,11 +139,12 @@ def effects_of(group: Sequence[Candidate], thetas: Sequence[np.ndarray]) -> dict
 def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
     """Run at theta0 and the sensitivities: the secant to the nominal run if possible, else forward differences."""
     sim = dict(c.spec.simulation)
+    runs0 = runner.runs
     model, dt = runner.run({c.name: c.parameters(c.theta0)}, sim, f"{c.name}: start values")
     y_start = obj.vector(model)
     c.offset = y_start - y0
     c.run_s = dt
-    c.runs = 1
+    c.runs = runner.runs - runs0           # plant runs actually made (an effect on the measurement makes none)
     if len(c.fitted) == 1 and c.fitted[0] in c.spec.null:
         u_null = c.spec.null[c.fitted[0]] / c.scale[0]
         c.J = (c.offset / (c.theta0[0] - u_null))[:, None]
@@ -155,17 +156,19 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
         if u[j] + h > c.bounds[1][j]:
             h = -h
         u[j] += h
+        runs0 = runner.runs
         m, dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: sensitivity to {name}")
         c.run_s = max(c.run_s, dt)
-        c.runs += 1
+        c.runs += runner.runs - runs0
         cols.append((obj.vector(m) - y_start) / h)
     c.J = np.column_stack(cols)
 
 
 def verify(c: Candidate, runner: Runner, obj: Objective) -> None:
     """One run at the candidate's fitted values: its true residual and criterion."""
+    runs0 = runner.runs
     model, _ = runner.run({c.name: c.parameters(c.theta)}, dict(c.spec.simulation), f"{c.name}: fitted")
-    c.runs += 1
+    c.runs += runner.runs - runs0
     c.residual = obj.data - obj.vector(model)
     c.criterion = obj.bic(c.residual, len(c.fitted))
     c.predicted = False
@@ -191,6 +194,7 @@ def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int
     J = np.column_stack([c.J for c in group]) if J is None else J
     Jw = lowpassed_columns(obj, J) if chaotic else J
     models: dict = {}
+    runs0 = runner.runs
 
     def raw(u):
         key = tuple(np.round(u, 12))
@@ -232,6 +236,6 @@ def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int
         c.theta, c.residual, c.criterion = u, r, bic
         c.J = Jfinal if not chaotic else c.J
         c.std = parameter_std(c.J if not chaotic else Jw, fun(u), c.scale)
-        c.runs += len(models)
+        c.runs += runner.runs - runs0
         c.predicted = False
     return split_theta(u, group), r, bic, model

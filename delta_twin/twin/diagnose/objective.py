@@ -1,8 +1,11 @@
 """What diagnose fits: the measured channels as one noise-weighted vector, its low-pass, the criterion.
 
 Residuals are weighted by the noise floor of their channel (per axis for P), so that torques
-in N m and positions in m count by their signal-to-noise ratio; motor angles are not fitted
-(the plant's motors follow the command exactly, no effect changes them).
+in N m and positions in m count by their signal-to-noise ratio. Motor angles (measured minus
+the model's: the command, as its encoders read it) are fitted when the command is recorded: no
+effect on the dynamics changes them (the motion is prescribed), an effect on the measurement
+(an encoder offset) does. With a command rebuilt from the motor angles they are the command's
+own source, their residual is the reconstruction's, and they are not fitted.
 
 Criterion: BIC = N ln(RSS_w / N) + k ln N with RSS_w the noise-weighted residual sum of squares
 over the N fitted samples and k the number of fitted parameters (the weights fix the ratio of
@@ -19,14 +22,24 @@ from typing import Mapping
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from delta_twin.core.contract import AXES, PAPER_CHANNELS, VECTOR_CHANNELS
+from delta_twin.core.contract import AXES, CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.compare import ModelSamples
 
 #: cut-off [Hz] of the low-pass a chaotic effect is fitted and judged on
 LOWPASS_HZ = 50.0
-#: the channels fitted (motor angles are not: the plant's motors follow the command exactly)
-FIT_CHANNELS = PAPER_CHANNELS
+#: the channels fitted when the command is recorded: every measured one, motor angles included
+FIT_CHANNELS = CHANNELS
+#: the motor-angle channels q_a, q_b, q_c (measured minus commanded, as the model's encoders read it)
+ANGLE_CHANNELS = tuple(c for c in CHANNELS if c not in PAPER_CHANNELS)
+
+
+def fitted_channels(measurement: Measurement) -> tuple[str, ...]:
+    """The channels diagnose fits and judges: all, but the motor angles only with a recorded command
+    (rebuilt from the angles, their residual is what the reconstruction smoothed away)."""
+    if measurement.command_source == "joint_reference":
+        return FIT_CHANNELS
+    return tuple(c for c in FIT_CHANNELS if c not in ANGLE_CHANNELS)
 
 
 def block_key(name: str, k: int | None) -> str:
@@ -37,14 +50,17 @@ def block_key(name: str, k: int | None) -> str:
 class Objective:
     """Measured channels as one noise-weighted vector; a model run becomes the same vector."""
 
-    def __init__(self, measurement: Measurement, base: ModelSamples, noise: Mapping[str, dict]):
-        """noise: per channel its noise floor, {axis: floor} for a vector channel, {"value": floor} else (SI)."""
+    def __init__(self, measurement: Measurement, base: ModelSamples, noise: Mapping[str, dict],
+                 channels: tuple[str, ...] | None = None):
+        """noise: per channel its noise floor, {axis: floor} for a vector channel, {"value": floor} else (SI);
+        channels: those fitted (default: ``fitted_channels(measurement)``)."""
         self.measurement = measurement
+        self.channels = fitted_channels(measurement) if channels is None else tuple(channels)
         self.index = base.index
         self.blocks: list[tuple[str, int | None, slice]] = []      # (channel, axis or None, slice)
         data, weights, times = [], [], []
         start = 0
-        for name in FIT_CHANNELS:
+        for name in self.channels:
             if name not in base.index:
                 continue
             ch = measurement.channels[name]

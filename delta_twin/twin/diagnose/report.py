@@ -86,7 +86,11 @@ def report_markdown(d: Diagnosis, measurement: Measurement, sources: Sequence[st
              "Model: " + " + ".join(sources or ["built-in robot"]) + ".", "",
              f"**Verdict: {d.verdict}.** Selected: {', '.join(d.selected) or 'none'}.", ""]
     if d.verdict == "unexplained":
+        lines += ["Standing out, not explained:", ""] + [f"- {b['text']}" for b in d.standing_out.values()
+                                                         if not b["explained"]] + [""]
         lines += [f"The remaining residual correlates with: {d.correlations.get('summary')}.", ""]
+    elif d.verdict == "nominal":
+        lines += ["Nothing selected: every judged channel is within its noise floor (the nominal model suffices).", ""]
     lines += ["## Ranking (each effect alone on the nominal model)", "",
               "| rank | effect | fitted parameters (1 sigma) | BIC | " + " | ".join(f"{c} after" for c in chans) + " |",
               "|" + "---|" * (4 + len(chans))]
@@ -144,5 +148,7 @@ def format_summary(d: Diagnosis) -> str:
         lines.append(f"{i + 1:<5}{c.name:<26}{c.criterion:>12.1f}  {par}")
     lines.append(f"selected: {', '.join(d.selected) or 'none'}; verdict: {d.verdict}"
                  + (f" (remaining residual: {d.correlations.get('summary')})" if d.verdict == "unexplained" else ""))
+    if d.verdict == "unexplained":
+        lines += [f"  standing out: {b['text']}" for b in d.standing_out.values() if not b["explained"]]
     lines.append(f"{d.runs} plant runs, {d.wall_time_s:.1f} s")
     return "\n".join(lines)

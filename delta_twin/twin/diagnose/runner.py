@@ -1,7 +1,9 @@
 """Plant runs for diagnose: the nominal model plus some effects, cached, counted and timed.
 
 Each run replays the measured command through the plant (``compare.evaluate_model``) and
-outputs only at the measured stamps. The cache key holds a fingerprint of the command, the
+outputs only at the measured stamps. An effect on the measurement (``Effect.acts_on_measurement``,
+an encoder offset) does not change the motion: the run without it is reused (cached) and the
+effect applied to its samples, so such a candidate costs no plant run. The cache key holds a fingerprint of the command, the
 stamps and the model config, so a cache shared between diagnoses (``run_cache``) only ever
 returns a run of the same model on the same command and stamps.
 """
@@ -15,9 +17,9 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from delta_twin.core.settings import Config
-from delta_twin.effects import FitSpec
+from delta_twin.effects import FitSpec, available_effects
 from delta_twin.io.measurement import Measurement
-from delta_twin.twin.compare import ModelSamples, compared_stamps, evaluate_model
+from delta_twin.twin.compare import ModelSamples, as_measured, compared_stamps, evaluate_model
 
 
 class Runner:
@@ -48,7 +50,17 @@ class Runner:
 
     def run(self, effects: Mapping[str, Mapping], simulation: Mapping | None = None,
             label: str = "") -> tuple[ModelSamples, float]:
-        """(model samples, wall time [s] of the run) of the nominal model plus ``effects``; cached."""
+        """(model samples, wall time [s] of the run) of the nominal model plus ``effects``; cached.
+
+        Effects on the measurement are applied to the samples of the run without them (no plant run).
+        """
+        library = available_effects()
+        sensing = {n: p for n, p in effects.items() if n in library and library[n].acts_on_measurement}
+        if sensing:
+            dynamic = {n: p for n, p in effects.items() if n not in sensing}
+            model, dt = self.run(dynamic, simulation, label)
+            built = [library[n]({**self.cfg.effect_parameters(n), **p}) for n, p in sensing.items()]
+            return as_measured(model, sorted(built, key=lambda e: e.order)), dt
         key = (self.fingerprint, repr(sorted((n, sorted(p.items())) for n, p in effects.items()))
                + repr(sorted((simulation or {}).items())))
         if key in self.cache:

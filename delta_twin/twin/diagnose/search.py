@@ -13,6 +13,11 @@
    jointly; it is kept by the stop rule (``verdict.significant``). Selection stops there, or
    after ``max_effects``.
 
+An effect is selected only if it also matters physically: a candidate whose fitted values (alone,
+or jointly when added) are all below the smallest sizes its class declares (``fit_significant``,
+``FitSpec.negligible``) is not selected, however strong the statistics, and the notes say it was
+found negligible; the selection goes on with the others.
+
 A chaotic effect (impacts) is fitted on the residual low-passed at LOWPASS_HZ; the criterion
 always uses the raw residual, so that candidates compare on the same data.
 """
@@ -147,6 +152,18 @@ def next_effect(cands, selected, sel_params, current_res, runner, obj, refine_ru
     return group, thetas, r, bic, model
 
 
+def negligible(c: Candidate, theta: np.ndarray) -> bool:
+    """Whether a candidate's values at scaled theta are all below the smallest sizes its class declares."""
+    return c.spec.negligible(dict(zip(c.fitted, np.asarray(theta) * c.scale)))
+
+
+def _sizes(c: Candidate, theta: np.ndarray) -> str:
+    """'name = value (smallest worth reporting: size)' for each parameter with a declared size."""
+    values = dict(zip(c.fitted, np.asarray(theta) * c.scale))
+    return ", ".join(f"{n} = {values[n]:.3g}, smallest worth reporting {s:.3g}"
+                     for n, s in c.spec.significant.items() if n in values)
+
+
 @dataclass
 class Selection:
     """What the greedy selection kept: the effects, their scaled parameters, the model they make."""
@@ -165,13 +182,25 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
     r_base = obj.data - y0
     sel = Selection([], [], r_base, base, [("ideal model", rms_of(r_base))], [r_base])
     current_bic = obj.bic(r_base, 0)
+    pool = []
+    for c in cands:                 # statistically strong but physically nothing: named, never selected
+        if c.criterion < current_bic - MIN_BIC_DROP and negligible(c, c.theta):
+            c.note = (c.note + "; " if c.note else "") + "negligible: " + _sizes(c, c.theta)
+            notes.append(f"{c.name}: not selected, found negligible ({_sizes(c, c.theta)})")
+        else:
+            pool.append(c)
     while len(sel.selected) < max_effects:
-        trial = next_effect(cands, sel.selected, sel.thetas, sel.residual, runner, obj, refine_runs)
+        trial = next_effect(pool, sel.selected, sel.thetas, sel.residual, runner, obj, refine_runs)
         if trial is None:
             notes.append(f"stopped after {len(sel.selected)} effect(s): no further candidate")
             break
         group, thetas, res_new, bic_new, model_new = trial
         fraction = excess_fraction(obj, sel.residual, res_new)
+        if significant(current_bic, bic_new, fraction) and negligible(group[-1], thetas[-1]):
+            notes.append(f"{group[-1].name}: not selected, found negligible with {', '.join(c.name for c in group[:-1])} "
+                         f"({_sizes(group[-1], thetas[-1])})")
+            pool.remove(group[-1])
+            continue
         if significant(current_bic, bic_new, fraction):
             sel.selected, sel.thetas = group, thetas
             sel.residual, current_bic, sel.model = res_new, bic_new, model_new

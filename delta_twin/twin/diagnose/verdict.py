@@ -6,8 +6,12 @@ power above the noise; the notes say whether the residual was then within ``NOIS
 times its noise floor on every fitted channel (or 1 + 4 / sqrt(n) for a channel of n samples,
 which noise alone reaches with an estimated floor).
 
-Verdict: "explained" when effects were selected and on every fitted channel whose residual
-stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 4 / sqrt(n) for few samples)
+Verdict: "nominal" when nothing was selected and every fitted channel (motor angles included,
+with a recorded command) is within ``NOISE_STOP`` of its noise floor (``noise_limit``); with
+nothing selected otherwise "unexplained", naming the channels that stand out and what their
+residual looks like (``describe``: offset, drift, oscillation at a frequency, its strongest
+window and the motion phase there). "explained" when effects were selected and on every fitted
+channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 4 / sqrt(n) for few samples)
 the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to within that limit. With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
 position offset, slow levels), and on channels where impacts dominate, the level of the
@@ -22,10 +26,10 @@ import math
 
 import numpy as np
 
-from delta_twin.core.contract import PAPER_CHANNELS, VECTOR_CHANNELS
+from delta_twin.core.contract import PAPER_CHANNELS, UNITS, VECTOR_CHANNELS
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.diagnose.objective import Objective, block_key
-from delta_twin.twin.residuals import NOISE_STOP, dominant_frequency, noise_limit
+from delta_twin.twin.residuals import NOISE_STOP, dominant_frequency, find_windows, noise_limit, worst_window
 
 MIN_BIC_DROP = 10.0
 MIN_EXCESS_FRACTION = 0.10
@@ -57,29 +61,80 @@ def significant(bic_before: float, bic_after: float, fraction: float) -> bool:
 
 
 # -- verdict ------------------------------------------------------------------------------------
-def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict) -> str:
-    """explained / unexplained (module docstring); levels: {block: (measured, model)} for chaotic effects."""
+def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict) -> dict:
+    """Per fitted block (channel, or channel.axis) that stands out: its RMS / floor before and after, and
+    whether the final model explains it (module docstring). With nothing selected a block stands out above
+    the noise (NOISE_STOP); with a selection, above EXPLAINED_RATIO (low-passed for a chaotic effect)."""
     sizes = obj.block_sizes()
-    if not selected:
-        return "explained" if at_noise_floor(obj, r_before) else "unexplained"
     raw_b, raw_a = obj.block_ratio(r_before), obj.block_ratio(r_after)
+    out = {}
+    if not selected:
+        for key, v in raw_b.items():
+            if v > noise_limit(NOISE_STOP, sizes[key]):
+                out[key] = {"ratio_before": v, "ratio_after": raw_a[key], "explained": False}
+        return out
     lp_b = obj.lowpass_ratio(r_before) if chaotic else raw_b
     lp_a = obj.lowpass_ratio(r_after) if chaotic else raw_a
     for key in raw_b:
         limit = noise_limit(EXPLAINED_RATIO, sizes[key])
         floor = lp_noise[key] if chaotic else 1.0
-        if lp_b[key] > limit * floor:                       # a (low-frequency) residual stood out
-            if lp_a[key] <= (1 - EXPLAINED_FALL) * lp_b[key] or lp_a[key] <= limit * floor:
-                continue
-            if not chaotic:
-                return "unexplained"
-        if chaotic and raw_b[key] > limit:                  # impacts: is their level reproduced?
+        stood = lp_b[key] > limit * floor                   # a (low-frequency) residual stood out
+        impacts = chaotic and raw_b[key] > limit
+        if not (stood or impacts):
+            continue
+        if stood and (lp_a[key] <= (1 - EXPLAINED_FALL) * lp_b[key] or lp_a[key] <= limit * floor):
+            explained = True
+        elif impacts:                                       # impacts: is their level reproduced?
             measured, model = levels[key]
-            if not (measured / LEVEL_FACTOR <= model <= measured * LEVEL_FACTOR):
-                return "unexplained"
-        elif lp_b[key] > limit * floor:
-            return "unexplained"
-    return "explained"
+            explained = measured / LEVEL_FACTOR <= model <= measured * LEVEL_FACTOR
+        else:
+            explained = False
+        out[key] = {"ratio_before": lp_b[key] / floor, "ratio_after": lp_a[key] / floor, "explained": explained}
+    return out
+
+
+def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict) -> str:
+    """nominal / explained / unexplained (module docstring); levels: {block: (measured, model)} for chaotic effects."""
+    blocks = judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels)
+    if not selected:
+        return "nominal" if not blocks else "unexplained"
+    return "explained" if all(b["explained"] for b in blocks.values()) else "unexplained"
+
+
+def describe(obj: Objective, residual: np.ndarray, key: str, command=None) -> dict:
+    """What a block's residual looks like: offset, drift, oscillation at a frequency, its strongest window
+    and the motion phase there (the residual engine's windows and dominant frequency); values in the
+    channel's unit (``text``: one line for the report)."""
+    i = [block_key(n, k) for n, k, _ in obj.blocks].index(key)
+    name, _k, sl = obj.blocks[i]
+    t, sigma = obj.times[i], obj.sigma[sl]
+    r = residual[sl] * sigma
+    unit = UNITS[name]
+    ms = float(np.mean(r ** 2))
+    mean = float(np.mean(r))
+    slope, intercept = np.polyfit(t - t[0], r, 1) if len(t) > 2 else (0.0, mean)
+    trend = slope * (t - t[0]) + intercept
+    rest = float(np.mean((r - trend) ** 2))
+    out: dict = {"rms": math.sqrt(ms), "ratio": math.sqrt(ms) / float(np.mean(sigma)), "offset": mean,
+                 "drift_per_s": float(slope), "frequency_Hz": None, "window": None}
+    if ms > 0 and mean ** 2 >= 0.8 * ms:
+        out["shape"], text = "offset", f"an offset of {mean:.3g} {unit}"
+    elif ms > 0 and rest <= 0.2 * (ms - mean ** 2):
+        out["shape"], text = "drift", f"a drift of {slope:.3g} {unit}/s"
+    else:
+        f = dominant_frequency(t, r, above_hz=20.0, min_share=0.3) if len(t) >= 32 else None
+        out["frequency_Hz"] = f
+        out["shape"], text = ("oscillation", f"an oscillation at {f:.0f} Hz") if f else ("irregular", "no simple shape")
+    windows = find_windows(t, r, float(np.mean(sigma)), command)
+    w = worst_window(windows)
+    if w is not None:
+        out["window"] = w.as_dict()
+        if w.t_end - w.t_start >= 0.9 * (t[-1] - t[0]):
+            text += ", over the whole record"
+        else:
+            text += f", strongest {w.t_start:.3f}-{w.t_end:.3f} s" + (f" ({w.phase})" if w.phase else "")
+    out["text"] = f"{key}: {text} (RMS {out['ratio']:.3g} x its noise floor)"
+    return out
 
 
 def deviation_levels(obj: Objective, y0: np.ndarray, y_final: np.ndarray) -> dict:
@@ -102,9 +157,9 @@ def correlations(measurement: Measurement, obj: Objective, residual: np.ndarray)
     for (name, k, sl), t in zip(obj.blocks, obj.times):
         r = residual[sl]
         power[name] = power.get(name, 0.0) + float(np.mean(r**2)) - 1.0
-        if k is not None:
+        if name not in TORQUE_CHANNELS:                     # P per axis, motor angles: described by describe()
             continue
-        j = TORQUE_CHANNELS.index(name)                     # the scalar blocks are the torques
+        j = TORQUE_CHANNELS.index(name)
         q = np.interp(t, cmd.t, cmd.q[:, j])
         dq = np.interp(t, cmd.t, cmd.dq[:, j])
         feats = {"position": q - q[0], "velocity": dq, "acceleration": np.interp(t, cmd.t, cmd.ddq[:, j]),
