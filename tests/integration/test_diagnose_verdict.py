@@ -1,0 +1,125 @@
+"""Issue 9 (items 1-2): a consistent verdict, effects that matter physically, motor angles judged.
+
+Measurements from our plant (synthetic.make_measurement) with the noise of synthetic.Noise; the
+candidates are the rigid-body effects and the encoder offset (their runs take about a second;
+the encoder offset's cost none).
+"""
+import json
+
+import numpy as np
+import pytest
+
+from delta_twin.core.contract import CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
+from delta_twin.effects import FitSpec, effect_class
+from delta_twin.effects.encoder_offset import OFFSET_PARAMETERS
+from delta_twin.io.measurement import load_measurement
+from delta_twin.testing.synthetic import Noise, config_with, make_measurement, write_bag, write_csv
+from delta_twin.twin.compare import evaluate_model
+from delta_twin.twin.diagnose import diagnose, format_summary, report_markdown, write_outputs
+from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, fitted_channels
+from delta_twin.twin.residuals import NOISE_STOP, noise_limit
+
+pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
+RIGID = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction"]
+LIBRARY = RIGID + ["encoder_offset"]
+TORQUES = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)
+Q_B = ANGLE_CHANNELS[1]                                     # motor B's measured angle
+OFFSET_B = OFFSET_PARAMETERS[Q_B]
+RUNS: dict = {}
+
+
+def measure(tmp_path, effects=None, seed=11, noise=Noise()):
+    synth = make_measurement(config_with(effects=effects), seed=seed, noise=noise)
+    return load_measurement(write_bag(tmp_path / f"rec{seed}", synth)), synth
+
+
+def test_the_angle_channels_are_the_contracts():
+    assert ANGLE_CHANNELS == tuple(c for c in CHANNELS if c not in PAPER_CHANNELS) and len(ANGLE_CHANNELS) == 3
+    assert set(OFFSET_PARAMETERS) == set(ANGLE_CHANNELS)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_nominal_robot_with_noise_selects_nothing_and_is_nominal(tmp_path, seed):
+    m, _ = measure(tmp_path, seed=seed)
+    d = diagnose(m, config_with(), candidates=LIBRARY, run_cache=RUNS)
+    assert d.selected == []
+    assert d.verdict == "nominal"
+    assert d.standing_out == {}
+    assert set(fitted_channels(m)) == set(CHANNELS)           # the command is recorded: angles judged too
+    for ch in CHANNELS:                                      # within the noise on every judged channel
+        n = len(m.channels[ch].t)
+        assert d.residual_rms_final[ch] <= noise_limit(NOISE_STOP, n) * d.noise_floor[ch] * 1.01, ch
+    summary = format_summary(d)
+    assert "verdict: nominal" in summary and "standing out" not in summary
+
+
+def test_a_statistically_strong_but_physically_negligible_effect_is_not_selected(tmp_path):
+    """5 g of payload error under a 100x quieter torque sensor: strong statistics, physically nothing."""
+    quiet = Noise(torque_N_m=0.002)
+    m, _ = measure(tmp_path, {"payload_mass": {"mass_error_kg": 0.005}}, noise=quiet)
+    d = diagnose(m, config_with(), candidates=RIGID, run_cache={})
+    best = d.ranking[0]
+    assert best.name == "payload_mass"
+    assert best.values[0] == pytest.approx(0.005, rel=0.2)
+    assert best.values[0] < FitSpec.of(effect_class("payload_mass")).significant["mass_error_kg"]
+    assert d.selected == []
+    assert d.verdict != "explained"                           # nothing selected: never "explained"
+    assert any(n.startswith("payload_mass: not selected, found negligible") for n in d.notes)
+    assert "negligible" in d.details()["ranking_notes"]["payload_mass"]["note"]
+
+
+def test_an_encoder_offset_is_recorded_as_the_model_applies_it(tmp_path):
+    """make_measurement applies the effects' measured() to what it records, as evaluate_model does."""
+    offset = {"encoder_offset": {OFFSET_B: 2e-3}}
+    synth = make_measurement(config_with(effects=offset), seed=5)
+    step = synth.noise.encoder_step_rad
+    shift = synth.q - synth.truth["q"]
+    assert np.all(np.abs(shift[:, 1] - 2e-3) <= 0.5 * step + 1e-15)
+    assert np.all(np.abs(shift[:, [0, 2]]) <= 0.5 * step + 1e-15)
+    nominal = make_measurement(config_with(), seed=5)
+    np.testing.assert_array_equal(synth.tau, nominal.tau)    # the dynamics are untouched
+    for name in synth.ee:
+        np.testing.assert_array_equal(synth.ee[name][1], nominal.ee[name][1])
+    m = load_measurement(write_bag(tmp_path / "rec", synth))
+    plain, shifted = evaluate_model(config_with(), m), evaluate_model(config_with(effects=offset), m)
+    for ch in CHANNELS:
+        expected = plain.values[ch] + (2e-3 if ch == Q_B else 0.0)
+        np.testing.assert_allclose(shifted.values[ch], expected, rtol=0, atol=1e-12, err_msg=ch)
+
+
+def test_an_encoder_offset_is_found_from_a_bag(tmp_path):
+    m, _ = measure(tmp_path, {"encoder_offset": {OFFSET_B: 2e-3}})
+    d = diagnose(m, config_with(), candidates=LIBRARY, run_cache=RUNS)
+    assert d.ranking[0].name == "encoder_offset" and d.selected == ["encoder_offset"]
+    assert d.verdict == "explained"
+    assert d.selected_parameters["encoder_offset"][OFFSET_B] == pytest.approx(2e-3, rel=0.2)
+    assert d.details()["ranking_notes"]["encoder_offset"]["runs"] == 0     # no plant run: the motion is unchanged
+    assert d.standing_out[Q_B]["explained"] and d.standing_out[Q_B]["ratio_before"] > 100
+    after, floor = d.residual_rms_final[Q_B], d.noise_floor[Q_B]
+    assert after <= 0.2 * d.residual_rms_before[Q_B] or after <= 1.5 * floor
+    paths = write_outputs(d, m, config_with(), tmp_path / "diag")
+    doc = json.loads(paths["json"].read_text())
+    assert doc["verdict"] == "explained" and doc["selected"] == ["encoder_offset"]
+    assert doc["standing_out"][Q_B]["explained"] is True
+
+
+def test_without_the_encoder_offset_candidate_it_is_unexplained_naming_the_angle(tmp_path):
+    m, _ = measure(tmp_path, {"encoder_offset": {OFFSET_B: 2e-3}})
+    d = diagnose(m, config_with(), candidates=RIGID, run_cache=RUNS)
+    assert d.selected == []
+    assert d.verdict == "unexplained"
+    assert list(d.standing_out) == [Q_B]                     # the one channel that shows the fault
+    b = d.standing_out[Q_B]
+    assert not b["explained"] and b["shape"] == "offset"
+    assert b["offset"] == pytest.approx(2e-3, rel=0.05)
+    assert b["text"].startswith(f"{Q_B}: an offset of 0.002 rad")
+    assert f"standing out: {Q_B}: an offset" in format_summary(d)
+    assert f"- {Q_B}: an offset" in report_markdown(d, m, [])
+
+
+def test_angles_are_not_judged_when_the_command_is_rebuilt_from_them(tmp_path):
+    synth = make_measurement(config_with(effects={"encoder_offset": {OFFSET_B: 2e-3}}), seed=11)
+    m = load_measurement(write_csv(tmp_path / "rec.csv", synth))
+    assert m.command_source == "motor_angles"
+    assert not set(fitted_channels(m)) & set(ANGLE_CHANNELS)
+    assert set(fitted_channels(m)) == set(PAPER_CHANNELS)
