@@ -123,3 +123,12 @@ def test_angles_are_not_judged_when_the_command_is_rebuilt_from_them(tmp_path):
     assert m.command_source == "motor_angles"
     assert not set(fitted_channels(m)) & set(ANGLE_CHANNELS)
     assert set(fitted_channels(m)) == set(PAPER_CHANNELS)
+
+
+@pytest.mark.slow
+def test_the_nominal_robot_is_nominal_over_the_whole_library(tmp_path):
+    """Clearance and flexibility included (flexibility declares no smallest size: statistics alone)."""
+    m, _ = measure(tmp_path, seed=4)
+    d = diagnose(m, config_with(), run_cache=RUNS)
+    assert {c.name for c in d.ranking} >= set(LIBRARY) | {"clearance", "flexibility"}
+    assert d.selected == [] and d.verdict == "nominal" and d.standing_out == {}

@@ -40,6 +40,7 @@ class Runner:
         self.runs = 0
         self.wall = 0.0          # [s] spent in plant runs
         self.progress = progress
+        self.library = available_effects()      # after diagnose's build_effects: the plugins are loaded
 
     def config(self, effects: Mapping[str, Mapping], simulation: Mapping) -> Config:
         """The model config plus ``effects`` (name -> parameters, over what config states) and the ``simulation`` overrides."""
@@ -54,7 +55,7 @@ class Runner:
 
         Effects on the measurement are applied to the samples of the run without them (no plant run).
         """
-        library = available_effects()
+        library = self.library
         sensing = {n: p for n, p in effects.items() if n in library and library[n].acts_on_measurement}
         if sensing:
             dynamic = {n: p for n, p in effects.items() if n not in sensing}
