@@ -3,8 +3,8 @@
 Each run replays the measured command through the plant (``compare.evaluate_model``) and
 outputs only at the measured stamps. An effect on the measurement (``Effect.acts_on_measurement``,
 an encoder offset) does not change the motion: the run without it is reused (cached) and the
-effect applied to its samples, so such a candidate costs no plant run. The cache key holds a fingerprint of the command, the
-stamps and the model config, so a cache shared between diagnoses (``run_cache``) only ever
+effect applied to its samples, so such a candidate costs no plant run. The cache key holds a
+fingerprint of the command, the stamps and the model config, so a cache shared between diagnoses (``run_cache``) only ever
 returns a run of the same model on the same command and stamps.
 """
 from __future__ import annotations

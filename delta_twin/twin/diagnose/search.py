@@ -197,8 +197,8 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
         group, thetas, res_new, bic_new, model_new = trial
         fraction = excess_fraction(obj, sel.residual, res_new)
         if significant(current_bic, bic_new, fraction) and negligible(group[-1], thetas[-1]):
-            notes.append(f"{group[-1].name}: not selected, found negligible with {', '.join(c.name for c in group[:-1])} "
-                         f"({_sizes(group[-1], thetas[-1])})")
+            notes.append(f"{group[-1].name}: not selected, found negligible with "
+                         f"{', '.join(c.name for c in group[:-1])} ({_sizes(group[-1], thetas[-1])})")
             pool.remove(group[-1])
             continue
         if significant(current_bic, bic_new, fraction):
