@@ -32,6 +32,7 @@ are missing are reported as not compared.
 DIAGNOSE_EPILOG = """\
 outputs:
   DIR/diagnosis.json          noise_floor, residual_rms_before, residual_rms_final, ranking, selected, verdict
+                              (explained / nominal / unexplained), standing_out (the channels that stood out)
   DIR/diagnosis_details.json  fitted parameters of the final model, ladder, correlations, run counts
   DIR/report.md               ranking table, ladder table, method
   DIR/ladder.png              residual / noise floor per channel: ideal model, then each effect added
@@ -40,7 +41,9 @@ outputs:
 Every effect of the library is a candidate (the built-in ones, entry points in the
 delta_twin.effects group, and the modules your config lists under plugins:), except those your
 model already switches on. Each is fitted with the plant in the loop, ranked by BIC, and the best
-are added greedily while they explain a significant part of what is left.
+are added greedily while they explain a significant part of what is left and their size
+matters physically (each effect states the smallest size worth reporting). DIR is replaced
+as a whole once the diagnosis is complete; a failure leaves an earlier DIR as it was.
 
 examples:
   delta-twin diagnose recording/ --out diag --apply fitted.yaml
