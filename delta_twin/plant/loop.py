@@ -131,6 +131,8 @@ class Plant:
         self._lower = np.tril_indices(m.nv, -1)
         self._frames = frames
         self._closure_idx = np.array([dm.spherical.index(c) for c in dm.closures], dtype=int)
+        self._closure_frames = [c.ball_frame for c in dm.closures]
+        self._closure_parents = [m.frames[c.ball_frame].parentJoint for c in dm.closures]
         uv, mv = self._uv, self._mv
         self._ix_uu, self._ix_um = np.ix_(uv, uv), np.ix_(uv, mv)
         self._ix_mu, self._ix_mm = np.ix_(mv, uv), np.ix_(mv, mv)
@@ -237,11 +239,11 @@ class Plant:
         for _ in range(m.njoints):
             fext.append(pin.Force.Zero())
         pin.framesForwardKinematics(m, d, q)
-        for i, f in zip(idx, lam):
-            frame = m.frames[sj[i].ball_frame]
-            oMi = d.oMi[frame.parentJoint]
-            p = d.oMf[sj[i].ball_frame].translation
-            fext[frame.parentJoint] += oMi.actInv(pin.Force(f, np.cross(p, f)))
+        frames, parents = self._closure_frames, self._closure_parents
+        # the moments about the origin of every loop force at once (one np.cross, not one per joint)
+        moments = np.cross(np.array([d.oMf[fr].translation for fr in frames]), lam)
+        for f, n, parent in zip(lam, moments, parents):
+            fext[parent] += d.oMi[parent].actInv(pin.Force(f, n))
         pin.rnea(m, d, q, v, a, fext)
         for i, s in enumerate(sj):
             if s.tree_joint is not None:
