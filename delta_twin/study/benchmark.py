@@ -1,8 +1,9 @@
 """Benchmark: wall time and real-time factor of every study scenario on this machine.
 
-Targets (issue 3, to work towards): reference >= 50x real time, S7 >= 1x real time on one
-core, the whole study <= 10 s; (issue 4) the diagnosis of one measurement over the whole
-library <= 60 s. Prints a table and writes the figures to benchmark.json (or --out).
+Targets (issue 8, to work towards): reference >= 10x real time at its 10 kHz output and >= 50x
+at 1 kHz (the row reference@1kHz), S1 >= 20x, S2/S4 >= 2x, preloaded clearance >= 1x, clearance
+with impacts >= 0.2x, one core each; the whole study <= 60 s; a diagnosis over the whole library
+<= 30 s. Prints a table and writes the figures to benchmark.json (or --out).
 
     python -m delta_twin.study.benchmark [--scenarios reference,S1,...] [--out FILE] [--diagnose]   (or: make benchmark)
 """
@@ -23,7 +24,16 @@ from delta_twin.core.trajectory import QuinticTrajectory
 
 
 def time_scenario(name: str) -> dict:
-    cfg = scenario_config(name)
+    """One plant run of a scenario; ``NAME@RATEkHz`` (e.g. reference@1kHz) at another output rate."""
+    scenario, _, rate = name.partition("@")
+    cfg = scenario_config(scenario)
+    if rate:
+        try:
+            hz = float(rate.lower().removesuffix("khz")) * 1000.0 if rate.lower().endswith("khz") else float(
+                rate.lower().removesuffix("hz"))
+        except ValueError:
+            raise SystemExit(f"benchmark: '{name}': the output rate must read like 1kHz or 500Hz") from None
+        cfg = cfg.with_simulation(output_rate_hz=hz)
     trajectory = QuinticTrajectory.from_config(cfg)
     t0 = time.perf_counter()
     plant = Plant.from_config(cfg)
@@ -60,20 +70,21 @@ def main() -> int:
     parser.add_argument("--out", default="benchmark.json", help="where to write the figures (JSON)")
     parser.add_argument("--diagnose", action="store_true", help="also time one diagnosis over the whole library")
     args = parser.parse_args()
-    names = args.scenarios.split(",") if args.scenarios else ["reference"] + [c.name for c in CASES]
+    names = args.scenarios.split(",") if args.scenarios else ["reference", "reference@1kHz"] + [c.name for c in CASES]
     rows = []
-    print(f"{'scenario':<12} {'wall [s]':>9} {'real-time x':>12} {'steps':>7}")
+    print(f"{'scenario':<15} {'wall [s]':>9} {'real-time x':>12} {'steps':>7}")
     for name in names:
         row = time_scenario(name)
         rows.append(row)
-        print(f"{name:<12} {row['wall_time_s']:9.2f} {row['real_time_factor']:12.3f} {row['steps']:7d}", flush=True)
+        print(f"{name:<15} {row['wall_time_s']:9.2f} {row['real_time_factor']:12.3f} {row['steps']:7d}", flush=True)
     total = sum(r["wall_time_s"] for r in rows)
-    print(f"{'total':<12} {total:9.2f}")
+    print(f"{'total':<15} {total:9.2f}")
     out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
                        "cpus": os.cpu_count()},
            "scenarios": rows, "total_wall_time_s": total,
-           "targets": {"reference_real_time_factor": 50, "S7_real_time_factor": 1, "study_wall_time_s": 10,
-                       "diagnosis_wall_time_s": 60}}
+           "targets": {"reference_real_time_factor": 10, "reference@1kHz_real_time_factor": 50,
+                       "S1_real_time_factor": 20, "S2_real_time_factor": 2, "S7_preload_real_time_factor": 1,
+                       "S7_real_time_factor": 0.2, "study_wall_time_s": 60, "diagnosis_wall_time_s": 30}}
     if args.diagnose:
         diag = time_diagnosis()
         print(f"diagnosis    {diag['diagnosis_wall_time_s']:9.2f} s  (verdict {diag['verdict']})")
