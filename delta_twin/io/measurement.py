@@ -74,6 +74,9 @@ PAD_SAMPLES = 20
 #: (a 250 Hz tracker that drops 50 ms stays far below; an hour's shift is far above)
 GAP_STEPS = 50.0
 GAP_MIN_S = 0.1
+#: CHOSEN: a recording whose median step is longer than 1 s is not in seconds (nanoseconds read as
+#: seconds give steps of 1e6; a robot's drives and trackers sample at 100 Hz and faster)
+MAX_MEDIAN_STEP_S = 1.0
 #: CHOSEN: fewer samples than this in a channel make its noise floor and windows unreliable (warned)
 FEW_SAMPLES = 50
 
@@ -234,21 +237,25 @@ def _check_finite(values: np.ndarray, where_fn, what: str) -> None:
         raise MeasurementError(f"{where_fn(i)}: {what} is {values[i].tolist()} (NaN or infinite sample)")
 
 
-def _check_stamps(t: np.ndarray, where_fn) -> None:
+def _check_stamps(t: np.ndarray, where_fn, unit_s: float = 1.0) -> None:
     """Strictly increasing stamps without gaps, in the order recorded; names the first sample that breaks it.
 
     A gap (a step longer than GAP_STEPS median steps and GAP_MIN_S) means two recordings in one, or
     a clock that jumped: the plant would simulate the whole gap, so it is refused with where it is.
+    ``unit_s``: the stamps' unit in seconds (1e-9 for a bag's integer nanoseconds).
     """
     if len(t) < 2:
         return
-    dt = np.diff(t)
+    dt = np.diff(t) * unit_s
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0)) + 1
         kind = "duplicated stamp (equal to the sample before)" if dt[i - 1] == 0 else \
-            f"stamp out of order ({dt[i - 1]:.6g} s before the sample before it)"
+            f"stamp out of order ({-dt[i - 1]:.6g} s before the sample before it)"
         raise MeasurementError(f"{where_fn(i)}: {kind}")
     median = float(np.median(dt))
+    if median > MAX_MEDIAN_STEP_S:
+        raise MeasurementError(f"{where_fn(1)}: the samples are {median:.6g} s apart (median): not a robot's "
+                               "recording in seconds (stamps in milli- or nanoseconds?); the contract wants seconds")
     gaps = dt > max(GAP_STEPS * median, GAP_MIN_S)
     if gaps.any():
         i = int(np.argmax(gaps)) + 1
@@ -481,7 +488,7 @@ def _read_bag(path: Path):
             continue
         ts = stamps[topic]
         w = where(topic, ts)
-        _check_stamps(ts, w)
+        _check_stamps(ts, w, 1.0 / _NS)
         xyz = np.empty((len(ts), 3))
         for i, m in enumerate(msgs[topic]):
             if m.header.frame_id not in (FRAME, ""):
@@ -504,7 +511,7 @@ def _motor_columns(names: list, where: str) -> list[int]:
 
 
 def _bag_joint_states(msgs, ts, t0, where) -> dict[str, Channel]:
-    _check_stamps(ts, where)
+    _check_stamps(ts, where, 1.0 / _NS)
     n = len(msgs)
     fields = {"position": np.full((n, 3), np.nan), "velocity": np.full((n, 3), np.nan),
               "effort": np.full((n, 3), np.nan)}

@@ -122,6 +122,14 @@ def test_csv_with_a_gap_in_its_stamps(case, tmp_path, measurement, shift_s):
     assert f"line {half + 1}" in line and f"jump by {shift_s:.6g}" in line.replace("jump by ", "jump by ")
 
 
+def test_csv_with_stamps_in_nanoseconds(case, tmp_path, measurement):
+    src = write_csv(tmp_path / "m.csv", measurement)
+    rows = _csv_rows(src)
+    scaled = [",".join([repr(float(r.split(",")[0]) * 1e9)] + r.split(",")[1:]) for r in rows[1:]]
+    src.write_text("\n".join(rows[:1] + scaled) + "\n")
+    case(["compare", str(src)], "not a robot's recording in seconds", within_s=5.0)
+
+
 def test_bag_with_only_the_command(case, tmp_path, measurement):
     full = write_bag(tmp_path / "full", measurement)
     only = tmp_path / "only_reference"
