@@ -44,15 +44,15 @@ import math
 import pkgutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping
+from typing import Any, Callable, ClassVar, Mapping
 
 import numpy as np
 
 from delta_twin.core.errors import ConfigError
 from delta_twin.core.robot import RobotParams
 
-if TYPE_CHECKING:  # pragma: no cover - the built model is handed to bind(); effects never build one
-    from delta_twin.plant.model import DeltaModel
+# The built model (delta_twin.plant.model.DeltaModel) is handed to bind(); effects never build one
+# and this module does not import it, not even for type hints: the plant sits above the effects.
 
 
 # -- what an effect sees ------------------------------------------------------------------------
@@ -235,7 +235,7 @@ class Effect(abc.ABC):
     def configure(self, spec: ModelSpec) -> None:
         """Change the model structure before it is built. Most effects only add forces and change nothing here."""
 
-    def bind(self, model: "DeltaModel") -> None:
+    def bind(self, model: Any) -> None:
         """Cache indices into the built model (called once, after the build)."""
         self.model = model
 

@@ -9,7 +9,6 @@ are in test_interruptions.py; the generated cases in tests/unit/test_bad_input_p
 """
 from __future__ import annotations
 
-import hashlib
 import shutil
 import time
 import warnings
@@ -23,13 +22,9 @@ from delta_twin.cli.main import main
 from delta_twin.core.contract import JOINT_REFERENCE
 from delta_twin.io.bag import BagReader, BagWriter
 from delta_twin.testing.synthetic import config_with, make_measurement, write_bag, write_csv
+from outputs import digest  # noqa: E402  (tests/outputs.py)
 
 pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
-
-
-def _digest(folder: Path) -> dict:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +46,7 @@ def case(tmp_path, earlier, capsys):
     """Run one command on a copy of the earlier result; check what every bad input must give."""
     out = tmp_path / "out"
     shutil.copytree(earlier, out)
-    before = _digest(out)
+    before = digest(out)
 
     def run(args: list[str], match: str, within_s: float = 10.0) -> str:
         t0 = time.perf_counter()
@@ -64,7 +59,7 @@ def case(tmp_path, earlier, capsys):
         lines = [line for line in err.splitlines() if line.startswith("ERROR: ")]
         assert len(lines) == 1 and match in lines[0], err
         assert "Traceback" not in err
-        assert _digest(out) == before                                   # the earlier result, byte-identical
+        assert digest(out) == before                                   # the earlier result, byte-identical
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []   # no temporary folder
         assert wall < within_s, f"took {wall:.1f} s"
         return lines[0]

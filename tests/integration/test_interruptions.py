@@ -3,13 +3,13 @@
 The moment is made reproducible by DELTA_TWIN_SIGNAL_AT=<moment>:<signal> (delta_twin.io.files.moment):
 the process signals itself exactly there. ``delta-twin run reference`` takes about two seconds.
 """
-import hashlib
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from outputs import digest  # noqa: E402  (tests/outputs.py)
 
 
 def _run(out: Path, signal_at: str | None = None) -> subprocess.CompletedProcess:
@@ -21,11 +21,6 @@ def _run(out: Path, signal_at: str | None = None) -> subprocess.CompletedProcess
     env["PYTHONPATH"] = os.pathsep.join([str(root)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
     return subprocess.run([sys.executable, "-m", "delta_twin", "run", "reference", "--out", str(out), "--quiet"],
                           env=env, capture_output=True, text=True, timeout=300)
-
-
-def _digest(folder: Path) -> dict:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -48,12 +43,12 @@ def test_interrupted_at_a_precise_moment(tmp_path, earlier, moment, signal_name,
     out = tmp_path / "out"
     shutil.copytree(earlier, out)
     (out / "summary.json").write_text((out / "summary.json").read_text().replace('"scenario"', '"scenario" ', 1))
-    before = _digest(out)                      # the earlier result, marked so that a new one tells apart
+    before = digest(out)                      # the earlier result, marked so that a new one tells apart
     proc = _run(out, f"{moment}:{signal_name}")
     assert proc.returncode == code, proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("ERROR: ")
     assert "Traceback" not in proc.stderr
-    after = _digest(out)
+    after = digest(out)
     if moment in ("bag-complete", "folder-complete"):
         assert after == before                 # byte-identical old result
     else:
