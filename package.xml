@@ -23,6 +23,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <!-- rosbags (bag I/O) and tqdm (progress bars) come from pip: setup.py install_requires -->
 
   <test_depend>python3-pytest</test_depend>
 
