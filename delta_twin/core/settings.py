@@ -106,15 +106,19 @@ class SimulationSettings:
         if unknown:
             raise ConfigError(f"{where}: unknown key '{unknown[0]}' (known: {', '.join(sorted(known))})")
         try:
-            values = {k: (str(v) if k == "method" else float(v)) for k, v in sim.items()}
-            return cls(**values)
+            return cls(**cls._typed(sim))
         except TypeError as exc:
             raise ConfigError(f"{where}: {exc}") from exc
         except ValueError as exc:
             raise ConfigError(f"{where}: not a number: {exc}") from exc
 
+    @staticmethod
+    def _typed(values: Mapping) -> dict:
+        """The method a name, every other setting a float (YAML and fit settings may give ints)."""
+        return {k: (str(v) if k == "method" else float(v)) for k, v in values.items()}
+
     def replace(self, **changes) -> "SimulationSettings":
-        return dataclasses.replace(self, **changes)
+        return dataclasses.replace(self, **self._typed(changes))
 
 
 @dataclass(frozen=True)

@@ -388,11 +388,10 @@ class Plant:
         """The PlantResult of a streamed run: its (t, outputs) samples, in order."""
         t_out = np.array([t for t, _row in samples])
         rows = [row for _t, row in samples]
-        wall = wall_time_s
         stack = {k: np.array([r[k] for r in rows]) for k in ("q", "dq", "ddq", "tau", "p", "v", "a", "energy")}
         closure_error = max(r["closure_error"] for r in rows)
         info = {
-            "wall_time_s": wall,
+            "wall_time_s": wall_time_s,
             "n_steps": self.last_stream_info["n_steps"],
             "n_evaluations": self.last_stream_info["n_evaluations"],
             "method": self.method,

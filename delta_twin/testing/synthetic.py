@@ -254,7 +254,7 @@ def config_with(base_overlays=(), effects: Mapping | None = None, simulation: Ma
     if effects:
         cfg = cfg.with_effects(effects)
     if simulation:
-        cfg = cfg.with_simulation(**{k: (str(v) if k == "method" else float(v)) for k, v in simulation.items()})
+        cfg = cfg.with_simulation(**simulation)
     return cfg
 
 

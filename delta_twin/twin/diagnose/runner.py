@@ -46,7 +46,7 @@ class Runner:
         """The model config plus ``effects`` (name -> parameters, over what config states) and the ``simulation`` overrides."""
         cfg = self.cfg.with_effects(effects) if effects else self.cfg
         if simulation:
-            cfg = cfg.with_simulation(**{k: (v if k == "method" else float(v)) for k, v in simulation.items()})
+            cfg = cfg.with_simulation(**simulation)
         return cfg
 
     def run(self, effects: Mapping[str, Mapping], simulation: Mapping | None = None,
