@@ -45,7 +45,10 @@ simulation:
   atol: 1.0e-9
   max_step_s: 1.0e-3                 # CHOSEN: never step over a 1 ms feature of the command
   settle_s: 0.0                      # time held at the start pose before the motion [s]
-  method: RK45                       # CHOSEN: scipy solve_ivp method (explicit, error-controlled)
+  method: RK45                       # CHOSEN: scipy solve_ivp method (explicit, error-controlled) of the dynamic analysis
+  analysis: auto                     # CHOSEN: kinematic where the model is rigid with ideal joints (the motors' motion
+                                     # fixes every body: solved at each stamp, no integration, plant/kinematic.py),
+                                     # else dynamic (integrated with `method`); `dynamic` forces the reference solution
   evaluation_budget_per_s: 5.0e6     # CHOSEN: a run that needs more evaluations of the equations of motion per simulated
                                      # second is crawling (diverging); the stiffest scenario, S7_preload, needs 1e6
   baumgarte_rad_s: 200.0             # CHOSEN: loop-closure drift correction, critically damped at 200 rad/s

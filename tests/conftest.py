@@ -24,6 +24,14 @@ def reference_run(reference_cfg):
     return simulate(reference_cfg)
 
 
+@pytest.fixture(scope="session")
+def reference_dynamic_run(reference_cfg):
+    """The reference solution: the ideal robot integrated (simulation.analysis: dynamic)."""
+    from delta_twin.plant.loop import simulate
+
+    return simulate(reference_cfg.with_simulation(analysis="dynamic"))
+
+
 @pytest.fixture
 def overlay(tmp_path):
     """Write a dict as a YAML overlay file and return its path."""

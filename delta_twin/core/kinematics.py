@@ -154,32 +154,95 @@ class DeltaKinematics:
         """
         t_s = np.asarray(t_s, dtype=float)
         q_rad = np.atleast_2d(np.asarray(q_rad, dtype=float))
-        previous = None
-        for t, q in zip(t_s, q_rad):
-            deg = np.round(np.degrees(q), 3).tolist()
-            try:
-                serial, parallel = self.singularity_measures(q)
-            except KinematicsError:
-                raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: no assembly at "
-                                      f"motor angles {deg} deg (the rods cannot reach the platform)") from None
-            crossed = (np.sign(serial) != np.sign(previous)) if previous is not None else np.zeros(3, bool)
-            near = np.abs(serial) < SERIAL_MARGIN
-            if np.any(crossed | near):
-                arms = ", ".join(ARM_NAMES[k] for k in np.flatnonzero(crossed | near))
-                raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: arm {arms} reaches "
-                                      f"its serial singularity (crank and rods in line) at motor angles {deg} deg")
-            if parallel < PARALLEL_MARGIN:
-                raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: the rods of the "
-                                      f"three arms become coplanar (parallel singularity) at motor angles {deg} deg")
-            previous = serial
+        p = self.forward_many(q_rad, strict=False)
+        assembled = np.all(np.isfinite(p), axis=1)
+        w = self._rod_vectors_many(q_rad, np.where(assembled[:, None], p, 0.0))
+        dc = (-self.l1 * np.sin(q_rad))[..., None] * self.u - (self.l1 * np.cos(q_rad))[..., None] * Z
+        norms = np.linalg.norm(w, axis=2)
+        serial = np.einsum("nij,nij->ni", w, dc) / (norms * self.l1)
+        parallel = np.abs(np.linalg.det(w / norms[..., None]))
+        crossed = np.zeros_like(serial, dtype=bool)
+        crossed[1:] = np.sign(serial[1:]) != np.sign(serial[:-1])
+        bad_arm = crossed | (np.abs(serial) < SERIAL_MARGIN)
+        bad = ~assembled | np.any(bad_arm, axis=1) | (parallel < PARALLEL_MARGIN)
+        if not np.any(bad):
+            return
+        i = int(np.argmax(bad))            # the first sample that fails, checked as a user reads them
+        t, deg = t_s[i], np.round(np.degrees(q_rad[i]), 3).tolist()
+        if not assembled[i]:
+            raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: no assembly at "
+                                  f"motor angles {deg} deg (the rods cannot reach the platform)")
+        if np.any(bad_arm[i]):
+            arms = ", ".join(ARM_NAMES[k] for k in np.flatnonzero(bad_arm[i]))
+            raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: arm {arms} reaches "
+                                  f"its serial singularity (crank and rods in line) at motor angles {deg} deg")
+        raise KinematicsError(f"{what} leaves the reachable workspace at t = {t:.4f} s: the rods of the "
+                              f"three arms become coplanar (parallel singularity) at motor angles {deg} deg")
+
+    # -- many samples at once: (N, 3) motor motion, vectorised over N (the plant's kinematic analysis) --
+    def _centres_many(self, q: np.ndarray) -> np.ndarray:
+        """Sphere centres (N, 3 arms, 3) for motor angles q (N, 3) [rad]."""
+        return (self.l0 + self.l1 * np.cos(q))[..., None] * self.u - (self.l1 * np.sin(q))[..., None] * Z
+
+    def forward_many(self, q_rad: np.ndarray, strict: bool = True) -> np.ndarray:
+        """P [m] (N, 3) for motor angles (N, 3) [rad]: ``forward`` for every row at once.
+
+        ``strict=False``: rows without an assembly are NaN instead of an error."""
+        q = np.atleast_2d(np.asarray(q_rad, dtype=float))
+        c = self._centres_many(q)
+        e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+        n = np.cross(e1, e2)
+        norm_n = np.linalg.norm(n, axis=1)
+        if not strict:
+            norm_n = np.where(norm_n < 1e-12, np.nan, norm_n)
+        elif np.any(norm_n < 1e-12):
+            i = int(np.argmax(norm_n < 1e-12))
+            raise KinematicsError(f"forward kinematics: degenerate crank configuration q = {np.degrees(q[i])} deg")
+        A = np.stack([e1, e2], axis=1)                                   # (N, 2, 3)
+        b = 0.5 * np.stack([np.einsum("ij,ij->i", e1, c[:, 1] + c[:, 0]),
+                            np.einsum("ij,ij->i", e2, c[:, 2] + c[:, 0])], axis=1)
+        # the minimum-norm solution of A x = b (what lstsq gives per sample): A^T (A A^T)^-1 b
+        x0 = np.einsum("nij,ni->nj", A, np.linalg.solve(A @ A.transpose(0, 2, 1), b[..., None])[..., 0])
+        d = n / norm_n[:, None]
+        w = x0 - c[:, 0]
+        bq = np.einsum("ij,ij->i", w, d)
+        disc = bq * bq - (np.einsum("ij,ij->i", w, w) - self.L**2)
+        if not strict:
+            disc = np.where(disc < 0, np.nan, disc)
+        elif np.any(disc < 0):
+            i = int(np.argmax(disc < 0))
+            raise KinematicsError(
+                f"forward kinematics: motor angles {np.round(np.degrees(q[i]), 3).tolist()} deg "
+                "leave the rods unable to meet (no assembly)")
+        root = np.sqrt(disc)
+        low = np.where(d[:, 2] > 0, -bq - root, -bq + root)           # the solution below the base
+        return x0 + low[:, None] * d + self.tool
+
+    def _rod_vectors_many(self, q, p):
+        """w_k = platform centre - sphere centre k (N, 3, 3): the rod direction of each arm times L."""
+        return (p - self.tool)[:, None, :] - self._centres_many(q)
+
+    def velocity_many(self, q_rad, dq_rad_s, p_m) -> np.ndarray:
+        """dP/dt [m/s] (N, 3), as ``velocity`` row by row."""
+        w = self._rod_vectors_many(q_rad, p_m)
+        dc = (-self.l1 * np.sin(q_rad))[..., None] * self.u - (self.l1 * np.cos(q_rad))[..., None] * Z
+        jq = np.einsum("nij,nij->ni", w, dc)
+        return np.linalg.solve(w, (jq * dq_rad_s)[..., None])[..., 0]
+
+    def acceleration_many(self, q_rad, dq_rad_s, ddq_rad_s2, p_m, v_m_s) -> np.ndarray:
+        """d2P/dt2 [m/s^2] (N, 3), as ``acceleration`` row by row."""
+        w = self._rod_vectors_many(q_rad, p_m)
+        dc = (-self.l1 * np.sin(q_rad))[..., None] * self.u - (self.l1 * np.cos(q_rad))[..., None] * Z
+        ddc = (-self.l1 * np.cos(q_rad))[..., None] * self.u + (self.l1 * np.sin(q_rad))[..., None] * Z
+        jq = np.einsum("nij,nij->ni", w, dc)
+        wdot = v_m_s[:, None, :] - dc * dq_rad_s[..., None]
+        rhs = (jq * ddq_rad_s2 + np.einsum("nij,nij->ni", w, ddc) * dq_rad_s**2
+               - np.einsum("nij,nij->ni", wdot, wdot))
+        return np.linalg.solve(w, rhs[..., None])[..., 0]
 
     def motion(self, q, dq, ddq):
-        """P, dP/dt, d2P/dt2 for sampled motor motion (N, 3) arrays."""
-        q, dq, ddq = np.atleast_2d(q), np.atleast_2d(dq), np.atleast_2d(ddq)
-        n = len(q)
-        P, V, A = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-        for i in range(n):
-            P[i] = self.forward(q[i])
-            V[i] = self.velocity(q[i], dq[i], P[i])
-            A[i] = self.acceleration(q[i], dq[i], ddq[i], P[i], V[i])
-        return P, V, A
+        """P, dP/dt, d2P/dt2 for sampled motor motion (N, 3) arrays (vectorised over the samples)."""
+        q, dq, ddq = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, dq, ddq))
+        P = self.forward_many(q)
+        V = self.velocity_many(q, dq, P)
+        return P, V, self.acceleration_many(q, dq, ddq, P, V)

@@ -94,6 +94,9 @@ class SimulationSettings:
     max_step_s: float
     settle_s: float = 0.0
     method: str = "RK45"
+    #: kinematic (rigid robot, ideal joints: solved at each stamp, no integration), dynamic (integrated
+    #: with ``method``, the reference solution) or auto (kinematic wherever it applies)
+    analysis: str = "auto"
     baumgarte_rad_s: float = 200.0
     #: evaluations of the equations of motion allowed per simulated second (a deterministic guard
     #: against an integrator that crawls; not a wall-clock limit, so results never depend on load)
@@ -115,7 +118,11 @@ class SimulationSettings:
     @staticmethod
     def _typed(values: Mapping) -> dict:
         """The method a name, every other setting a float (YAML and fit settings may give ints)."""
-        return {k: (str(v) if k == "method" else float(v)) for k, v in values.items()}
+        return {k: (str(v) if k in ("method", "analysis") else float(v)) for k, v in values.items()}
+
+    def __post_init__(self) -> None:
+        if self.analysis not in ("auto", "kinematic", "dynamic"):
+            raise ConfigError(f"simulation.analysis: '{self.analysis}' is not one of auto, kinematic, dynamic")
 
     def replace(self, **changes) -> "SimulationSettings":
         return dataclasses.replace(self, **self._typed(changes))

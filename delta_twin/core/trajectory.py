@@ -86,6 +86,10 @@ class QuinticTrajectory:
             return q[0], dq[0], ddq[0]
         return q, dq, ddq
 
+    def evaluate_many(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, dq/dt, d2q/dt2 (N, 3) at the stamps t (N,) [s]."""
+        return self.evaluate(np.atleast_1d(np.asarray(t, dtype=float)))
+
     def sample(self, rate_hz: float, t_end_s: float | None = None) -> JointCommand:
         """The command sampled at rate_hz from 0 to t_end_s (default: the duration), both included."""
         t_end = self.duration_s if t_end_s is None else float(t_end_s)

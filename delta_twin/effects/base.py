@@ -21,6 +21,14 @@ A plant evaluation (``delta_twin.plant.Plant``) calls, in this fixed order:
    coordinate is something the motor must overcome: it shows in the driving torque.
 5. ``report()`` - once, after the run: parameters and whatever the effect counted.
 
+The rigid robot with ideal joints needs no integration (the motors' prescribed motion fixes every
+body): the plant's kinematic analysis (``plant.kinematic``) solves all samples at once. An effect
+takes part in it by implementing ``rigid_loads(motion)``: its loads for every sample of a
+``RigidMotion`` (joint rates and joint forces, vectorised), as ``RigidLoads`` (torques on the
+rods at the 12 joints, torques on the motors), or None when it only changes the model in
+``configure`` (a payload mass) or acts on the measurement. An effect without ``rigid_loads``
+(or one that changes the model's structure: elastic rods, clearance) makes the plant integrate.
+
 An effect on the *measurement* rather than on the dynamics (an encoder's offset) sets
 ``acts_on_measurement = True``, keeps ``generalized_force`` zero and implements
 ``measured(channel, values)``: what a sensor reports of a channel (``contract.CHANNELS``) given
@@ -97,6 +105,34 @@ class PlantState:
         if "J_rel" not in self.extras:
             self.extras["J_rel"] = self.J_ball - self.J_socket
         return self.extras["J_rel"]
+
+
+@dataclass
+class RigidMotion:
+    """What an effect sees in the kinematic analysis: every sample at once (frame `base`, SI).
+
+    ``joint_angular_velocity`` (N, 12, 3): omega_rod - omega_socket_body at each joint [rad/s];
+    ``joint_forces`` (N, 12, 3): the force on the ball (rod) at each joint [N]; both in the order of
+    ``model.spherical`` (arm, rod, crank side then platform side).
+    """
+
+    t: np.ndarray                      # (N,) [s]
+    q: np.ndarray                      # (N, 3) motor angles [rad]
+    dq: np.ndarray                     # (N, 3) [rad/s]
+    ddq: np.ndarray                    # (N, 3) [rad/s^2]
+    joint_angular_velocity: np.ndarray
+    joint_forces: np.ndarray
+
+
+@dataclass
+class RigidLoads:
+    """An effect's loads in the kinematic analysis (``Effect.rigid_loads``); None: none of that kind."""
+
+    #: (N, 12, 3) torque on the rod at each joint [N m] (its reaction acts on the crank or the platform)
+    joint_torques: np.ndarray | None = None
+    #: (N, 3) torque on each motor coordinate [N m], as ``generalized_force`` gives it on the motors
+    #: (a resistance is negative: the driving torque rises by it)
+    motor_torques: np.ndarray | None = None
 
 
 class StartContext:
@@ -246,6 +282,17 @@ class Effect(abc.ABC):
     @abc.abstractmethod
     def generalized_force(self, state: PlantState) -> np.ndarray:
         """Generalized force [N, N m] of length model.nv that this effect adds at ``state``."""
+
+    def rigid_loads(self, motion: RigidMotion) -> RigidLoads | None:
+        """The effect's loads on the rigid robot at every sample of ``motion`` (kinematic analysis), or None
+        when it has none (it only changes the model in ``configure``, or acts on the measurement).
+        Not implemented: the effect needs the dynamic analysis (the plant integrates)."""
+        raise NotImplementedError
+
+    @classmethod
+    def in_kinematic_analysis(cls) -> bool:
+        """Whether the effect takes part in the kinematic analysis (it implements ``rigid_loads``)."""
+        return cls.rigid_loads is not Effect.rigid_loads
 
     def measured(self, channel: str, values: np.ndarray) -> np.ndarray:
         """What the sensor of ``channel`` (a name of ``contract.CHANNELS``) reports for the true ``values``

@@ -42,5 +42,9 @@ class EncoderOffset(Effect):
             return values + self.params[OFFSET_PARAMETERS[channel]]
         return values
 
+    def rigid_loads(self, motion) -> None:
+        """None: acts on the measurement only: no loads on the robot."""
+        return None
+
     def generalized_force(self, state) -> np.ndarray:
         return np.zeros(len(state.v))

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from delta_twin.effects.base import Effect, Parameter, register
+from delta_twin.effects.base import Effect, Parameter, RigidLoads, register
 
 
 @register
@@ -49,16 +49,24 @@ class SphericalJointFriction(Effect):
         p = self.params
         return p["mu_dynamic"] + (p["mu_static"] - p["mu_dynamic"]) * np.exp(-(speed_rad_s / p["stribeck_velocity_rad_s"]) ** 2)
 
+    def torque(self, w: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """Friction torque on the rod [N m] (..., 3) at joints of relative angular velocity w [rad/s] (..., 3)
+        carrying the force ``force`` [N] (..., 3): the law, for one state or many samples at once."""
+        p = self.params
+        speed = np.sqrt(np.einsum("...i,...i->...", w, w))
+        magnitude = (self.coefficient(speed) * np.sqrt(np.einsum("...i,...i->...", force, force)) * p["ball_radius_m"]
+                     * np.tanh(speed / p["regularisation_velocity_rad_s"]))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            direction = np.where(speed[..., None] > 0.0, w / speed[..., None], 0.0)
+        return -magnitude[..., None] * direction
+
     def joint_torques(self, state) -> np.ndarray:
         """(12, 3) friction torque on each rod at its joints [N m], frame `base`."""
-        p = self.params
         w = state.relative_jacobians()[:, 3:] @ state.v                 # (12, 3) relative angular velocity
-        speed = np.linalg.norm(w, axis=1)
-        force = np.linalg.norm(state.joint_forces, axis=1)
-        magnitude = self.coefficient(speed) * force * p["ball_radius_m"] * np.tanh(speed / p["regularisation_velocity_rad_s"])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            direction = np.where(speed[:, None] > 0.0, w / speed[:, None], 0.0)
-        return -magnitude[:, None] * direction
+        return self.torque(w, state.joint_forces)
+
+    def rigid_loads(self, motion) -> RigidLoads:
+        return RigidLoads(joint_torques=self.torque(motion.joint_angular_velocity, motion.joint_forces))
 
     def generalized_force(self, state) -> np.ndarray:
         torques = self.joint_torques(state)

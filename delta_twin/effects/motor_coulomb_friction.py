@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from delta_twin.effects.base import Effect, Parameter, register
+from delta_twin.effects.base import Effect, Parameter, RigidLoads, register
 
 
 @register
@@ -28,9 +28,16 @@ class MotorCoulombFriction(Effect):
     # noise, 1e-4 of the ~1 kN m torque peak of the reference motion), as for motor viscous friction
     fit_significant = {"coulomb_N_m": 0.1}
 
+    def motor_torque(self, dq_rad_s: np.ndarray) -> np.ndarray:
+        """Torque on the motors [N m] at motor rates dq [rad/s] (one state or many samples)."""
+        p = self.params
+        return -p["coulomb_N_m"] * np.tanh(dq_rad_s / p["regularisation_velocity_rad_s"])
+
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))
         mv = state.model.motor_v
-        p = self.params
-        f[mv] = -p["coulomb_N_m"] * np.tanh(state.v[mv] / p["regularisation_velocity_rad_s"])
+        f[mv] = self.motor_torque(state.v[mv])
         return f
+
+    def rigid_loads(self, motion) -> RigidLoads:
+        return RigidLoads(motor_torques=self.motor_torque(motion.dq))

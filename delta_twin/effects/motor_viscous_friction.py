@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from delta_twin.effects.base import Effect, Parameter, register
+from delta_twin.effects.base import Effect, Parameter, RigidLoads, register
 
 
 @register
@@ -23,8 +23,15 @@ class MotorViscousFriction(Effect):
     # 11.5 rad/s (half a drive's 0.2 N m torque noise, 1e-4 of the ~1 kN m torque peak of the reference motion)
     fit_significant = {"viscous_N_m_s": 0.01}
 
+    def motor_torque(self, dq_rad_s: np.ndarray) -> np.ndarray:
+        """Torque on the motors [N m] at motor rates dq [rad/s] (one state or many samples)."""
+        return -self.params["viscous_N_m_s"] * dq_rad_s
+
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))
         mv = state.model.motor_v
-        f[mv] = -self.params["viscous_N_m_s"] * state.v[mv]
+        f[mv] = self.motor_torque(state.v[mv])
         return f
+
+    def rigid_loads(self, motion) -> RigidLoads:
+        return RigidLoads(motor_torques=self.motor_torque(motion.dq))

@@ -31,5 +31,9 @@ class PayloadMassError(Effect):
                               f"no payload (nominal {spec.robot.payload_mass_kg} kg)")
         spec.payload_mass_delta_kg += self.params["mass_error_kg"]
 
+    def rigid_loads(self, motion) -> None:
+        """None: changes the model only (configure): no loads of its own."""
+        return None
+
     def generalized_force(self, state) -> np.ndarray:
         return np.zeros(len(state.v))

@@ -36,7 +36,7 @@ from typing import Callable, Iterator, Protocol, Sequence
 import numpy as np
 import pinocchio as pin
 import scipy.linalg
-from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau, cumulative_simpson
 from scipy.interpolate import BPoly
 
 from delta_twin.core.robot import RobotParams
@@ -44,6 +44,8 @@ from delta_twin.effects import build_effects
 from delta_twin.core.settings import Config, SimulationSettings
 from delta_twin.effects.base import Effect, ModelSpec, PlantState, StartContext
 from delta_twin.core.errors import SimulationError
+from delta_twin.core.kinematics import DeltaKinematics
+from delta_twin.plant.kinematic import KinematicAnalysis
 from delta_twin.plant.model import DeltaModel
 from delta_twin.core.results import PlantResult
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
@@ -54,6 +56,11 @@ SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau, "BDF": 
 #: CHOSEN: the command's path is checked against the workspace at 2 kHz (a 0.5 ms grid: the
 #: paper's motion moves less than 0.4 degree per sample)
 PATH_CHECK_RATE_HZ = 2000.0
+#: simulation.analysis: kinematic (rigid robot, ideal joints: no integration), dynamic (integrated), auto
+ANALYSES = ("auto", "kinematic", "dynamic")
+#: CHOSEN: stamps the kinematic analysis solves at once when streaming (a node publishes the first of
+#: 64 samples about a millisecond after the command arrives; the batch run solves all stamps at once)
+KINEMATIC_CHUNK = 64
 
 
 class MotorCommand(Protocol):
@@ -69,6 +76,15 @@ class SampledCommand:
         self._poly = [BPoly.from_derivatives(command.t, y[:, :, k]) for k in range(3)]
         self.t0, self.t1 = float(command.t[0]), float(command.t[-1])
 
+    def evaluate_many(self, t: np.ndarray):
+        """q, dq, ddq (N, 3) at the stamps t at once."""
+        tc = np.clip(t, self.t0, self.t1)
+        inside = ((t >= self.t0) & (t <= self.t1))[:, None]
+        q = np.stack([p(tc) for p in self._poly], axis=1)
+        dq = np.stack([p(tc, 1) for p in self._poly], axis=1) * inside
+        ddq = np.stack([p(tc, 2) for p in self._poly], axis=1) * inside
+        return q, dq, ddq
+
     def evaluate(self, t: float):
         tc = min(max(t, self.t0), self.t1)
         inside = self.t0 <= t <= self.t1
@@ -83,19 +99,16 @@ class Plant:
 
     def __init__(self, robot: RobotParams, effects: Sequence[Effect] = (),
                  simulation: SimulationSettings | None = None, name: str = "reference"):
-        """The plant of ``robot`` with ``effects`` (built, in evaluation order), integrated as
+        """The plant of ``robot`` with ``effects`` (built, in evaluation order), solved as
         ``simulation`` says. The start pose comes from the command it runs (``run``)."""
         if simulation is None:
             raise SimulationError(f"{name}: the plant needs its simulation settings (rtol, atol, max_step_s, output rate)")
         self.robot = robot
         self.effects = list(effects)
         self.simulation = simulation
-        spec = ModelSpec(self.robot)
+        self.spec = ModelSpec(self.robot)
         for effect in self.effects:
-            effect.configure(spec)
-        self.dm = DeltaModel(spec)          # assembled at q = 0; run() re-assembles where the command starts
-        for effect in self.effects:
-            effect.bind(self.dm)
+            effect.configure(self.spec)
         self.rtol = simulation.rtol
         self.atol = simulation.atol
         self.max_step = simulation.max_step_s
@@ -104,14 +117,57 @@ class Plant:
         self.output_rate_hz = simulation.output_rate_hz
         self.settle_s = simulation.settle_s
         self.name = name
-        m = self.dm.model
+        self.kin = DeltaKinematics(robot)
+        self.n_evaluations = 0
+        self.analysis = self._choose_analysis(simulation.analysis)
+        self.kinematic = (KinematicAnalysis(robot, self.effects, self.spec.payload_mass_delta_kg)
+                          if self.analysis == "kinematic" else None)
+        self._dm: DeltaModel | None = None
+        if self.analysis == "dynamic":
+            self._build()
+
+    def kinematic_obstacle(self) -> str | None:
+        """Why the kinematic analysis cannot solve this plant (None: it can): the model is not rigid
+        with ideal joints, or an effect has no ``rigid_loads``."""
+        if self.spec.clearance:
+            return "clearance frees the balls in their sockets (the motion is no longer fixed by the motors)"
+        if self.spec.rod_element_lengths_m and len(self.spec.rod_element_lengths_m) > 1:
+            return "elastic rods add coordinates of their own (the motion is no longer fixed by the motors)"
+        for effect in self.effects:
+            if not effect.in_kinematic_analysis():
+                return f"effect '{effect.name}' has no rigid_loads (it needs the dynamic analysis)"
+        return None
+
+    def _choose_analysis(self, wanted: str) -> str:
+        """``simulation.analysis``: auto (kinematic where it applies, else dynamic), kinematic or dynamic."""
+        if wanted not in ANALYSES:
+            raise SimulationError(f"{self.name}: simulation.analysis '{wanted}' is not one of {', '.join(ANALYSES)}")
+        obstacle = self.kinematic_obstacle()
+        if wanted == "kinematic" and obstacle:
+            raise SimulationError(f"{self.name}: simulation.analysis 'kinematic' cannot solve this plant: {obstacle}; "
+                                  "use 'auto' or 'dynamic'")
+        if wanted == "auto":
+            return "dynamic" if obstacle else "kinematic"
+        return wanted
+
+    @property
+    def dm(self) -> DeltaModel:
+        """The Pinocchio model of the dynamic analysis (built on first use: the kinematic analysis needs none)."""
+        if self._dm is None:
+            self._build()
+        return self._dm
+
+    def _build(self) -> None:
+        self._dm = DeltaModel(self.spec)    # assembled at q = 0; run() re-assembles where the command starts
+        for effect in self.effects:
+            effect.bind(self._dm)
+        m = self._dm.model
         self._data = m.createData()
         self._rnea_data = m.createData()
-        self._mv, self._uv = self.dm.motor_v, self.dm.u_v
+        self._mv, self._uv = self._dm.motor_v, self._dm.u_v
         self._nu = len(self._uv)
         self._zeros = np.zeros(m.nv)
         self._needs_forces = any(e.uses_joint_forces for e in self.effects)
-        self.n_evaluations = 0
         self._prepare_indices()
         # friction depends on the joint forces and they on friction: start from no joint force (the
         # frictionless solve) and repeat twice; the loop gain is about 1e-3, so this converges to 1e-6,
@@ -252,7 +308,7 @@ class Plant:
 
     def _ideal_statics(self, q_motor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Joint forces on the balls [N] and ball centres [m] of the ideal robot held at rest at q_motor."""
-        ideal = Plant(self.robot, (), self.simulation, f"{self.name} (ideal)")
+        ideal = Plant(self.robot, (), self.simulation.replace(analysis="dynamic"), f"{self.name} (ideal)")
         ideal.dm.q_start = ideal.dm.assemble(np.asarray(q_motor, dtype=float))
         nu = len(ideal._uv)
         y = np.concatenate([ideal.dm.q_start[ideal._uv], np.zeros(nu)])
@@ -286,8 +342,8 @@ class Plant:
         t = np.linspace(t0, t1, n)
         if isinstance(command, SampledCommand):
             t = np.union1d(t, command.command.t[(command.command.t >= t0) & (command.command.t <= t1)])
-        q = np.array([command.evaluate(float(ti))[0] for ti in t])
-        self.dm.kin.check_path(t, q, what=f"{self.name}: the command")
+        q = _command_samples(command, t)[0]
+        self.kin.check_path(t, q, what=f"{self.name}: the command")
 
     def evaluate(self, t: float, y: np.ndarray, command: MotorCommand):
         """One evaluation at (t, y) with every output: (dy/dt, {tau, p, v, a, q, dq, ddq, energy, joint_forces, ...})."""
@@ -322,6 +378,9 @@ class Plant:
         """
         command, t_out, t_start, t_end = self._prepare(command, t_out)
         self.check_reachable(command, t_start - self.settle_s, t_end)
+        if self.kinematic is not None:
+            yield from self._stream_kinematic(command, t_out, t_end, progress)
+            return
         y0 = self.start_state(command, t_start - self.settle_s)
         self.n_evaluations = 0
         budget = self.simulation.evaluation_budget_per_s * (t_end - t_start + self.settle_s)
@@ -370,6 +429,29 @@ class Plant:
             raise SimulationError(f"{self.name}: integration failed: {exc}") from exc
         self.last_stream_info = {"n_steps": steps, "n_evaluations": int(self.n_evaluations)}
 
+    # -- the kinematic analysis (rigid robot, ideal joints): no integration ----------------------------
+    def _solve_kinematic(self, command, t: np.ndarray) -> dict:
+        """Every output at the stamps t at once (plant.kinematic), as arrays over the samples."""
+        out = self.kinematic.solve(t, *_command_samples(command, t))
+        self.n_evaluations += len(t)
+        if not all(np.all(np.isfinite(out[k])) for k in ("tau", "p", "joint_forces")):
+            raise SimulationError(f"{self.name}: the kinematic analysis gave a non-finite value (a singular pose?)")
+        return out
+
+    def _stream_kinematic(self, command, t_out, t_end, progress) -> Iterator[tuple[float, dict]]:
+        """``stream`` for the kinematic analysis: the stamps in chunks of KINEMATIC_CHUNK, each solved at once."""
+        self.n_evaluations = 0
+        for i in range(0, len(t_out), KINEMATIC_CHUNK):
+            t = t_out[i:i + KINEMATIC_CHUNK]
+            out = self._solve_kinematic(command, t)
+            if progress is not None:
+                progress(float(t[-1]), t_end)
+            for j, tj in enumerate(t):
+                row = {key: out[key][j] for key in _ROW_KEYS}
+                row["closure_error"] = 0.0
+                yield float(tj), row
+        self.last_stream_info = {"n_steps": 0, "n_evaluations": int(self.n_evaluations)}
+
     def _output(self, t: float, y: np.ndarray, command) -> dict:
         row = self._evaluate(t, y, command, full=True)[1]
         if row["closure_error"] > 1e-6:
@@ -381,6 +463,15 @@ class Plant:
             progress: Callable[[float, float], None] | None = None) -> PlantResult:
         """Integrate over the command; outputs at t_out (default: the command's own stamps or the output rate)."""
         wall0 = time.perf_counter()
+        if self.kinematic is not None:       # every stamp at once: no rows to build
+            command, t_out, t_start, t_end = self._prepare(command, t_out)
+            self.check_reachable(command, t_start - self.settle_s, t_end)
+            self.n_evaluations = 0
+            out = self._solve_kinematic(command, t_out)
+            if progress is not None:
+                progress(t_end, t_end)
+            self.last_stream_info = {"n_steps": 0, "n_evaluations": int(self.n_evaluations)}
+            return self._result(t_out, out, 0.0, time.perf_counter() - wall0)
         samples = list(self.stream(command, t_out, progress))
         return self.result(samples, time.perf_counter() - wall0)
 
@@ -388,20 +479,37 @@ class Plant:
         """The PlantResult of a streamed run: its (t, outputs) samples, in order."""
         t_out = np.array([t for t, _row in samples])
         rows = [row for _t, row in samples]
-        stack = {k: np.array([r[k] for r in rows]) for k in ("q", "dq", "ddq", "tau", "p", "v", "a", "energy")}
-        closure_error = max(r["closure_error"] for r in rows)
+        stack = {k: np.array([r[k] for r in rows]) for k in _ROW_KEYS}
+        return self._result(t_out, stack, max(r["closure_error"] for r in rows), wall_time_s)
+
+    def _result(self, t_out, stack: dict, closure_error: float, wall_time_s: float) -> PlantResult:
+        stack = {k: stack[k] for k in _ROW_KEYS}
         info = {
             "wall_time_s": wall_time_s,
             "n_steps": self.last_stream_info["n_steps"],
             "n_evaluations": self.last_stream_info["n_evaluations"],
             "method": self.method,
+            "analysis": self.analysis,
             "rtol": self.rtol,
             "max_closure_error_m": closure_error,
             "energy_J": stack.pop("energy"),
-            "joint_forces_N": np.array([r["joint_forces"] for r in rows]),
+            "joint_forces_N": stack.pop("joint_forces"),
             "effects": {e.name: e.report() for e in self.effects},
         }
         return PlantResult(t=t_out, scenario=self.name, info=info, **stack)
+
+
+#: the outputs of every sample (besides the closure error), in PlantResult and in every streamed row
+_ROW_KEYS = ("q", "dq", "ddq", "tau", "p", "v", "a", "energy", "joint_forces")
+
+
+def _command_samples(command, t: np.ndarray):
+    """q, dq, ddq (N, 3) of a command at the stamps t: at once where the command can, else stamp by stamp."""
+    many = getattr(command, "evaluate_many", None)
+    if many is not None:
+        return many(np.asarray(t, dtype=float))
+    rows = [command.evaluate(float(ti)) for ti in t]
+    return tuple(np.array([r[i] for r in rows]) for i in range(3))
 
 
 class _Hold:
@@ -423,8 +531,11 @@ def simulate(cfg: Config, command=None, t_out=None, progress=None) -> PlantResul
 
 
 def energy_balance_rel_error(result: PlantResult) -> float:
-    """max_t |integral(sum T_k dq_k/dt) - (E(t) - E(0))| / max_t |E(t) - E(0)| (ideal model: work = energy)."""
+    """max_t |integral(sum T_k dq_k/dt) - (E(t) - E(0))| / max_t |E(t) - E(0)| (ideal model: work = energy).
+
+    The work is integrated with Simpson's rule (scipy), so that the quadrature's own error (about 1e-11 at
+    10 kHz) stays far below what the check looks for (the trapezoid's was 7e-7)."""
     power = np.einsum("ij,ij->i", result.tau, result.dq)
-    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(result.t))])
+    work = cumulative_simpson(power, x=result.t, initial=0.0)
     dE = result.info["energy_J"] - result.info["energy_J"][0]
     return float(np.max(np.abs(work - dE)) / np.max(np.abs(dE)))

@@ -86,7 +86,8 @@ class DeltaModel:
             crank = cylinder_inertia(robot.crank_mass_kg, l1, robot.crank_diameter_m / 2, l1 / 2)
             m.appendBodyToJoint(jid, crank, pin.SE3.Identity())
             if robot.rotor_inertia_kg_m2 > 0:
-                m.rotorInertia[m.joints[jid].idx_v] = robot.rotor_inertia_kg_m2
+                # the armature is what CRBA adds to the mass matrix (rotorInertia alone is not read by it)
+                m.armature[m.joints[jid].idx_v] = robot.rotor_inertia_kg_m2
             self.motor_joints.append(jid)
             motor = jid
             oM_motor = pin.SE3(pin.utils.rotate("z", float(np.arctan2(u[k, 1], u[k, 0]))), R * u[k])

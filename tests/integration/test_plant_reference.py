@@ -74,15 +74,20 @@ def test_static_holding_torque(reference_run, reference_cfg):
     assert abs(reference_run.tau[0][0]) > robot.gravity_m_s2 * robot.crank_mass_kg * robot.crank_length_m / 2
 
 
-def test_energy_balance_of_the_ideal_model(reference_run):
-    """Integral of sum T_k dq_k/dt equals the change of kinetic plus potential energy (within 0.1 %)."""
-    assert energy_balance_rel_error(reference_run) < 1e-3
-    assert reference_run.info["max_closure_error_m"] < 1e-7
+def test_energy_balance_of_the_ideal_model(reference_run, reference_dynamic_run):
+    """Integral of sum T_k dq_k/dt equals the change of kinetic plus potential energy (within 1e-6), in
+    both analyses: the kinematic one (exact at every stamp) and the integrated one."""
+    assert reference_run.info["analysis"] == "kinematic"
+    assert energy_balance_rel_error(reference_run) < 1e-6
+    assert energy_balance_rel_error(reference_dynamic_run) < 1e-6
+    assert reference_dynamic_run.info["max_closure_error_m"] < 1e-7
 
 
 def test_step_refinement_converges(reference_cfg, overlay):
-    tight = load_config([overlay({"simulation": {"rtol": 1e-9, "atol": 1e-11, "output_rate_hz": 1000.0}})])
-    loose = load_config([overlay({"simulation": {"rtol": 1e-6, "atol": 1e-8, "output_rate_hz": 1000.0}})])
+    """The dynamic analysis (the reference solution) converges as its tolerances tighten."""
+    fixed = {"output_rate_hz": 1000.0, "analysis": "dynamic"}
+    tight = load_config([overlay({"simulation": {"rtol": 1e-9, "atol": 1e-11, **fixed}})])
+    loose = load_config([overlay({"simulation": {"rtol": 1e-6, "atol": 1e-8, **fixed}})])
     a, b = simulate(tight), simulate(loose)
     rel = np.abs(a.tau - b.tau).max() / np.abs(a.tau).max()
     assert rel < 1e-4
@@ -119,14 +124,15 @@ def test_a_crawling_integrator_is_stopped_with_where_and_why(overlay):
     """The evaluation budget (deterministic, not wall clock) names the scenario and the sim time reached."""
     from delta_twin.core.errors import SimulationError
 
-    cfg = load_config([overlay({"simulation": {"evaluation_budget_per_s": 1000.0}})])
+    cfg = load_config([overlay({"simulation": {"evaluation_budget_per_s": 1000.0, "analysis": "dynamic"}})])
     with pytest.raises(SimulationError, match=r"reference: the integrator is crawling: \d+ evaluations by t = 0\.\d+ s"):
         simulate(cfg)
 
 
-def test_the_plant_streams_its_outputs_as_it_integrates(reference_cfg, reference_run):
+def test_the_plant_streams_its_outputs_as_it_integrates(reference_cfg, reference_dynamic_run):
     """Plant.stream gives each output once the integrator has passed it; run() is the same stream, collected."""
-    plant = Plant.from_config(reference_cfg)
+    reference_run = reference_dynamic_run
+    plant = Plant.from_config(reference_cfg.with_simulation(analysis="dynamic"))
     stream = plant.stream(QuinticTrajectory.from_config(reference_cfg))
     t0, first = next(stream)
     assert t0 == 0.0 and plant.n_evaluations < 20          # after the first step, not after the whole run
