@@ -1,11 +1,17 @@
 """Benchmark: wall time and real-time factor of every study scenario on this machine.
 
-Targets (issue 8, to work towards): reference >= 10x real time at its 10 kHz output and >= 50x
-at 1 kHz (the row reference@1kHz), S1 >= 20x, S2/S4 >= 2x, preloaded clearance >= 1x, clearance
-with impacts >= 0.2x, one core each; the whole study <= 60 s; a diagnosis over the whole library
-<= 30 s. Prints a table and writes the figures to benchmark.json (or --out).
+Each row beside the figure measured before the kinematic analysis (PREVIOUS, 2026-12-15, the
+README's table) and issue 8's target (TARGETS): reference >= 10x real time at its 10 kHz output
+and >= 50x at 1 kHz (the row reference@1kHz), S1 and the payload and motor-friction models >= 20x,
+S2/S4 >= 2x, preloaded clearance >= 1x, clearance with impacts >= 0.2x, one core each; the whole
+study <= 60 s; a diagnosis over the whole library <= 30 s (a rigid-joint effect hidden) and
+<= 120 s (clearance hidden). Prints a table and writes the figures to benchmark.json (or --out).
 
-    python -m delta_twin.study.benchmark [--scenarios reference,S1,...] [--out FILE] [--diagnose]   (or: make benchmark)
+    python -m delta_twin.study.benchmark [--scenarios reference,S1,...] [--out FILE] [--diagnose] [--study]
+    (make benchmark runs every row, --diagnose and --study)
+
+A row is a scenario name, NAME@RATE (another output rate: reference@1kHz) or reference+EFFECT (the
+ideal robot with one effect at its config/effects.yaml values, e.g. reference+payload_mass).
 """
 from __future__ import annotations
 
@@ -17,16 +23,50 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from delta_twin.plant.loop import Plant
 from delta_twin.study.scenarios import scenario_config
 from delta_twin.study.reproduce import CASES
 from delta_twin.core.trajectory import QuinticTrajectory
 
 
+#: the figures before the kinematic analysis (2026-12-15, this machine, README): wall time [s], real-time factor
+PREVIOUS = {
+    "reference": (0.913, 0.219), "reference@1kHz": (0.37, 0.54), "S1": (2.15, 0.0932), "S2": (2.94, 0.068),
+    "S3": (25.0, 0.00799), "S3_preload": (18.3, 0.0109), "S4": (7.34, 0.0273), "S5": (28.2, 0.00708),
+    "S5_preload": (20.5, 0.00977), "S6": (38.1, 0.00526), "S6_preload": (58.9, 0.0034), "S7": (42.1, 0.00475),
+    "S7_preload": (65.7, 0.00304),
+}
+PREVIOUS_STUDY_S, PREVIOUS_DIAGNOSIS_S = 180.0, 19.2
+#: CHOSEN: a row whose run takes under QUICK_RUN_S is timed as the median of REPEATS further runs (a
+#: millisecond run's first call pays for cold caches and imports; one run is noise)
+QUICK_RUN_S, REPEATS = 1.0, 5
+#: the payload and motor-friction models, beside S1 (issue 8: >= 20x like S1)
+RIGID_EFFECT_ROWS = ("reference+payload_mass", "reference+motor_viscous_friction", "reference+motor_coulomb_friction")
+
+
+def target(name: str) -> float:
+    """Issue 8's real-time factor for a row."""
+    if name == "reference":
+        return 10.0
+    if name == "reference@1kHz":
+        return 50.0
+    if name == "S1" or name.startswith("reference+"):
+        return 20.0
+    if name in ("S2", "S4"):
+        return 2.0
+    return 1.0 if name.endswith("_preload") else 0.2
+
+
 def time_scenario(name: str) -> dict:
-    """One plant run of a scenario; ``NAME@RATEkHz`` (e.g. reference@1kHz) at another output rate."""
+    """One plant run of a scenario; ``NAME@RATEkHz`` (e.g. reference@1kHz) at another output rate;
+    ``reference+EFFECT``: the ideal robot with that effect."""
     scenario, _, rate = name.partition("@")
+    scenario, _, effect = scenario.partition("+")
     cfg = scenario_config(scenario)
+    if effect:
+        cfg = cfg.with_effects({effect: {}})
     if rate:
         try:
             hz = float(rate.lower().removesuffix("khz")) * 1000.0 if rate.lower().endswith("khz") else float(
@@ -35,13 +75,36 @@ def time_scenario(name: str) -> dict:
             raise SystemExit(f"benchmark: '{name}': the output rate must read like 1kHz or 500Hz") from None
         cfg = cfg.with_simulation(output_rate_hz=hz)
     trajectory = QuinticTrajectory.from_config(cfg)
-    t0 = time.perf_counter()
-    plant = Plant.from_config(cfg)
-    result = plant.run(trajectory)
-    wall = time.perf_counter() - t0
+
+    def once():
+        t0 = time.perf_counter()
+        result = Plant.from_config(cfg).run(trajectory)
+        return time.perf_counter() - t0, result
+
+    wall, result = once()
+    if wall < QUICK_RUN_S:       # a quick run: a warm one, the median of REPEATS (the first pays for caches)
+        walls = [once()[0] for _ in range(REPEATS)]
+        wall = float(np.median(walls))
     sim = trajectory.duration_s
+    previous = PREVIOUS.get(name)
     return {"scenario": name, "wall_time_s": wall, "simulated_s": sim, "real_time_factor": sim / wall,
-            "steps": result.info["n_steps"], "evaluations": result.info["n_evaluations"]}
+            "analysis": result.info["analysis"], "steps": result.info["n_steps"],
+            "evaluations": result.info["n_evaluations"], "target_real_time_factor": target(name),
+            "met": sim / wall >= target(name),
+            "previous_wall_time_s": previous[0] if previous else None,
+            "previous_real_time_factor": previous[1] if previous else None}
+
+
+def time_study() -> dict:
+    """Wall time [s] of the whole study (both cores, bags and report included), into a temporary folder."""
+    import tempfile
+
+    from delta_twin.study.reproduce import run_study
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_study(Path(tmp) / "study", progress=False, print_fn=lambda *_: None)
+        return {"study_wall_time_s": time.perf_counter() - t0, "previous_s": PREVIOUS_STUDY_S, "target_s": 60.0}
 
 
 def benchmark_diagnosis(measured, out) -> str:
@@ -51,44 +114,68 @@ def benchmark_diagnosis(measured, out) -> str:
     return run_diagnose(measured, (), out, print_fn=lambda *_: None).verdict
 
 
-def time_diagnosis() -> dict:
-    """Wall time [s] and verdict of benchmark_diagnosis on the benchmark's measurement (S1 friction hidden)."""
+def time_diagnosis(hidden: str = "friction") -> dict:
+    """Wall time [s] and verdict of benchmark_diagnosis on a measurement with ``hidden`` (friction: S1, the
+    benchmark's measurement; clearance: S3_preload's clearance)."""
     import tempfile
 
-    from delta_twin.testing.synthetic import benchmark_measurement
+    from delta_twin.testing.synthetic import benchmark_measurement, config_with, make_measurement, write_bag
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = benchmark_measurement(Path(tmp))
+        if hidden == "friction":
+            path = benchmark_measurement(Path(tmp))
+        else:
+            cfg = config_with(effects={"clearance": {"preload_N": 1000.0}})
+            path = write_bag(Path(tmp) / "benchmark_clearance", make_measurement(cfg, seed=2025), overwrite=True)
         t0 = time.perf_counter()
         verdict = benchmark_diagnosis(path, Path(tmp) / "out")
-        return {"diagnosis_wall_time_s": time.perf_counter() - t0, "verdict": verdict}
+        return {"diagnosis_wall_time_s": time.perf_counter() - t0, "verdict": verdict, "hidden": hidden,
+                "target_s": 30.0 if hidden == "friction" else 120.0}
+
+
+def _row_text(row: dict) -> str:
+    prev = (f"{row['previous_wall_time_s']:8.2f} {row['previous_real_time_factor']:9.3g}"
+            if row["previous_wall_time_s"] is not None else f"{'-':>8} {'-':>9}")
+    return (f"{row['scenario']:<33} {prev}   {row['wall_time_s']:8.3f} {row['real_time_factor']:9.3g}   "
+            f"{row['target_real_time_factor']:>6g}  {'yes' if row['met'] else 'NO':<4} {row['analysis']}")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenarios", help="comma-separated subset (default: reference and every study case)")
+    parser.add_argument("--scenarios", help="comma-separated subset (default: reference, reference@1kHz, the "
+                                            "payload and motor-friction models and every study case)")
     parser.add_argument("--out", default="benchmark.json", help="where to write the figures (JSON)")
-    parser.add_argument("--diagnose", action="store_true", help="also time one diagnosis over the whole library")
+    parser.add_argument("--diagnose", action="store_true",
+                        help="also time one diagnosis over the whole library: friction hidden, and clearance hidden")
+    parser.add_argument("--study", action="store_true", help="also time the whole study (both cores, bags, report)")
     args = parser.parse_args()
-    names = args.scenarios.split(",") if args.scenarios else ["reference", "reference@1kHz"] + [c.name for c in CASES]
+    names = (args.scenarios.split(",") if args.scenarios else
+             ["reference", "reference@1kHz", *RIGID_EFFECT_ROWS] + [c.name for c in CASES])
     rows = []
-    print(f"{'scenario':<15} {'wall [s]':>9} {'real-time x':>12} {'steps':>7}")
+    print(f"{'row':<33} {'before: wall [s]  x':>19}   {'now: wall [s]  x':>18}   {'target':>6}  met  analysis")
     for name in names:
         row = time_scenario(name)
         rows.append(row)
-        print(f"{name:<15} {row['wall_time_s']:9.2f} {row['real_time_factor']:12.3f} {row['steps']:7d}", flush=True)
+        print(_row_text(row), flush=True)
     total = sum(r["wall_time_s"] for r in rows)
-    print(f"{'total':<15} {total:9.2f}")
+    print(f"{'total (one after the other)':<33} {sum(PREVIOUS.get(r['scenario'], (0, 0))[0] for r in rows):8.1f}"
+          f" {'':9}   {total:8.2f}")
     out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
                        "cpus": os.cpu_count()},
            "scenarios": rows, "total_wall_time_s": total,
-           "targets": {"reference_real_time_factor": 10, "reference@1kHz_real_time_factor": 50,
-                       "S1_real_time_factor": 20, "S2_real_time_factor": 2, "S7_preload_real_time_factor": 1,
-                       "S7_real_time_factor": 0.2, "study_wall_time_s": 60, "diagnosis_wall_time_s": 30}}
+           "targets": {r["scenario"] + "_real_time_factor": r["target_real_time_factor"] for r in rows}
+           | {"study_wall_time_s": 60, "diagnosis_wall_time_s": 30, "diagnosis_clearance_wall_time_s": 120}}
     if args.diagnose:
-        diag = time_diagnosis()
-        print(f"diagnosis    {diag['diagnosis_wall_time_s']:9.2f} s  (verdict {diag['verdict']})")
-        out["diagnosis"] = diag
+        for hidden, key in (("friction", "diagnosis"), ("clearance", "diagnosis_clearance")):
+            diag = time_diagnosis(hidden)
+            before = f"{PREVIOUS_DIAGNOSIS_S:.1f} s before, " if hidden == "friction" else ""
+            print(f"diagnosis, {hidden} hidden: {diag['diagnosis_wall_time_s']:.1f} s ({before}target "
+                  f"{diag['target_s']:.0f} s; verdict {diag['verdict']})", flush=True)
+            out[key] = diag
+    if args.study:
+        study = time_study()
+        print(f"whole study: {study['study_wall_time_s']:.1f} s (before {PREVIOUS_STUDY_S:.0f} s, target 60 s)")
+        out["study"] = study
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"figures written to {args.out}")
     return 0

@@ -94,7 +94,7 @@ def _run_all(configs: dict, jobs: int, progress: bool, print_fn: Callable) -> di
         bar.update(1)
         bar.set_postfix_str(f"last: {name}")
         say(f"  {name:<11} {configs[name].scenario_description}: "
-            f"{result.info['wall_time_s']:.1f} s wall, {result.info['n_steps']} steps")
+            f"{result.info['wall_time_s']:.1f} s wall, {_solved_by(result.info)}")
 
     say(f"study: {len(configs)} runs in {max(jobs, 1)} worker process(es), the clearance runs first "
         "(each takes about a minute)")
@@ -169,6 +169,7 @@ def _study(out: Path, models, progress, cases, names, configs, jobs, wall0, prin
             "wall_time_s": float(res.info["wall_time_s"]),
             "real_time_factor": float((ref.t[-1] - ref.t[0]) / res.info["wall_time_s"]),
             "n_steps": int(res.info["n_steps"]),
+            "analysis": res.info["analysis"],
             "effects": res.info["effects"],
         }
         if case.paper_key:
@@ -222,10 +223,20 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
                              "paper_adams": [78.68, 216.4], "segments": segments},
         "refinement": {},
     }
-    # the smooth scenarios once more with the tolerance tightened tenfold: how much every maximum moves
+    # the kinematic analysis (rigid robot, ideal joints: no integration) against the integrated plant,
+    # the reference solution: the ideal robot and, where run, S1 (its torque deviation too)
+    ref_dynamic = simulate_scenario(ref_cfg.with_simulation(analysis="dynamic"), progress)[0]
+    out["kinematic_vs_dynamic"] = {"reference": _agreement(ref, ref_dynamic)}
+    if "S1" in results and results["S1"].info["analysis"] == "kinematic":
+        s1_dynamic = simulate_scenario(configs["S1"].with_simulation(analysis="dynamic"), progress)[0]
+        entry = _agreement(results["S1"], s1_dynamic)
+        dev_k, dev_d = results["S1"].tau - ref.tau, s1_dynamic.tau - ref_dynamic.tau
+        entry["torque_deviation_max_rel"] = float(np.abs(dev_k - dev_d).max() / np.abs(dev_d).max())
+        out["kinematic_vs_dynamic"]["S1"] = entry
+    # the integrated scenarios once more with the tolerance tightened tenfold: how much every maximum moves
     # (the clearance runs' convergence is asserted by tests/test_clearance.py, S7_preload)
     for name in ("S1", "S2"):
-        if name not in results:
+        if name not in results or results[name].info["analysis"] != "dynamic":
             continue
         sim = configs[name].simulation
         cfg = configs[name].with_simulation(rtol=sim.rtol / 10, atol=sim.atol / 10)
@@ -237,6 +248,15 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
         significant = {ch: fine[ch] > 1e-6 * np.max(np.abs(ref.channel(ch))) for ch in CHANNELS}
         out["refinement"][name] = {ch: abs(base[ch] - fine[ch]) / fine[ch] for ch in CHANNELS if significant[ch]}
     return out
+
+
+def _agreement(fast: PlantResult, reference: PlantResult) -> dict:
+    """How far a run of a faster analysis is from the reference solution: torque maxima, P, v_P and a_P maxima."""
+    peaks_f, peaks_r = np.abs(fast.tau).max(axis=0), np.abs(reference.tau).max(axis=0)
+    return {"torque_max_rel": float(np.max(np.abs(peaks_f / peaks_r - 1))),
+            "r_P_max_m": float(np.abs(fast.p - reference.p).max()),
+            "v_P_max_rel": float(abs(fast.channel("v_P").max() / reference.channel("v_P").max() - 1)),
+            "a_P_max_rel": float(abs(fast.channel("a_P").max() / reference.channel("a_P").max() - 1))}
 
 
 def _fmt(x) -> str:
@@ -278,13 +298,20 @@ def verification_text(ver: dict | None) -> str:
     ff = ver["free_free_rod_Hz"]
     lines = ["## Verification", "",
              f"* Energy balance of the ideal model (work of the motors against the change of kinetic plus potential "
-             f"energy): relative error {ver['energy_balance_rel_error']:.2g} (required < 1e-3).",
+             f"energy): relative error {ver['energy_balance_rel_error']:.2g} (required < 1e-6).",
              f"* Plant against the closed-form kinematics: max |error| {ver['closed_form_max_error']['r_P_m']:.2g} m, "
              f"{ver['closed_form_max_error']['v_P_m_s']:.2g} m/s, {ver['closed_form_max_error']['a_P_m_s2']:.2g} m/s^2.",
              f"* Free-free steel rod 20 mm x 1.106 m, first two bending pairs: ours ({ff['segments']} rigid-finite-element "
              f"springs) {ff['rfe'][0]:.1f} / {ff['rfe'][1]:.1f} Hz, Euler-Bernoulli {ff['euler_bernoulli'][0]:.1f} / "
              f"{ff['euler_bernoulli'][1]:.1f} Hz, the paper's ADAMS body {ff['paper_adams'][0]} / {ff['paper_adams'][1]} Hz "
              "(about 4.5 % above Euler-Bernoulli for the stated size)."]
+    for name, agree in ver.get("kinematic_vs_dynamic", {}).items():
+        dev = (f", its torque deviation from the ideal robot within {100 * agree['torque_deviation_max_rel']:.2g} %"
+               if "torque_deviation_max_rel" in agree else "")
+        lines.append(f"* {name}, kinematic analysis against the integrated plant (the reference solution): torque maxima "
+                     f"within {100 * agree['torque_max_rel']:.2g} % (required 0.5 %), r_P within {agree['r_P_max_m']:.2g} m "
+                     f"(required 1e-6 m), v_P and a_P maxima within {100 * agree['v_P_max_rel']:.2g} % and "
+                     f"{100 * agree['a_P_max_rel']:.2g} %{dev}.")
     for name, rel in ver.get("refinement", {}).items():
         worst = max(rel, key=rel.get)
         lines.append(f"* {name} with the tolerance tightened tenfold: every maximum moves by at most {100 * rel[worst]:.2g} % "
@@ -293,6 +320,11 @@ def verification_text(ver: dict | None) -> str:
                  "when the tolerance is tightened tenfold. Without preload the impacts are chaotic: their maxima change "
                  "with the step, which is why RMS values are reported too.")
     return "\n".join(lines)
+
+
+def _solved_by(info: dict) -> str:
+    """How a run was solved, for a progress line: 'kinematic analysis' or 'N steps'."""
+    return "kinematic analysis" if info.get("analysis") == "kinematic" else f"{info['n_steps']} steps"
 
 
 def _md_table(headers, rows) -> str:
@@ -349,9 +381,12 @@ def render_report(summary: dict, cases) -> str:
     for case in cases:
         parts += [f"### {case.name}", "", f"![{case.name}](plots/{case.name}_deviation.png)", ""]
     parts += ["## Run times", "",
-              _md_table(["scenario", "wall time [s]", "real-time factor", "steps"],
+              _md_table(["scenario", "wall time [s]", "real-time factor", "analysis", "steps"],
                         [[c.name, _fmt(summary["scenarios"][c.name]["wall_time_s"]),
                           _fmt(summary["scenarios"][c.name]["real_time_factor"]),
+                          summary["scenarios"][c.name]["analysis"],
                           str(summary["scenarios"][c.name]["n_steps"])] for c in cases]),
+              "", "Kinematic: the rigid robot with ideal joints, solved at every output stamp (no integration: "
+              "plant/kinematic.py, checked against the integrated plant). Dynamic: integrated (scipy, error-controlled).",
               "", f"Whole study: {summary['study_wall_time_s']:.0f} s on this machine.", ""]
     return "\n".join(parts)
