@@ -26,6 +26,12 @@ SERIAL_MARGIN = 0.05
 PARALLEL_MARGIN = 0.02
 
 
+def _cross3(a, b):
+    """a x b for (N, 3) arrays (numpy's cross moves axes about: slower on many small vectors)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
 def arm_frames() -> tuple[np.ndarray, np.ndarray]:
     """u_k (radial) and a_k (motor axis) as (3, 3) arrays, one row per arm."""
     c, s = np.cos(ARM_ANGLES_RAD), np.sin(ARM_ANGLES_RAD)
@@ -198,11 +204,14 @@ class DeltaKinematics:
         elif np.any(norm_n < 1e-12):
             i = int(np.argmax(norm_n < 1e-12))
             raise KinematicsError(f"forward kinematics: degenerate crank configuration q = {np.degrees(q[i])} deg")
-        A = np.stack([e1, e2], axis=1)                                   # (N, 2, 3)
-        b = 0.5 * np.stack([np.einsum("ij,ij->i", e1, c[:, 1] + c[:, 0]),
-                            np.einsum("ij,ij->i", e2, c[:, 2] + c[:, 0])], axis=1)
-        # the minimum-norm solution of A x = b (what lstsq gives per sample): A^T (A A^T)^-1 b
-        x0 = np.einsum("nij,ni->nj", A, np.linalg.solve(A @ A.transpose(0, 2, 1), b[..., None])[..., 0])
+        b1 = 0.5 * np.einsum("ij,ij->i", e1, c[:, 1] + c[:, 0])
+        b2 = 0.5 * np.einsum("ij,ij->i", e2, c[:, 2] + c[:, 0])
+        # the minimum-norm solution of [e1; e2] x = b (what lstsq gives per sample): A^T (A A^T)^-1 b,
+        # with the 2 x 2 Gram matrix inverted in closed form (its determinant is |e1 x e2|^2 > 0)
+        g11, g12, g22 = (np.einsum("ij,ij->i", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+        det = g11 * g22 - g12 * g12
+        y1, y2 = (g22 * b1 - g12 * b2) / det, (g11 * b2 - g12 * b1) / det
+        x0 = y1[:, None] * e1 + y2[:, None] * e2
         d = n / norm_n[:, None]
         w = x0 - c[:, 0]
         bq = np.einsum("ij,ij->i", w, d)
@@ -222,27 +231,35 @@ class DeltaKinematics:
         """w_k = platform centre - sphere centre k (N, 3, 3): the rod direction of each arm times L."""
         return (p - self.tool)[:, None, :] - self._centres_many(q)
 
-    def velocity_many(self, q_rad, dq_rad_s, p_m) -> np.ndarray:
-        """dP/dt [m/s] (N, 3), as ``velocity`` row by row."""
+    def _rates_many(self, q_rad, p_m):
+        """Rod vectors w (N, 3, 3), the inverse of the matrix of their rows (Cramer: cross products, one for
+        both velocity and acceleration), the crank tips' derivatives in q and jq = w_k . dc_k/dq_k."""
         w = self._rod_vectors_many(q_rad, p_m)
-        dc = (-self.l1 * np.sin(q_rad))[..., None] * self.u - (self.l1 * np.cos(q_rad))[..., None] * Z
-        jq = np.einsum("nij,nij->ni", w, dc)
-        return np.linalg.solve(w, (jq * dq_rad_s)[..., None])[..., 0]
+        w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
+        cols = np.stack([_cross3(w1, w2), _cross3(w2, w0), _cross3(w0, w1)], axis=2)   # adjugate, by columns
+        inv = cols / np.einsum("ij,ij->i", w0, cols[:, :, 0])[:, None, None]
+        s, c = np.sin(q_rad)[..., None], np.cos(q_rad)[..., None]
+        dc = -self.l1 * (s * self.u + c * Z)
+        ddc = -self.l1 * (c * self.u - s * Z)
+        return w, inv, dc, ddc, np.einsum("nij,nij->ni", w, dc)
 
-    def acceleration_many(self, q_rad, dq_rad_s, ddq_rad_s2, p_m, v_m_s) -> np.ndarray:
+    def velocity_many(self, q_rad, dq_rad_s, p_m, _rates=None) -> np.ndarray:
+        """dP/dt [m/s] (N, 3), as ``velocity`` row by row."""
+        _w, inv, _dc, _ddc, jq = self._rates_many(q_rad, p_m) if _rates is None else _rates
+        return np.einsum("nij,nj->ni", inv, jq * dq_rad_s)
+
+    def acceleration_many(self, q_rad, dq_rad_s, ddq_rad_s2, p_m, v_m_s, _rates=None) -> np.ndarray:
         """d2P/dt2 [m/s^2] (N, 3), as ``acceleration`` row by row."""
-        w = self._rod_vectors_many(q_rad, p_m)
-        dc = (-self.l1 * np.sin(q_rad))[..., None] * self.u - (self.l1 * np.cos(q_rad))[..., None] * Z
-        ddc = (-self.l1 * np.cos(q_rad))[..., None] * self.u + (self.l1 * np.sin(q_rad))[..., None] * Z
-        jq = np.einsum("nij,nij->ni", w, dc)
+        w, inv, dc, ddc, jq = self._rates_many(q_rad, p_m) if _rates is None else _rates
         wdot = v_m_s[:, None, :] - dc * dq_rad_s[..., None]
         rhs = (jq * ddq_rad_s2 + np.einsum("nij,nij->ni", w, ddc) * dq_rad_s**2
                - np.einsum("nij,nij->ni", wdot, wdot))
-        return np.linalg.solve(w, rhs[..., None])[..., 0]
+        return np.einsum("nij,nj->ni", inv, rhs)
 
     def motion(self, q, dq, ddq):
         """P, dP/dt, d2P/dt2 for sampled motor motion (N, 3) arrays (vectorised over the samples)."""
         q, dq, ddq = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, dq, ddq))
         P = self.forward_many(q)
-        V = self.velocity_many(q, dq, P)
-        return P, V, self.acceleration_many(q, dq, ddq, P, V)
+        rates = self._rates_many(q, P)
+        V = self.velocity_many(q, dq, P, rates)
+        return P, V, self.acceleration_many(q, dq, ddq, P, V, rates)

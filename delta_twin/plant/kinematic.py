@@ -63,6 +63,12 @@ def _sum_rods(x):
     return x[:, 0] + x[:, 1] + x[:, 2] + x[:, 3] + x[:, 4] + x[:, 5]
 
 
+def _inverse_of_columns(v):
+    """The inverse of the matrices (N, 3, 3) whose columns are v[:, 0], v[:, 1], v[:, 2] (Cramer's rule)."""
+    rows = np.stack([_cross(v[:, 1], v[:, 2]), _cross(v[:, 2], v[:, 0]), _cross(v[:, 0], v[:, 1])], axis=1)
+    return rows / _dot(v[:, 0], rows[:, 0])[:, None, None]
+
+
 def _apply(R, x):
     """R x for stacks of rotations (..., 3, 3) and vectors (..., 3)."""
     return np.einsum("...ij,...j->...i", R, x)
@@ -101,7 +107,7 @@ class KinematicAnalysis:
         self.rod_mass = robot.rod_mass_kg
         self.rod_axial, self.rod_transverse = float(rod.inertia[0, 0]), float(rod.inertia[1, 1])
         # platform and payload: one body that translates; its centre of mass below the platform centre
-        pr, ph = robot.payload_radius_m, robot.payload_height_m
+        ph = robot.payload_height_m
         payload = robot.payload_mass_kg + payload_mass_delta_kg
         self.platform_mass = robot.platform_mass_kg + payload
         self.platform_com = np.array([0.0, 0.0, -payload * ph / 2 / self.platform_mass])
@@ -210,10 +216,14 @@ class KinematicAnalysis:
              + _cross(0.5 * L * e_arm, inertial_arm))[:, k]                      # (N, 6, 3)
         e, n_u, inertial = e_arm[:, k], mo["n_u"][:, k], inertial_arm[:, k]
         n_dot_e = _dot(n_u, e)
-        # the platform's six equations for the rods' axial forces f: the same matrix in every pass
+        # the platform's six equations for the rods' axial forces f. The rods of arm k share e_k, so they
+        # enter as the sum S_k = f_k2 + f_k3 (forces: sum_k S_k e_k) and the difference D_k = f_k2 - f_k3
+        # (moments, through the rods' offsets +-s/2 a_k): two 3 x 3 systems, inverted once for every pass
         lever = self.socket_offset - self.platform_com                          # sockets about its centre of mass
-        Mx = np.concatenate([np.swapaxes(e, 1, 2), np.swapaxes(_cross(lever, e), 1, 2)], axis=1)   # (N, 6, 6)
-        Mx_inv = np.linalg.inv(Mx)
+        centre = self.robot.platform_radius_m * self.u - self.platform_com       # arm k's pair centre, (3, 3)
+        E_inv = _inverse_of_columns(e_arm)
+        pair_moment = _cross(centre, e_arm)                                      # (N, 3, 3): per unit S_k
+        B_inv = _inverse_of_columns(0.5 * self.robot.rod_spacing_m * _cross(self.a, e_arm))
         platform_force = self.platform_mass * (self.g - mo["a"])                # the sum of F2 over the rods
         joint_w = self._joint_order(mo["w_rel"][:, k], w[:, k])
         forces = np.zeros((n, 12, 3))
@@ -225,9 +235,9 @@ class KinematicAnalysis:
             Gv = H - tau1 - tau2
             mu = _dot(Gv, e) / n_dot_e
             F2_perp = _cross(Gv - mu[..., None] * n_u, e) / L
-            rhs = np.concatenate([platform_force - _sum_rods(F2_perp),
-                                  -_sum_rods(tau2 + _cross(lever, F2_perp))], axis=1)
-            f = np.einsum("nij,nj->ni", Mx_inv, rhs)
+            S = _apply(E_inv, platform_force - _sum_rods(F2_perp))
+            D = _apply(B_inv, -_sum_rods(tau2 + _cross(lever, F2_perp)) - np.einsum("nk,nki->ni", S, pair_moment))
+            f = np.stack([S + D, S - D], axis=2).reshape(n, 6) * 0.5            # rods 2 (+a_k side) and 3 per arm
             F2 = F2_perp + f[..., None] * e
             F1 = inertial - F2
             forces = self._joint_order(F1, F2)
