@@ -43,35 +43,40 @@ from delta_twin.effects.base import Effect, RigidMotion
 ROD_SIDES = (+1.0, -1.0)
 
 
-_Y = np.array([0.0, 1.0, 0.0])
-_Z = np.array([0.0, 0.0, 1.0])
+# Vectors are arrays with the component first, (3, N, m): m arms or rods side by side, each component a
+# contiguous (N, m) block, so that every product below is one pass over contiguous memory (numpy's
+# cross and einsum on (N, m, 3) arrays cost several times more).
 
 
 def _dot(a, b):
-    return np.einsum("...i,...i->...", a, b)
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _cross(a, b):
-    """a x b over the last axis (numpy's cross moves axes about: this is several times faster on (N, k, 3))."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def _sum_rods(x):
-    """The sum over the six rods of (N, 6, 3) (six slices added: faster than a reduction over the middle axis)."""
-    return x[:, 0] + x[:, 1] + x[:, 2] + x[:, 3] + x[:, 4] + x[:, 5]
+def _apply(columns, x):
+    """R x for R given by its three columns (each (3, N, m)) and x (3, N, m)."""
+    return columns[0] * x[0] + columns[1] * x[1] + columns[2] * x[2]
 
 
-def _inverse_of_columns(v):
-    """The inverse of the matrices (N, 3, 3) whose columns are v[:, 0], v[:, 1], v[:, 2] (Cramer's rule)."""
-    rows = np.stack([_cross(v[:, 1], v[:, 2]), _cross(v[:, 2], v[:, 0]), _cross(v[:, 0], v[:, 1])], axis=1)
-    return rows / _dot(v[:, 0], rows[:, 0])[:, None, None]
+def _solve_by_columns(columns, b):
+    """x with sum_k x_k columns_k = b, for columns_k = columns[:, :, k] (3, N) and b (3, N) (Cramer's rule)."""
+    c0, c1, c2 = columns[:, :, 0], columns[:, :, 1], columns[:, :, 2]
+    r0, r1, r2 = _cross(c1, c2), _cross(c2, c0), _cross(c0, c1)
+    det = _dot(c0, r0)
+    return np.stack([_dot(r0, b), _dot(r1, b), _dot(r2, b)], axis=-1) / det[:, None]
 
 
-def _apply(R, x):
-    """R x for stacks of rotations (..., 3, 3) and vectors (..., 3)."""
-    return np.einsum("...ij,...j->...i", R, x)
+def _to_samples(v):
+    """(3, N, m) -> (N, m, 3): the layout of the effect interface and of PlantResult."""
+    return np.ascontiguousarray(np.moveaxis(v, 0, -1))
+
+
+def _from_samples(v):
+    """(N, m, 3) -> (3, N, m)."""
+    return np.ascontiguousarray(np.moveaxis(v, -1, 0))
 
 
 def _frame_from_x(x: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
@@ -131,46 +136,56 @@ class KinematicAnalysis:
             raise SimulationError("kinematic analysis: the rods of an arm are not parallel (inconsistent geometry)")
         self.G0_in_crank = G0[0::2]                                              # (3 arms, 3, 3)
         self.crank_frame0 = np.stack([_rot_z(np.arctan2(self.u[k, 1], self.u[k, 0])) for k in range(3)])
+        # the same constants, component first (3, 1, m) for the vectorised solve
+        col = lambda v: np.ascontiguousarray(np.asarray(v, dtype=float).T[:, None, :])   # noqa: E731
+        self._u, self._a, self._pivot = col(self.u), col(self.a), col(self.pivot)
+        self._ball_offset, self._lever = col(self.ball_offset), col(self.socket_offset - self.platform_com)
+        self._pair_centre = col(r * self.u - self.platform_com)
+        self._g = self.g[:, None, None]
+        # Rz(phi_k) by columns (3, 3 columns) per arm, and G0's entries per arm: G = Rz(phi) Ry(q) G0
+        self._rz = [col(self.crank_frame0[:, :, j]) for j in range(3)]
+        self._g0 = self.G0_in_crank                                              # (3 arms, 3, 3)
         self._passes = 3 if any(e.uses_joint_forces for e in self.effects) else 1
 
     # -- the motion of every body ------------------------------------------------------------------
-    def _crank_rotation(self, q):
-        """(N, 3, 3, 3) crank frames: Rz(phi_k) Ry(q_k), local x along the crank, y along a_k."""
-        c, s = np.cos(q), np.sin(q)
-        Ry = np.zeros(q.shape + (3, 3))
-        Ry[..., 0, 0], Ry[..., 0, 2], Ry[..., 1, 1], Ry[..., 2, 0], Ry[..., 2, 2] = c, s, 1.0, -s, c
-        return self.crank_frame0 @ Ry
+    def _universal_frames(self, cq, sq):
+        """The columns of G = Rz(phi_k) Ry(q_k) G0_k (each (3, N, 3 arms)): the universal joint's first frame."""
+        rz0, rz1, rz2 = self._rz
+        crank = (rz0 * cq - rz2 * sq, rz1 * np.ones_like(cq), rz0 * sq + rz2 * cq)     # Rz Ry by columns
+        g0 = self._g0
+        return [crank[0] * g0[:, 0, j] + crank[1] * g0[:, 1, j] + crank[2] * g0[:, 2, j] for j in range(3)]
 
     def motion(self, t, q, dq, ddq) -> dict:
         """Positions, velocities and accelerations of every body at the samples (N, 3) of the motors.
 
         The two rods of an arm stay parallel (a parallelogram) and their universal joints are built
-        alike, so they share direction, angular velocity and acceleration: those are per arm (N, 3, 3).
+        alike, so they share direction, angular velocity and acceleration: those are per arm. Vectors
+        come component first, (3, N, 3 arms).
         """
-        kin, l1, a, u = self.kin, self.robot.crank_length_m, self.a, self.u
+        kin, l1, L = self.kin, self.robot.crank_length_m, self.L
         P, V, A = kin.motion(q, dq, ddq)
-        pc = P - kin.tool
-        cq, sq = np.cos(q)[..., None], np.sin(q)[..., None]
-        radial, down = cq * u - sq * _Z, -sq * u - cq * _Z         # crank direction and its derivative in q
-        tip = self.pivot + l1 * radial                              # (N, 3, 3) crank tips
-        dtip = l1 * down * dq[..., None]
-        ddtip = l1 * down * ddq[..., None] - l1 * radial * dq[..., None] ** 2
+        pc, Vc, Ac = (P - kin.tool).T[:, :, None], V.T[:, :, None], A.T[:, :, None]
+        cq, sq = np.cos(q), np.sin(q)
+        ux, uy = self._u[0], self._u[1]
+        radial = np.array([cq * ux, cq * uy, -sq])                  # crank direction
+        down = np.array([-sq * ux, -sq * uy, -cq])                  # its derivative in q
+        tip = self._pivot + l1 * radial
+        dtip = l1 * down * dq
+        ddtip = l1 * (down * ddq - radial * dq**2)
         # rod direction of each arm: from the sphere centre (tip - r u) to the platform centre
-        e = (pc[:, None] - (tip - self.robot.platform_radius_m * u)) / self.L
-        de = (V[:, None] - dtip) / self.L
-        dde = (A[:, None] - ddtip) / self.L
+        e = (pc - tip + self.robot.platform_radius_m * self._u) / L
+        de = (Vc - dtip) / L
+        dde = (Ac - ddtip) / L
         # the universal joint: angles theta1 (about G's y), theta2 (about the rotated z) from e in G
-        w_crank = dq[..., None] * a                                 # (N, 3, 3)
-        al_crank = ddq[..., None] * a
-        G = self._crank_rotation(q) @ self.G0_in_crank              # (N, 3, 3, 3)
-        GT = np.swapaxes(G, -1, -2)
-        eG = _apply(GT, e)
-        deG = _apply(GT, de - _cross(w_crank, e))
-        ddeG = _apply(GT, dde - _cross(al_crank, e) - 2 * _cross(w_crank, de)
-                      + _cross(w_crank, _cross(w_crank, e)))
-        x, y, z = eG[..., 0], eG[..., 1], eG[..., 2]
-        dx, dy, dz = deG[..., 0], deG[..., 1], deG[..., 2]
-        ddx, ddy, ddz = ddeG[..., 0], ddeG[..., 1], ddeG[..., 2]
+        w_crank = dq * self._a
+        al_crank = ddq * self._a
+        G = self._universal_frames(cq, sq)
+        w_x_e = _cross(w_crank, e)
+        rel = de - w_x_e
+        rel2 = dde - _cross(al_crank, e) - 2 * _cross(w_crank, de) + _cross(w_crank, w_x_e)
+        x, y, z = (_dot(g, e) for g in G)
+        dx, dy, dz = (_dot(g, rel) for g in G)
+        ddx, ddy, ddz = (_dot(g, rel2) for g in G)
         c2sq = x * x + z * z                                        # cos^2 theta2
         if np.any(c2sq < 1e-12):
             raise SimulationError("kinematic analysis: a rod's universal joint reaches its singularity")
@@ -178,32 +193,27 @@ class KinematicAnalysis:
         # theta2 = asin(y) and theta1 = atan2(-z, x): their first and second time derivatives
         dth2 = dy / c2
         ddth2 = (ddy + y * dth2**2) / c2
-        num = z * dx - x * dz
-        dth1 = num / c2sq
+        dth1 = (z * dx - x * dz) / c2sq
         ddth1 = ((z * ddx - x * ddz) - 2 * dth1 * (x * dx + z * dz)) / c2sq
         s1, c1 = -z / c2, x / c2                                    # sin, cos theta1
-        zero = np.zeros_like(s1)
-        z1 = np.stack([s1, zero, c1], axis=-1)                     # the second axis, in G
-        n_G = np.stack([c1, zero, -s1], axis=-1)                   # y x z1: the constraint-moment axis, in G
-        w_relG = dth1[..., None] * _Y + dth2[..., None] * z1
-        al_relG = ddth1[..., None] * _Y + ddth2[..., None] * z1 + (dth1 * dth2)[..., None] * n_G
-        w_rel = _apply(G, w_relG)
-        w_rod = w_crank + w_rel
-        al_rod = al_crank + _apply(G, al_relG) + _cross(w_crank, w_rel)
+        # in G: second axis z1 = (s1, 0, c1), constraint-moment axis n = y x z1 = (c1, 0, -s1)
+        w_rel = _apply(G, np.array([dth2 * s1, dth1, dth2 * c1]))
+        al_rel = _apply(G, np.array([ddth2 * s1 + dth1 * dth2 * c1, ddth1, ddth2 * c1 - dth1 * dth2 * s1]))
         return {"t": t, "q": q, "dq": dq, "ddq": ddq, "p": P, "v": V, "a": A, "pc": pc, "tip": tip,
-                "e": e, "a_com": 0.5 * (ddtip + A[:, None]), "v_com": 0.5 * (dtip + V[:, None]),
-                "w_rel": w_rel, "w_rod": w_rod, "al_rod": al_rod, "n_u": _apply(G, n_G)}
+                "e": e, "a_com": 0.5 * (ddtip + Ac), "v_com": 0.5 * (dtip + Vc),
+                "w_rel": w_rel, "w_rod": w_crank + w_rel,
+                "al_rod": al_crank + al_rel + _cross(w_crank, w_rel), "n_u": G[0] * c1 - G[2] * s1}
 
     def _rod_inertia_times(self, e, w):
         """I w for the rods' inertia about their centre of mass (symmetric about e)."""
-        return self.rod_transverse * w + (self.rod_axial - self.rod_transverse) * _dot(e, w)[..., None] * e
+        return self.rod_transverse * w + (self.rod_axial - self.rod_transverse) * _dot(e, w) * e
 
     # -- the forces -------------------------------------------------------------------------------
     @staticmethod
     def _joint_order(crank_side, platform_side):
-        """(N, 12, 3) in DeltaModel.spherical order (arm, rod, end) from (N, 6, 3) per rod at each end."""
-        n = crank_side.shape[0]
-        return np.stack([crank_side, platform_side], axis=2).reshape(n, 12, 3)
+        """(N, 12, 3) in DeltaModel.spherical order (arm, rod, end) from (3, N, 6) per rod at each end."""
+        n = crank_side.shape[1]
+        return np.ascontiguousarray(np.stack([crank_side, platform_side], axis=-1).transpose(1, 2, 3, 0)).reshape(n, 12, 3)
 
     def solve(self, t, q, dq, ddq) -> dict:
         """Every output of the plant at the samples t (N,) of motor motion q, dq, ddq (N, 3)."""
@@ -211,47 +221,45 @@ class KinematicAnalysis:
         n = len(t)
         L, k = self.L, self.arm
         e_arm, w, al = mo["e"], mo["w_rod"], mo["al_rod"]
-        inertial_arm = self.rod_mass * (mo["a_com"] - self.g)                     # m (a_c - g) per rod of arm k
+        inertial_arm = self.rod_mass * (mo["a_com"] - self._g)                   # m (a_c - g) per rod of arm k
         H = (self._rod_inertia_times(e_arm, al) + _cross(w, self._rod_inertia_times(e_arm, w))
-             + _cross(0.5 * L * e_arm, inertial_arm))[:, k]                      # (N, 6, 3)
-        e, n_u, inertial = e_arm[:, k], mo["n_u"][:, k], inertial_arm[:, k]
+             + _cross(0.5 * L * e_arm, inertial_arm))[:, :, k]                   # (3, N, 6)
+        e, n_u, inertial = e_arm[:, :, k], mo["n_u"][:, :, k], inertial_arm[:, :, k]
         n_dot_e = _dot(n_u, e)
         # the platform's six equations for the rods' axial forces f. The rods of arm k share e_k, so they
         # enter as the sum S_k = f_k2 + f_k3 (forces: sum_k S_k e_k) and the difference D_k = f_k2 - f_k3
-        # (moments, through the rods' offsets +-s/2 a_k): two 3 x 3 systems, inverted once for every pass
-        lever = self.socket_offset - self.platform_com                          # sockets about its centre of mass
-        centre = self.robot.platform_radius_m * self.u - self.platform_com       # arm k's pair centre, (3, 3)
-        E_inv = _inverse_of_columns(e_arm)
-        pair_moment = _cross(centre, e_arm)                                      # (N, 3, 3): per unit S_k
-        B_inv = _inverse_of_columns(0.5 * self.robot.rod_spacing_m * _cross(self.a, e_arm))
-        platform_force = self.platform_mass * (self.g - mo["a"])                # the sum of F2 over the rods
-        joint_w = self._joint_order(mo["w_rel"][:, k], w[:, k])
+        # (moments, through the rods' offsets +-s/2 a_k): two 3 x 3 systems
+        pair_axis = 0.5 * self.robot.rod_spacing_m * _cross(self._a, e_arm)      # D_k's moment per unit, (3, N, 3)
+        pair_moment = _cross(self._pair_centre, e_arm)                           # S_k's moment per unit
+        platform_force = self.platform_mass * (self._g[:, :, 0] - mo["a"].T)     # the sum of F2 over the rods
+        joint_w = self._joint_order(mo["w_rel"][:, :, k], w[:, :, k])
         forces = np.zeros((n, 12, 3))
-        tau1 = tau2 = np.zeros((n, 6, 3))
+        tau1 = tau2 = np.zeros((3, n, 6))
         motor_effects = np.zeros((n, 3))
         for _ in range(self._passes):
             if self.effects:
                 tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces))
             Gv = H - tau1 - tau2
             mu = _dot(Gv, e) / n_dot_e
-            F2_perp = _cross(Gv - mu[..., None] * n_u, e) / L
-            S = _apply(E_inv, platform_force - _sum_rods(F2_perp))
-            D = _apply(B_inv, -_sum_rods(tau2 + _cross(lever, F2_perp)) - np.einsum("nk,nki->ni", S, pair_moment))
-            f = np.stack([S + D, S - D], axis=2).reshape(n, 6) * 0.5            # rods 2 (+a_k side) and 3 per arm
-            F2 = F2_perp + f[..., None] * e
+            F2_perp = _cross(Gv - mu * n_u, e) / L
+            S = _solve_by_columns(e_arm, platform_force - F2_perp.sum(axis=-1))
+            moment = -(tau2 + _cross(self._lever, F2_perp)).sum(axis=-1) - (pair_moment * S).sum(axis=-1)
+            D = _solve_by_columns(pair_axis, moment)
+            f = np.empty((n, 6))
+            f[:, 0::2], f[:, 1::2] = 0.5 * (S + D), 0.5 * (S - D)                   # rods 2 (+a_k side) and 3
+            F2 = F2_perp + f * e
             F1 = inertial - F2
             forces = self._joint_order(F1, F2)
         # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects
-        moment = _cross(mo["tip"][:, k] + self.ball_offset - self.pivot[k], F1) + mu[..., None] * n_u + tau1
-        moment_arm = moment[:, 0::2] + moment[:, 1::2]
-        crank_com_lever = 0.5 * (mo["tip"] - self.pivot)
-        gravity = _cross(crank_com_lever, self.crank_mass * self.g)
-        tau = self.crank_axis_inertia * ddq + _dot(moment_arm - gravity, self.a) - motor_effects
+        moment = _cross(mo["tip"][:, :, k] + self._ball_offset - self._pivot[:, :, k], F1) + mu * n_u + tau1
+        moment_arm = moment[:, :, 0::2] + moment[:, :, 1::2]
+        gravity = _cross(0.5 * (mo["tip"] - self._pivot), self.crank_mass * self._g)
+        tau = self.crank_axis_inertia * ddq + _dot(moment_arm - gravity, self._a) - motor_effects
         return {"tau": tau, "p": mo["p"], "v": mo["v"], "a": mo["a"], "q": q, "dq": dq, "ddq": ddq,
                 "energy": self._energy(mo, dq), "joint_forces": forces}
 
     def _loads(self, motion: RigidMotion):
-        """The effects' torques on the rods at the crank and platform ends (N, 6, 3) and on the motors (N, 3)."""
+        """The effects' torques on the rods at the crank and platform ends (3, N, 6) and on the motors (N, 3)."""
         n = len(motion.t)
         joint, motor = np.zeros((n, 12, 3)), np.zeros((n, 3))
         for effect in self.effects:
@@ -262,16 +270,16 @@ class KinematicAnalysis:
                 joint += loads.joint_torques
             if loads.motor_torques is not None:
                 motor += loads.motor_torques
-        joint = joint.reshape(n, 6, 2, 3)
-        return joint[:, :, 0], joint[:, :, 1], motor
+        joint = _from_samples(joint.reshape(n, 6, 2, 3))                          # (3, N, 6, 2)
+        return joint[..., 0], joint[..., 1], motor
 
     def _energy(self, mo, dq) -> np.ndarray:
         """Kinetic plus potential energy [J] of every body (potential zero at z = 0 of `base`)."""
         vc, w, e = mo["v_com"], mo["w_rod"], mo["e"]              # per arm: both rods move alike
-        rods = self.rod_mass * _dot(vc, vc).sum(axis=1) + _dot(w, self._rod_inertia_times(e, w)).sum(axis=1)
-        rods_pe = -2 * self.rod_mass * (mo["tip"] + 0.5 * self.L * e)[..., 2].sum(axis=1) * self.g[2]
+        rods = (self.rod_mass * _dot(vc, vc) + _dot(w, self._rod_inertia_times(e, w))).sum(axis=-1)
+        rods_pe = -2 * self.rod_mass * (mo["tip"][2] + 0.5 * self.L * e[2]).sum(axis=-1) * self.g[2]
         cranks = 0.5 * self.crank_axis_inertia * (dq**2).sum(axis=1)
-        cranks_pe = -self.crank_mass * (0.5 * mo["tip"][..., 2]).sum(axis=1) * self.g[2]
-        platform = 0.5 * self.platform_mass * _dot(mo["v"], mo["v"])
-        platform_pe = -self.platform_mass * (mo["pc"][:, 2] + self.platform_com[2]) * self.g[2]
+        cranks_pe = -self.crank_mass * (0.5 * mo["tip"][2]).sum(axis=-1) * self.g[2]
+        platform = 0.5 * self.platform_mass * np.einsum("ij,ij->i", mo["v"], mo["v"])
+        platform_pe = -self.platform_mass * (mo["pc"][2, :, 0] + self.platform_com[2]) * self.g[2]
         return rods + rods_pe + cranks + cranks_pe + platform + platform_pe
