@@ -35,7 +35,7 @@ from typing import Callable, Iterator, Protocol, Sequence
 
 import numpy as np
 import pinocchio as pin
-import scipy.linalg
+from scipy.linalg import lapack
 from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau, cumulative_simpson
 from scipy.interpolate import BPoly
 
@@ -237,9 +237,13 @@ class Plant:
             K[:nu, nu:] = -Jc[:, uv].T
             K[nu:, :nu] = Jc[:, uv]
             K[nu:, nu:] = 0.0
-            lu = scipy.linalg.lu_factor(K, check_finite=False)
+            lu, piv, info = lapack.dgetrf(K)       # LAPACK itself: scipy's lu_factor wrapper costs more than it
+            if info > 0:                            # (the same routine, the same figures to the bit)
+                raise np.linalg.LinAlgError(f"the loop equations are singular at t = {t:.6f} s (a singular pose)")
         else:
-            chol = scipy.linalg.cho_factor(M_uu, check_finite=False)
+            chol, info = lapack.dpotrf(M_uu, lower=0, clean=0)
+            if info > 0:
+                raise np.linalg.LinAlgError(f"the mass matrix is not positive definite at t = {t:.6f} s")
         passes = self._passes if (self._needs_forces and closures) else 1
         for _ in range(passes):
             f = np.zeros(m.nv)
@@ -247,11 +251,11 @@ class Plant:
                 f += effect.generalized_force(state)
             rhs_u = f[uv] - h[uv] - M_um @ ddqm
             if closures:
-                sol = scipy.linalg.lu_solve(lu, np.concatenate([rhs_u, rhs_c]), check_finite=False)
+                sol = lapack.dgetrs(lu, piv, np.concatenate([rhs_u, rhs_c]))[0]
                 a_u, lam = sol[:nu], sol[nu:].reshape(-1, 3)
                 state.joint_forces = self._reactions(q, v, a_u, ddqm, lam, idx, all_joints=full)
             else:
-                a_u, lam = scipy.linalg.cho_solve(chol, rhs_u, check_finite=False), None
+                a_u, lam = lapack.dpotrs(chol, rhs_u, lower=0)[0], None
         self.n_evaluations += 1
         dy = np.concatenate([y[nu:], a_u])
         if not np.all(np.isfinite(dy)):
