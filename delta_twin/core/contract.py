@@ -16,6 +16,8 @@ Topics (relative to a prefix: the twin publishes them at '', a played measuremen
     /delta/joint_reference_stream   sensor_msgs/msg/JointState          the command, sample by sample
     /delta/deviation                std_msgs/msg/Float64MultiArray      the monitor's residuals
     /diagnostics                    diagnostic_msgs/msg/DiagnosticArray the monitor's verdicts
+    /delta/robot_markers            visualization_msgs/msg/MarkerArray  the robot in 3D (frame `base`)
+    /delta/diagnosis                std_msgs/msg/String                 the last motion's diagnosis.json
 
 Channels: the paper's six (``PAPER_CHANNELS``: r_P, v_P, a_P, TA, TB, TC) and, for measurements,
 the motor angles before them (``CHANNELS``: q_a, q_b, q_c, then the paper's six). r_P, v_P, a_P
@@ -40,6 +42,8 @@ JOINT_REFERENCE = "/delta/joint_reference"
 JOINT_REFERENCE_STREAM = "/delta/joint_reference_stream"
 DEVIATION = "/delta/deviation"
 DIAGNOSTICS = "/diagnostics"
+ROBOT_MARKERS = "/delta/robot_markers"
+DIAGNOSIS = "/delta/diagnosis"
 #: where a played measurement appears (the live twin loop)
 MEASURED_PREFIX = "/measured"
 
@@ -54,9 +58,21 @@ TOPIC_TYPES = {
     JOINT_REFERENCE_STREAM: "sensor_msgs/msg/JointState",
     DEVIATION: "std_msgs/msg/Float64MultiArray",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    ROBOT_MARKERS: "visualization_msgs/msg/MarkerArray",
+    DIAGNOSIS: "std_msgs/msg/String",
 }
 #: the topics a run (simulated or measured) is recorded on, in bag order
 RUN_TOPICS = (JOINT_STATES, EE_POSITION, EE_VELOCITY, EE_ACCELERATION, JOINT_REFERENCE, CLOCK)
+#: the status name of the diagnosis on /diagnostics
+DIAGNOSIS_STATUS = "delta_twin/diagnosis"
+
+
+def relative(topic: str) -> str:
+    """A topic name without its leading '/': resolved in the node's namespace (``-r __ns:=/cell1``
+    puts it under /cell1; without a namespace it is the absolute name again)."""
+    return topic.lstrip("/")
+
+
 #: the command is latched (transient local); everything else is a reliable stream
 LATCHED_TOPICS = (JOINT_REFERENCE,)
 

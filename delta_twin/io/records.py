@@ -13,7 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from delta_twin.core.contract import (AXES, CLOCK, EE_ACCELERATION, EE_POSITION, EE_VELOCITY, FRAME, JOINT_REFERENCE,
-                                      JOINT_STATES, LATCHED_TOPICS, MOTOR_NAMES, RUN_TOPICS, TOPIC_TYPES)
+                                      JOINT_STATES, LATCHED_TOPICS, MOTOR_NAMES, ROBOT_MARKERS, RUN_TOPICS,
+                                      TOPIC_TYPES)
+from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
+from delta_twin.core.kinematics import DeltaKinematics
+from delta_twin.core.robot import RobotParams
 from delta_twin.core.results import PlantResult
 from delta_twin.core.trajectory import JointCommand
 from delta_twin.io.bag import BagWriter, ros_time
@@ -31,13 +35,43 @@ def _xyz(v) -> dict:
     return {axis: float(x) for axis, x in zip(AXES, v)}
 
 
+def marker_indices(t_s, rate_hz: float = DEFAULT_MARKER_RATE_HZ) -> np.ndarray:
+    """The samples drawn at ``rate_hz`` of sim time: the first, each first one at or after
+    every 1 / rate_hz since, and the last."""
+    t_s = np.asarray(t_s, dtype=float)
+    if len(t_s) == 0:
+        return np.zeros(0, dtype=int)
+    slot = np.floor((t_s - t_s[0]) * rate_hz + 1e-9).astype(np.int64)
+    first = np.flatnonzero(np.diff(slot, prepend=slot[0] - 1) > 0)
+    return np.union1d(first, [len(t_s) - 1])
+
+
+def run_poses(robot: RobotParams, result: PlantResult, indices) -> list[RobotPose]:
+    """The robot's pose at the given samples of a run: the plant's bodies where it kept them
+    (``info['balls_m']``.. : bent rods, clearance offsets), else the rigid closed form from q, with P."""
+    kin = DeltaKinematics(robot)
+    info = result.info or {}
+    poses = []
+    for i in indices:
+        row = {"q": result.q[i], "p": result.p[i]}
+        for key in ("balls", "sockets", "rod_nodes"):
+            if f"{key}_m" in info:
+                row[key] = info[f"{key}_m"][i]
+        poses.append(RobotPose.from_row(robot, row, kin))
+    return poses
+
+
 def write_run_bag(path: str | os.PathLike, result: PlantResult, command: JointCommand | None, *,
-                  overwrite: bool = False, t0_ns: int = 0) -> Path:
+                  overwrite: bool = False, t0_ns: int = 0, robot: RobotParams | None = None,
+                  marker_rate_hz: float = DEFAULT_MARKER_RATE_HZ,
+                  deformation_scale: float = DEFAULT_DEFORMATION_SCALE) -> Path:
     """Record a plant run (and the command it followed) as a bag at path; returns path.
 
     The command goes out as one latched JointTrajectory stamped t0_ns whose time_from_start
     are the command's own times, so load_measurement, which aligns on that stamp, gives back
-    the original times (to the nanosecond of the stamps).
+    the original times (to the nanosecond of the stamps). With ``robot`` (its geometry) the
+    bag also holds the robot drawn in 3D on /delta/robot_markers (visualization_msgs/MarkerArray,
+    frame `base`; core.drawing) at ``marker_rate_hz`` of sim time, stamped as the samples drawn.
     """
     n = len(result.t)
     for name in ("q", "dq", "tau", "p", "v", "a"):
@@ -50,6 +84,11 @@ def write_run_bag(path: str | os.PathLike, result: PlantResult, command: JointCo
         for topic, (msgtype, qos) in TOPICS.items():
             if topic != JOINT_REFERENCE or command is not None:
                 bag.add_topic(topic, msgtype, qos)
+        drawn = {}
+        if robot is not None:
+            bag.add_topic(ROBOT_MARKERS, TOPIC_TYPES[ROBOT_MARKERS], "reliable")
+            idx = marker_indices(result.t, marker_rate_hz)
+            drawn = dict(zip(idx.tolist(), run_poses(robot, result, idx)))
         if command is not None:
             bag.write(JOINT_REFERENCE, int(t0_ns), {
                 "header": {"stamp": ros_time(t0_ns), "frame_id": ""},
@@ -71,4 +110,7 @@ def write_run_bag(path: str | os.PathLike, result: PlantResult, command: JointCo
             bag.write(EE_POSITION, t, {"header": header, "point": _xyz(result.p[i])})
             bag.write(EE_VELOCITY, t, {"header": header, "vector": _xyz(result.v[i])})
             bag.write(EE_ACCELERATION, t, {"header": header, "vector": _xyz(result.a[i])})
+            if i in drawn:
+                bag.write(ROBOT_MARKERS, t, {"markers": robot_markers(drawn[i], t,
+                                                                      deformation_scale=deformation_scale)})
     return Path(path)

@@ -111,6 +111,7 @@ class Plant:
         self._nu = len(self._uv)
         self._zeros = np.zeros(m.nv)
         self._needs_forces = any(e.uses_joint_forces for e in self.effects)
+        self._flexible = any(len(rod.joint_ids) > 1 for rod in self.dm.rods)
         self.n_evaluations = 0
         self._prepare_indices()
         # friction depends on the joint forces and they on friction: start from no joint force (the
@@ -221,7 +222,12 @@ class Plant:
             "energy": 0.5 * v @ M @ v + pin.computePotentialEnergy(m, d, q),
             "joint_forces": state.joint_forces,
             "closure_error": float(np.max(np.abs(err))) if closures else 0.0,
+            # the bodies, for drawing (core.drawing): ball and socket centres, a flexible rod's joints
+            "balls": pos[:n_sj].copy(), "sockets": pos[n_sj:].copy(),
         }
+        if self._flexible:
+            out["rod_nodes"] = np.array([[d.oMi[j].translation for j in rod.joint_ids] + [pos[2 * i + 1]]
+                                         for i, rod in enumerate(dm.rods)])
         return dy, out
 
     def _reactions(self, q, v, a_u, ddqm, lam, idx, all_joints=False) -> np.ndarray:
@@ -401,6 +407,9 @@ class Plant:
             "joint_forces_N": np.array([r["joint_forces"] for r in rows]),
             "effects": {e.name: e.report() for e in self.effects},
         }
+        for key in ("balls", "sockets", "rod_nodes"):       # the bodies, for drawing (core.drawing)
+            if key in rows[0]:
+                info[f"{key}_m"] = np.array([r[key] for r in rows])
         return PlantResult(t=t_out, scenario=self.name, info=info, **stack)
 
 

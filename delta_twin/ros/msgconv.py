@@ -9,6 +9,7 @@ and, where there is one, the point or sample.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import struct
 from typing import Iterable, Sequence
 
@@ -248,3 +249,34 @@ def header_stamp_ns(cdr: bytes, msgtype: str) -> int | None:
     fmt = "<iI" if cdr[1] & 1 else ">iI"
     sec, nanosec = struct.unpack_from(fmt, cdr, 4)
     return sec * NS + nanosec
+
+
+# -- markers (visualization_msgs, optional: package ros-visualization-msgs) ---------------------
+def visualization_msgs_available() -> bool:
+    """Whether visualization_msgs is installed (PyPI: ros-visualization-msgs); without it the nodes
+    draw nothing live (bags written by the project still hold the markers: rosbags encodes them)."""
+    return importlib.util.find_spec("visualization_msgs") is not None
+
+
+def marker_array(markers: Sequence[dict]):
+    """visualization_msgs/MarkerArray from core.drawing's marker dicts (the message's field names)."""
+    from geometry_msgs.msg import Point
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    out = MarkerArray()
+    for d in markers:
+        m = Marker()
+        m.header.stamp = TimeMsg(sec=int(d["header"]["stamp"]["sec"]), nanosec=int(d["header"]["stamp"]["nanosec"]))
+        m.header.frame_id = d["header"]["frame_id"]
+        m.ns, m.id, m.type, m.action = d["ns"], int(d["id"]), int(d["type"]), int(d["action"])
+        pos, ori = d["pose"]["position"], d["pose"]["orientation"]
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = pos["x"], pos["y"], pos["z"]
+        m.pose.orientation.x, m.pose.orientation.y = ori["x"], ori["y"]
+        m.pose.orientation.z, m.pose.orientation.w = ori["z"], ori["w"]
+        m.scale.x, m.scale.y, m.scale.z = d["scale"]["x"], d["scale"]["y"], d["scale"]["z"]
+        m.color = ColorRGBA(**d["color"])
+        m.points = [Point(**p) for p in d["points"]]
+        m.frame_locked = bool(d.get("frame_locked", False))
+        out.markers.append(m)
+    return out

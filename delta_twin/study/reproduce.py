@@ -143,7 +143,7 @@ def _study(out: Path, models, progress, cases, names, configs, jobs, wall0, prin
     for name in names:
         cfg = configs[name]
         command = QuinticTrajectory.from_config(cfg).sample(cfg.simulation.output_rate_hz)
-        write_run_bag(out / "bags" / name, results[name], command, overwrite=True)
+        write_run_bag(out / "bags" / name, results[name], command, overwrite=True, robot=cfg.robot)
     trajectory = QuinticTrajectory.from_config(configs["reference"])
     ref = results["reference"]
     summary = {"reference": reference_summary(ref, trajectory), "scenarios": {},

@@ -51,7 +51,7 @@ def run_scenario(scenario, models, out: Path, progress: bool = True, print_fn: C
         result, trajectory = simulate_scenario(cfg, progress)
         name = result.scenario
         command = trajectory.sample(cfg.simulation.output_rate_hz)
-        write_run_bag(work / "bags" / name, result, command, overwrite=True)
+        write_run_bag(work / "bags" / name, result, command, overwrite=True, robot=cfg.robot)
         summary = reference_summary(result, trajectory)
         plot_reference(result, work / f"{name}.png")
         doc = {"scenario": name, "config_sources": list(cfg.sources),

@@ -20,7 +20,8 @@ RANK = {name: i for i, name in enumerate(LAYERS)}
 # cli and ros sit side by side on top: neither may import the other
 TOP = {"cli", "ros"}
 ROS_PACKAGES = ("rclpy", "rosidl_runtime_py", "rcl_interfaces", "sensor_msgs", "geometry_msgs", "std_msgs",
-                "trajectory_msgs", "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces")
+                "trajectory_msgs", "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "visualization_msgs",
+                "foxglove")
 
 
 def module_name(path: Path) -> str:
