@@ -16,6 +16,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
@@ -23,7 +24,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
-  <!-- rosbags (bag I/O) and tqdm (progress bars) come from pip: setup.py install_requires -->
+  <!-- rosbags (bag I/O) and tqdm (progress bars) come from pip: setup.py install_requires;
+       foxglove-sdk (the Foxglove relay, where foxglove_bridge is not installed) from pip: requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>
 

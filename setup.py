@@ -11,6 +11,8 @@ from setuptools import find_packages, setup
 
 PACKAGE = "delta_twin"
 NODES = ["trajectory", "plant", "monitor", "recorder", "player"]
+#: executables whose module is not <name>_node (the Foxglove relay)
+OTHER_EXECUTABLES = {"foxglove": "delta_twin.ros.foxglove_relay:main"}
 
 setup(
     name=PACKAGE,
@@ -20,10 +22,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml") + glob("config/*.json")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config/variants", glob("config/variants/*.yaml")),
-        (f"lib/{PACKAGE}", [f"scripts/{n}" for n in NODES]),
+        (f"lib/{PACKAGE}", [f"scripts/{n}" for n in [*NODES, *OTHER_EXECUTABLES]]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "matplotlib", "rosbags", "pin",
                       "tqdm"],
@@ -36,6 +38,7 @@ setup(
     entry_points={
         "console_scripts": [
             "delta-twin = delta_twin.cli.main:main",
-        ] + [f"{n} = delta_twin.ros.{n}_node:main" for n in NODES],
+        ] + [f"{n} = delta_twin.ros.{n}_node:main" for n in NODES]
+          + [f"{n} = {target}" for n, target in OTHER_EXECUTABLES.items()],
     },
 )

@@ -28,9 +28,16 @@ plant:
     settle_s: 0.5               # [s] ... and this much later
     wait_timeout_s: 30.0        # [s] then publish anyway
     frame_id: "base"            # frame of /delta/ee_* (the measurement contract's `base`)
-    reference_topic: "/delta/joint_reference"   # where the command comes from; the live twin
+    reference_topic: "delta/joint_reference"    # where the command comes from; the live twin
                                                 # loop: "/measured/delta/joint_reference" (the played measurement)
     diagnostics_rate_hz: 1.0    # [Hz] plant status (commands run, dropped, failed) on /diagnostics
+    real_time_factor: 0.0       # sim time per wall-clock time of the ticks (1.0 = real time; the live
+                                # twin beside a robot); 0 = as fast as possible (publish_rate_hz then applies)
+    overlay_files: []           # overlays after config_files, settable at run time (ros2 param set):
+                                # learning live, from the next motion on
+    auto_apply: false           # take the diagnosis on /diagnostics when its verdict is "explained"
+    markers_rate_hz: 50.0       # [Hz of sim time] the robot in 3D on <prefix>/delta/robot_markers; 0 = none
+    deformation_scale: 100.0    # rod bending and clearance offsets drawn this many times their size
 
 plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
   ros__parameters:
@@ -42,8 +49,13 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
     settle_s: 0.5
     wait_timeout_s: 30.0
     frame_id: "base"
-    reference_topic: "/delta/joint_reference"
+    reference_topic: "delta/joint_reference"
     diagnostics_rate_hz: 1.0
+    real_time_factor: 0.0
+    overlay_files: []
+    auto_apply: false
+    markers_rate_hz: 50.0
+    deformation_scale: 100.0
 
 monitor:
   ros__parameters:
@@ -61,13 +73,21 @@ monitor:
     hardware_id: "delta_twin"
     # pairs kept per channel for its RMS, noise floor and windows (10 min at 1 kHz)
     window_history: 600000
+    markers_rate_hz: 50.0       # [Hz of sim time] the measured robot on <measured_prefix>/delta/robot_markers
+    deviation_scale: 100.0      # the deviation arrow at P drawn this many times its size
+    diagnose: true              # diagnose each motion when it ends (/diagnostics delta_twin/diagnosis,
+                                # /delta/diagnosis), in a process of its own
+    config_files: []            # the twin's model the diagnosis starts from (as the plant's config_files)
+    diagnosis_candidates: []    # effects tried ([] = the whole library)
+    diagnosis_max_effects: 3
 
 recorder:
   ros__parameters:
     bag_path: "delta_twin_bag"  # bag directory written on shutdown
     overwrite: false            # replace an existing bag there
     topics: ["/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
-             "/delta/joint_reference", "/delta/deviation", "/diagnostics"]
+             "/delta/joint_reference", "/delta/deviation", "/diagnostics", "/delta/robot_markers",
+             "/measured/delta/robot_markers", "/delta/diagnosis"]
     stamp_source: "header"      # log time = header.stamp ("header") or reception ("receive")
     discovery_period_s: 0.1     # [s] how often to look for new publishers
 
@@ -85,3 +105,13 @@ player:
     settle_s: 0.5               # [s] ... and this much later
     wait_timeout_s: 30.0        # [s] then play anyway
     exit_when_done: false       # end the executable after the bag
+
+foxglove:                       # the relay for Foxglove (no ROS install: foxglove-sdk's WebSocket server)
+  ros__parameters:
+    host: "127.0.0.1"           # loopback only (other hosts are refused)
+    port: 8765                  # ws://127.0.0.1:8765 in Foxglove's "Open connection"
+    topics: ["/joint_states", "/delta/ee_position", "/delta/ee_velocity", "/delta/ee_acceleration",
+             "/delta/joint_reference", "/delta/deviation", "/diagnostics", "/delta/robot_markers",
+             "/delta/diagnosis", "/measured/joint_states", "/measured/delta/ee_position",
+             "/measured/delta/robot_markers"]
+    discovery_period_s: 0.2     # [s] how often to look for new publishers

@@ -100,6 +100,13 @@ def has_definition(msgtype: str) -> bool:
     return msgtype in typestore().fielddefs
 
 
+def message_definition(msgtype: str) -> str:
+    """The ros2msg text of msgtype with its nested definitions (what a bag's and Foxglove's schemas hold)."""
+    if not has_definition(msgtype):
+        raise BagError(f"{msgtype} is not a ROS 2 Jazzy message type")
+    return typestore().generate_msgdef(msgtype, ros_version=2)[0]
+
+
 def ros_time(t_ns: int) -> dict:
     """builtin_interfaces Time/Duration fields for t_ns nanoseconds (nanosec always in [0, 1e9))."""
     sec, nanosec = divmod(int(t_ns), _NS)

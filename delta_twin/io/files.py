@@ -57,8 +57,13 @@ def _jsonable(obj):
 
 def write_json(path: str | Path, data) -> Path:
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
+        tmp.write_text(json_text(data))
     return Path(path)
+
+
+def json_text(data, indent: int | None = 2) -> str:
+    """The JSON text write_json writes (numpy values as plain numbers)."""
+    return json.dumps(_jsonable(data), indent=indent) + "\n"
 
 
 def write_text(path: str | Path, text: str) -> Path:

@@ -60,6 +60,29 @@ by the played reference) the twin's samples come only once the plant has simulat
 command, after the measured ones: ``match_window_s`` must then cover the bag's duration, so that
 the measured samples wait for their twin (tests/ros/test_live_twin.py).
 
+``/measured/delta/robot_markers`` (visualization_msgs/MarkerArray, frame ``base``, where
+visualization_msgs is installed): the measured robot in 3D (core.drawing, from the measured motor
+angles; the measured P as a sphere where measured) every 1 / ``markers_rate_hz`` of sim time, with
+the deviation at P (measured - twin) as an arrow from the twin's P magnified ``deviation_scale`` x,
+green / yellow / red by |e| over r_P's noise floor against the r_P warn / error ratios (grey
+before there is a noise floor). Drawn when a deviation row goes out, from the samples of its stamp.
+
+Diagnosis on the wire (``diagnose``, default true): when a motion ends (the deviation row at the
+command's last stamp has gone out, once per command received), the monitor diagnoses what it saw
+of it (delta_twin.twin.live: the measured samples of the command's span against the model of
+``config_files``, the candidates ``diagnosis_candidates`` or the whole library, at most
+``diagnosis_max_effects``) in a process of its own, so pairing and publishing never wait on it,
+and publishes the result: on /diagnostics a status ``delta_twin/diagnosis`` (level OK for
+nominal, WARN for explained, ERROR for unexplained; values ``verdict``, ``selected``, per selected
+effect and parameter ``<effect>.<parameter>`` and ``<effect>.<parameter>.std``, ``residual_rms_before.
+<channel>``, ``residual_rms_after.<channel>``, ``correlations`` (what an unexplained residual
+correlates with), ``overlay`` (the YAML a plant takes: its ``auto_apply``), ``diagnosis_id``,
+``motion_t0_ns``, ``wall_time_s``), and the same JSON as diagnosis.json on ``/delta/diagnosis``
+(std_msgs/String, latched).
+
+Every topic name is relative (``contract.relative``): under ``-r __ns:=/cell1`` the monitor
+compares /cell1's twin and measurement.
+
 Malformed input (joint names without motor_a/b/c, missing effort, arrays of the wrong length, a
 bad command) is logged as an error naming the topic and field (once per topic and kind, then
 counted in the diagnostics); the node keeps running.
@@ -67,8 +90,11 @@ counted in the diagnostics); the node keeps running.
 from __future__ import annotations
 
 import math
+import multiprocessing
 import threading
 import time
+
+import numpy as np
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -76,13 +102,21 @@ from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from trajectory_msgs.msg import JointTrajectory
 
 from delta_twin.core import contract
 from delta_twin.core.contract import CHANNELS, CHANNEL_TOPICS, UNITS
 from delta_twin.ros.common import LATCHED_QOS, STREAM_QOS, SUBSCRIBE_QOS, Worker, declare, run_node
-from delta_twin.ros.msgconv import MessageError, joint_state_fields, stamp_ns, trajectory_to_command, vector_of
+from delta_twin.core.drawing import (DEFAULT_DEVIATION_SCALE, DEFAULT_MARKER_RATE_HZ, MEASURED_COLOR, RobotPose,
+                                     deviation_marker, robot_markers)
+from delta_twin.core.drawing import SPHERE, stamp_dict
+from delta_twin.core.kinematics import DeltaKinematics
+from delta_twin.io.config import load_config
+from delta_twin.io.files import json_text
+from delta_twin.ros.msgconv import (MessageError, joint_state_fields, marker_array, stamp_ns, trajectory_to_command,
+                                    vector_of, visualization_msgs_available)
+from delta_twin.twin.live import diagnose_motion, motion_measurement
 from delta_twin.twin.monitor import (COLUMNS, DEFAULT_ERROR_RATIO, DEFAULT_TOLERANCE_S, DEFAULT_WARN_RATIO,
                                      LEVEL_NAMES, NS, STALE, ResidualMonitor, assess, ratio_thresholds,
                                      values_from_sample)
@@ -90,8 +124,11 @@ from delta_twin.twin.residuals import worst_window
 
 #: CHOSEN: a second without input means the input stopped (rows still incomplete are then published)
 QUIET_FLUSH_S = 1.0
-DEVIATION_TOPIC = contract.DEVIATION
-DIAGNOSTICS_TOPIC = contract.DIAGNOSTICS
+DEVIATION_TOPIC = contract.relative(contract.DEVIATION)
+DIAGNOSTICS_TOPIC = contract.relative(contract.DIAGNOSTICS)
+DIAGNOSIS_TOPIC = contract.relative(contract.DIAGNOSIS)
+#: a diagnosis' level on /diagnostics by verdict
+VERDICT_LEVELS = {"nominal": 0, "explained": 1, "unexplained": 2}
 LAYOUT_LABEL = ",".join(COLUMNS)
 DEFAULT_WARN = [DEFAULT_WARN_RATIO] * len(CHANNELS)
 DEFAULT_ERROR = [DEFAULT_ERROR_RATIO] * len(CHANNELS)
@@ -135,6 +172,17 @@ class MonitorNode(Node):
         self.hardware_id = declare(self, "hardware_id", "delta_twin", "hardware_id of the diagnostics")
         history = declare(self, "window_history", 600_000, "pairs kept per channel for its residual, "
                           "noise floor and windows (600000 = 10 min at 1 kHz)", minimum=1)
+        self.markers_rate_hz = declare(self, "markers_rate_hz", DEFAULT_MARKER_RATE_HZ, "measured robot "
+                                       "markers per second of sim time [Hz]; 0 = none", minimum=0.0)
+        self.deviation_scale = declare(self, "deviation_scale", DEFAULT_DEVIATION_SCALE, "the deviation "
+                                       "arrow at P drawn this many times its size", minimum=0.0)
+        self.diagnose = declare(self, "diagnose", True, "diagnose each motion when it ends")
+        self.config_files = declare(self, "config_files", [], "the twin's model (overlays on the "
+                                    "built-in robot) the diagnosis starts from", array_of=str)
+        self.candidates = declare(self, "diagnosis_candidates", [], "effects the diagnosis tries "
+                                  "([] = the whole library)", array_of=str)
+        self.max_effects = declare(self, "diagnosis_max_effects", 3, "effects a diagnosis may select",
+                                   minimum=1)
         self.warn = ratio_thresholds(warn, "warn_thresholds")
         self.error = ratio_thresholds(error, "error_thresholds")
         low = [c for c in CHANNELS if self.error[c] < self.warn[c]]
@@ -142,20 +190,46 @@ class MonitorNode(Node):
             raise ValueError(f"error_thresholds below warn_thresholds for {', '.join(low)}")
 
         self.core = ResidualMonitor(tolerance_s=tol, window_s=window, history=history)
+        self.tolerance_ns = self.core.tolerance_ns
         self.dev_pub = self.create_publisher(Float64MultiArray, DEVIATION_TOPIC, STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.diagnosis_pub = self.create_publisher(String, DIAGNOSIS_TOPIC, LATCHED_QOS)
         self.topics = {"model": {}, "measured": {}}
         for side, prefix in (("model", twin), ("measured", measured)):
             for topic, msgtype in INPUTS.items():
-                name = prefix + topic
-                self.topics[side][topic] = name
-                self.create_subscription(msgtype, name, self._callback(side, topic, name), SUBSCRIBE_QOS)
+                name = contract.relative(prefix + topic)
+                self.topics[side][topic] = self.resolve_topic_name(name)
+                self.create_subscription(msgtype, name, self._callback(side, topic, self.topics[side][topic]),
+                                         SUBSCRIBE_QOS)
         # the command: the measured one first (the robot's), else the twin's
-        self.command_topics = list(dict.fromkeys([measured + contract.JOINT_REFERENCE,
-                                                  twin + contract.JOINT_REFERENCE]))
+        self.command_topics = list(dict.fromkeys([
+            self.resolve_topic_name(contract.relative(measured + contract.JOINT_REFERENCE)),
+            self.resolve_topic_name(contract.relative(twin + contract.JOINT_REFERENCE))]))
         self.command_topic = ""
         for name in self.command_topics:
             self.create_subscription(JointTrajectory, name, self._command_callback(name), LATCHED_QOS)
+        # the measured robot in 3D, with the deviation at P
+        self.marker_pub = None
+        if self.markers_rate_hz > 0:
+            if visualization_msgs_available():
+                from visualization_msgs.msg import MarkerArray
+                self.marker_pub = self.create_publisher(
+                    MarkerArray, contract.relative(measured + contract.ROBOT_MARKERS), STREAM_QOS)
+            else:
+                self.get_logger().warning("visualization_msgs is not installed (PyPI: ros-visualization-msgs): "
+                                          "no robot markers published")
+        self.robot = load_config(self.config_files).robot
+        self._kin = DeltaKinematics(self.robot)
+        self._seen = {"model": {}, "measured": {}}      # key -> {"q": .., "p": ..} of recent stamps
+        self._next_marker_ns = None
+        self.markers_published = 0
+        # the diagnosis of each motion, in a process of its own
+        self.motions = 0                    # commands received
+        self._judged_motion = 0             # the last motion whose diagnosis was started
+        self.diagnoses_published = 0
+        self.last_diagnosis: dict | None = None
+        self._diag_lock = threading.Lock()
+        self._pool = None
         self.received = {"model": 0, "measured": 0}
         self.rejected: dict[str, int] = {}
         self._reported: set = set()
@@ -197,7 +271,10 @@ class MonitorNode(Node):
                     return
                 self.received[side] += 1
                 self._last_input_s = time.monotonic()
-                for row in self.core.add(side, stamp_ns(msg.header.stamp), values):
+                t_ns = stamp_ns(msg.header.stamp)
+                if self.marker_pub is not None:
+                    self._remember(side, t_ns, values)
+                for row in self.core.add(side, t_ns, values):
                     self._publish_row(row)
         return callback
 
@@ -213,6 +290,7 @@ class MonitorNode(Node):
                 return                          # a measured command beats the twin's
             self.command_topic = name
             self.core.set_command(command, stamp_ns(msg.header.stamp))
+            self.motions += 1
         return callback
 
     def _reject(self, topic: str, text: str) -> None:
@@ -225,6 +303,129 @@ class MonitorNode(Node):
     def _publish_row(self, row) -> None:
         self.dev_pub.publish(deviation_message(row))
         self.deviations_published += 1
+        if self.marker_pub is not None:
+            self._draw(row.t_ns)
+        self._motion_end(row.t_ns)
+
+    # -- the measured robot in 3D ------------------------------------------------------------
+    def _remember(self, side: str, t_ns: int, values: dict) -> None:
+        """Keep the motor angles and P of recent stamps (what the markers of a row's stamp need)."""
+        seen = self._seen[side].setdefault(t_ns // self.tolerance_ns, {})
+        for key, name in (("q", ("q_a", "q_b", "q_c")), ("p", ("r_P",))):
+            if all(n in values and values[n] is not None for n in name):
+                x = np.concatenate([np.ravel(values[n]) for n in name]).astype(float)
+                if np.all(np.isfinite(x)):
+                    seen[key] = x
+
+    def _draw(self, t_ns: int) -> None:
+        """The measured robot at stamp t_ns, once per 1 / markers_rate_hz of sim time."""
+        key = t_ns // self.tolerance_ns
+        if self._next_marker_ns is not None and t_ns < self._next_marker_ns:
+            self._forget(key)
+            return
+        measured = self._seen["measured"].get(key) or self._seen["measured"].get(key - 1) or {}
+        model = self._seen["model"].get(key) or self._seen["model"].get(key - 1) or {}
+        if "q" not in measured:
+            return
+        period_ns = int(round(1e9 / self.markers_rate_hz))
+        self._next_marker_ns = (t_ns if self._next_marker_ns is None else self._next_marker_ns) + period_ns
+        while self._next_marker_ns <= t_ns:
+            self._next_marker_ns += period_ns
+        try:
+            pose = RobotPose.rigid(self.robot, measured["q"], kin=self._kin)
+        except Exception:  # noqa: BLE001 - motor angles with no assembly: nothing to draw
+            return
+        markers = robot_markers(pose, t_ns, ns="measured", color=MEASURED_COLOR, deformation_scale=1.0)
+        if "p" in measured:
+            tool = dict(markers[-1])
+            tool.update(ns="measured/tool_measured", type=SPHERE, header={"stamp": stamp_dict(t_ns),
+                                                                          "frame_id": contract.FRAME})
+            tool["pose"] = {"position": {"x": float(measured["p"][0]), "y": float(measured["p"][1]),
+                                         "z": float(measured["p"][2])},
+                            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+            markers.append(tool)
+            if "p" in model:
+                res, _fresh = self.core.latest()
+                c = res.get("r_P")
+                floor = (math.sqrt(sum(v * v for v in c.axis_noise_floor.values())) if c is not None else None)
+                markers.append(deviation_marker(model["p"], measured["p"], t_ns, floor, scale=self.deviation_scale,
+                                                warn=self.warn["r_P"], error=self.error["r_P"],
+                                                ns="measured/deviation"))
+        self.marker_pub.publish(marker_array(markers))
+        self.markers_published += 1
+        self._forget(key)
+
+    def _forget(self, key: int) -> None:
+        for side in self._seen.values():
+            for k in [k for k in side if k <= key - 2]:
+                del side[k]
+
+    # -- the diagnosis of a motion -------------------------------------------------------------
+    def _motion_end(self, t_ns: int) -> None:
+        """Start the diagnosis once the row at the command's last stamp went out (once per command)."""
+        command, t0 = self.core.command, self.core.command_t0_ns
+        if (not self.diagnose or command is None or self.motions == self._judged_motion
+                or t_ns < t0 + int(round(float(command.t[-1]) * 1e9)) - self.tolerance_ns):
+            return
+        self._judged_motion = self.motions
+        source = "joint_reference" if self.command_topic == self.command_topics[0] else "motor_angles"
+        try:
+            measurement = motion_measurement(self.core.measured_samples(), command, t0,
+                                             command_source=source, source=f"live {self.command_topic}")
+        except Exception as exc:  # noqa: BLE001 - nothing to diagnose: said, the node lives on
+            self.get_logger().error(f"diagnosis of the motion at t0 = {t0} ns not started: {exc}")
+            return
+        if self._pool is None:
+            # spawn, not fork: this process runs DDS threads
+            self._pool = multiprocessing.get_context("spawn").Pool(1)
+        ident = f"{t0}-{self.motions}"
+        self.get_logger().info(f"motion ended (command at t0 = {t0} ns): diagnosing it in the background")
+        self._pool.apply_async(
+            diagnose_motion, (measurement, list(self.config_files), list(self.candidates) or None,
+                              int(self.max_effects)),
+            callback=lambda result: self._diagnosed(result, ident, t0),
+            error_callback=lambda exc: self.get_logger().error(
+                f"diagnosis {ident} failed: {type(exc).__name__}: {exc}"))
+
+    def _diagnosed(self, result: dict, ident: str, t0: int) -> None:
+        with self._callback_lock:
+            if self._closing:
+                return
+            self.last_diagnosis = result
+            self.diagnosis_pub.publish(String(data=json_text(result["json"])))
+            arr = DiagnosticArray(status=[self.diagnosis_status(result, ident, t0)])
+            arr.header.stamp = self.get_clock().now().to_msg()
+            self.diag_pub.publish(arr)
+            self.diagnoses_published += 1
+            self.get_logger().info(f"diagnosis {ident}: {result['summary']}")
+
+    def diagnosis_status(self, result: dict, ident: str, t0: int) -> DiagnosticStatus:
+        """Status ``delta_twin/diagnosis`` of a diagnose_motion result (module docstring)."""
+        doc = result["json"]
+        st = DiagnosticStatus(name=contract.DIAGNOSIS_STATUS, hardware_id=self.hardware_id)
+        st.level = bytes([VERDICT_LEVELS.get(result["verdict"], 2)])
+        selected = doc["selected"]
+        st.message = (f"{result['verdict']}: " + (", ".join(
+            f"{e} (" + ", ".join(f"{p} = {v:.4g} +- {result['selected_uncertainty'].get(e, {}).get(p, math.nan):.2g}"
+                                 for p, v in result["selected_parameters"][e].items()
+                                 if p in result["selected_uncertainty"].get(e, {})) + ")"
+            for e in selected) or "no effect selected"))
+        if result["verdict"] == "unexplained" and result.get("correlations"):
+            st.message += f"; the residual correlates with: {result['correlations']}"
+        values = [("verdict", result["verdict"]), ("selected", ",".join(selected))]
+        for e in selected:
+            for p, v in result["selected_parameters"][e].items():
+                values.append((f"{e}.{p}", repr(v) if isinstance(v, float) else str(v)))
+            for p, sd in result["selected_uncertainty"].get(e, {}).items():
+                values.append((f"{e}.{p}.std", _num(sd)))
+        for key in ("residual_rms_before", "residual_rms_final"):
+            for ch, v in doc[key].items():
+                values.append((f"{key.replace('_final', '_after')}.{ch}", _num(v) if v is not None else "nan"))
+        values += [("correlations", str(result.get("correlations", ""))), ("overlay", result["overlay"]),
+                   ("diagnosis_id", ident), ("motion_t0_ns", str(t0)),
+                   ("wall_time_s", _num(result["wall_time_s"]))]
+        st.values = [KeyValue(key=k, value=v) for k, v in values]
+        return st
 
     # -- periodic ---------------------------------------------------------------------------
     def _on_timer(self) -> None:
@@ -320,6 +521,9 @@ class MonitorNode(Node):
         with self._callback_lock:
             self._closing = True
         self._engine.stop()
+        if self._pool is not None:         # a diagnosis still running is not waited for
+            self._pool.terminate()
+            self._pool.join()
         return super().destroy_node()
 
 

@@ -17,10 +17,33 @@ measurement):
 - ``/delta/ee_position`` (geometry_msgs/PointStamped, frame ``base``) [m];
 - ``/delta/ee_velocity``, ``/delta/ee_acceleration`` (geometry_msgs/Vector3Stamped) [m/s], [m/s^2].
 
+- ``/delta/robot_markers`` (visualization_msgs/MarkerArray, frame ``base``): the twin's robot in 3D
+  (delta_twin.core.drawing: cranks, rods through the plant's bodies, flexible rods bent and
+  clearance offsets magnified ``deformation_scale`` x, platform, payload, P) every
+  1 / ``markers_rate_hz`` of sim time (0: none); only where visualization_msgs is installed.
+
+Every topic name is relative (``contract.relative``): without a namespace they are the absolute
+names above; ``--ros-args -r __ns:=/cell1`` puts a twin's topics under /cell1 (a twin per robot).
+
 Parameters: ``config_files`` (scenario/overlay YAMLs on the built-in robot), ``publish_rate_hz``
-(ticks per wall-clock second; 0 = as fast as the subscribers acknowledge), ``topic_prefix``,
+(ticks per wall-clock second; 0 = as fast as the subscribers acknowledge), ``real_time_factor``
+(paces the ticks in sim time: stamp t goes out (t - t_first) / factor wall-clock seconds after
+the command arrived; 0 = as fast as possible, publish_rate_hz then applies), ``topic_prefix``,
 ``publish_clock``, ``wait_for_subscribers`` (before publishing, wait until that many subscribers
 on /joint_states matched, plus ``settle_s``; give up after ``wait_timeout_s``).
+
+Learning live, from the next motion on (a run already going keeps its model):
+
+- ``overlay_files`` (string array, settable at run time: ``ros2 param set /plant overlay_files
+  "['fit.yaml']"`` or the parameter services): overlays applied after ``config_files``; a set that
+  does not load is refused with the loader's message (the running model is kept);
+- ``auto_apply`` (bool, settable): take the diagnosis published on /diagnostics (status
+  ``delta_twin/diagnosis``, its ``overlay`` value) when its verdict is "explained": the overlay is
+  written to a file of the node's own and appended to ``overlay_files``.
+
+Pacing: each tick's lag (its publication minus its due wall-clock time) is kept for the last
+run (``tick_lags_s``, ``first_sample_lag_s``: from the command's arrival to the first tick) and
+reported on /diagnostics (``max_tick_lag_s``, ``first_sample_lag_s``).
 
 A malformed JointTrajectory (wrong joint names, missing positions, non-increasing times) or a
 failed simulation is logged as an error naming the field or the cause, and counted on
@@ -28,13 +51,20 @@ failed simulation is logged as an error naming the field or the cause, and count
 """
 from __future__ import annotations
 
+import os
+import tempfile
+import threading
 import time
+from pathlib import Path
 
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -43,12 +73,15 @@ from delta_twin.io.config import load_config
 from delta_twin.core.errors import DeltaTwinError
 from delta_twin.plant.loop import Plant
 from delta_twin.core import contract
+from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
+from delta_twin.core.kinematics import DeltaKinematics
 from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, declare, run_node,
                wait_for_readers)
-from delta_twin.ros.msgconv import (BASE_FRAME, MessageError, joint_state, point_stamped, stamp_ns,
-                      time_msg_ns, to_ns, trajectory_to_command, vector3_stamped)
+from delta_twin.ros.msgconv import (BASE_FRAME, MessageError, joint_state, marker_array, point_stamped, stamp_ns,
+                                    time_msg_ns, to_ns, trajectory_to_command, vector3_stamped,
+                                    visualization_msgs_available)
 
-REFERENCE_TOPIC = contract.JOINT_REFERENCE
+REFERENCE_TOPIC = contract.relative(contract.JOINT_REFERENCE)
 TOPICS = {
     "clock": contract.CLOCK,
     "joint_states": contract.JOINT_STATES,
@@ -65,8 +98,16 @@ class PlantNode(Node):
         super().__init__(node_name, **kwargs)
         self.config_files = declare(self, "config_files", [], "scenario/overlay YAMLs on top of the "
                                     "built-in robot, applied in order", array_of=str)
+        self.overlay_files = declare(self, "overlay_files", [], "overlays applied after config_files, "
+                                     "settable at run time (from the next motion on)", array_of=str,
+                                     read_only=False)
+        self.auto_apply = declare(self, "auto_apply", False, "apply the diagnosis on /diagnostics "
+                                  "(delta_twin/diagnosis) when its verdict is 'explained'", read_only=False)
         self.publish_rate_hz = declare(self, "publish_rate_hz", 0.0, "ticks per wall-clock second "
                                        "[Hz]; 0 = as fast as the subscribers acknowledge", minimum=0.0)
+        self.real_time_factor = declare(self, "real_time_factor", 0.0, "sim time per wall-clock time of "
+                                        "the published ticks (1 = real time); 0 = as fast as possible",
+                                        minimum=0.0)
         prefix = declare(self, "topic_prefix", "", "prefix for every output topic, e.g. /measured")
         self.publish_clock = declare(self, "publish_clock", True, "publish the sim time on <prefix>/clock")
         self.wait_for_subscribers = declare(self, "wait_for_subscribers", 0, "before publishing a run, "
@@ -77,33 +118,107 @@ class PlantNode(Node):
                                       "after this long and publish anyway [s]", minimum=0.0)
         self.frame_id = declare(self, "frame_id", BASE_FRAME, "frame of the end-effector messages")
         reference = declare(self, "reference_topic", REFERENCE_TOPIC, "where the command comes from")
+        self.markers_rate_hz = declare(self, "markers_rate_hz", DEFAULT_MARKER_RATE_HZ, "robot markers per "
+                                       "second of sim time [Hz]; 0 = none", minimum=0.0)
+        self.deformation_scale = declare(self, "deformation_scale", DEFAULT_DEFORMATION_SCALE, "rod bending "
+                                         "and clearance offsets drawn this many times their size", minimum=0.0)
 
         self.prefix = prefix
-        self.cfg = load_config(self.config_files)
-        self.clock_pub = (self.create_publisher(Clock, prefix + TOPICS["clock"], CLOCK_QOS)
+        self._cfg_lock = threading.Lock()
+        self.cfg = load_config(self.config_files + self.overlay_files)
+        self.applied: list[str] = []        # overlays auto_apply took, in order
+        self._overlay_dir = None
+
+        def out(topic: str) -> str:
+            return contract.relative(prefix + topic)
+        self.clock_pub = (self.create_publisher(Clock, out(TOPICS["clock"]), CLOCK_QOS)
                           if self.publish_clock else None)
-        self.joint_pub = self.create_publisher(JointState, prefix + TOPICS["joint_states"], STREAM_QOS)
-        self.pos_pub = self.create_publisher(PointStamped, prefix + TOPICS["ee_position"], STREAM_QOS)
-        self.vel_pub = self.create_publisher(Vector3Stamped, prefix + TOPICS["ee_velocity"], STREAM_QOS)
-        self.acc_pub = self.create_publisher(Vector3Stamped, prefix + TOPICS["ee_acceleration"], STREAM_QOS)
+        self.joint_pub = self.create_publisher(JointState, out(TOPICS["joint_states"]), STREAM_QOS)
+        self.pos_pub = self.create_publisher(PointStamped, out(TOPICS["ee_position"]), STREAM_QOS)
+        self.vel_pub = self.create_publisher(Vector3Stamped, out(TOPICS["ee_velocity"]), STREAM_QOS)
+        self.acc_pub = self.create_publisher(Vector3Stamped, out(TOPICS["ee_acceleration"]), STREAM_QOS)
+        self.marker_pub = None
+        if self.markers_rate_hz > 0:
+            if visualization_msgs_available():
+                from visualization_msgs.msg import MarkerArray
+                self.marker_pub = self.create_publisher(MarkerArray, out(contract.ROBOT_MARKERS), STREAM_QOS)
+            else:
+                self.get_logger().warning("visualization_msgs is not installed (PyPI: ros-visualization-msgs): "
+                                          "no robot markers published")
         self.received = 0
         self.rejected = 0
         self.last_error = ""
         self.runs_published = 0
         self.ticks_published = 0
+        self.markers_published = 0
         self.last_result = None
         self.failed = 0
+        self.tick_lags_s: list[float] = []
+        self.first_sample_lag_s = float("nan")
         self._worker = Worker("plant-run", self._run, self.get_logger())
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
         # what the node took, dropped and why, for an operator (and for a node that keeps running)
-        self.diag_pub = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, contract.relative(contract.DIAGNOSTICS), 10)
+        self.create_subscription(DiagnosticArray, contract.relative(contract.DIAGNOSTICS), self._on_diagnostics, 10)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         rate = declare(self, "diagnostics_rate_hz", 1.0, "plant status on /diagnostics per wall-clock "
                        "second [Hz]", minimum=1e-3, maximum=1000.0)
         self.create_timer(1.0 / rate, self._publish_diagnostics,
                           clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"scenario '{self.cfg.scenario_name}' ({' + '.join(self.cfg.sources)}); "
-            f"waiting for a command on {reference}")
+            f"waiting for a command on {self.resolve_topic_name(reference)}")
+
+    # -- learning live -------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """overlay_files: the new set must load (else refused, the model kept); auto_apply: taken."""
+        for p in params:
+            if p.name == "overlay_files":
+                files = [] if p.value is None else list(p.value)
+                try:
+                    cfg = load_config(self.config_files + files)
+                except DeltaTwinError as exc:
+                    return SetParametersResult(successful=False, reason=f"overlay_files refused: {exc}")
+                with self._cfg_lock:
+                    self.cfg, self.overlay_files = cfg, files
+                self.get_logger().info(f"overlay_files {files}: the next motion runs "
+                                       f"{' + '.join(Path(x).name for x in cfg.sources)}")
+            elif p.name == "auto_apply":
+                self.auto_apply = bool(p.value)
+        return SetParametersResult(successful=True)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        if not self.auto_apply:
+            return
+        for st in msg.status:
+            if st.name != contract.DIAGNOSIS_STATUS:
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            if values.get("verdict") != "explained" or not values.get("overlay"):
+                continue
+            key = values.get("diagnosis_id", "")
+            if key and key in self.applied:
+                continue
+            self._apply_overlay(values["overlay"], key)
+
+    def _apply_overlay(self, text: str, key: str) -> None:
+        """Write the diagnosis' overlay to a file of the node's own and append it to overlay_files."""
+        try:
+            yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            self._error(f"auto_apply: the diagnosis' overlay is not YAML: {exc}")
+            return
+        if self._overlay_dir is None:
+            self._overlay_dir = tempfile.mkdtemp(prefix="delta_twin_overlays_")
+        path = os.path.join(self._overlay_dir, f"diagnosis_{len(self.applied) + 1}.yaml")
+        Path(path).write_text(text)
+        self.applied.append(key or path)
+        result = self.set_parameters([Parameter("overlay_files", Parameter.Type.STRING_ARRAY,
+                                                self.overlay_files + [path])])[0]
+        if result.successful:
+            self.get_logger().info(f"auto_apply: took the diagnosis' overlay {path}")
+        else:
+            self._error(f"auto_apply: {result.reason}")
 
     def diagnostics(self) -> DiagnosticArray:
         """Status ``delta_twin/plant``: OK, WARN once a command was dropped, ERROR after a failed run."""
@@ -116,7 +231,11 @@ class PlantNode(Node):
             ("commands_received", self.received), ("commands_dropped", self.rejected),
             ("runs_failed", self.failed), ("runs_published", self.runs_published),
             ("ticks_published", self.ticks_published), ("last_error", self.last_error),
-            ("scenario", self.cfg.scenario_name))]
+            ("scenario", self.cfg.scenario_name), ("overlay_files", ",".join(self.overlay_files)),
+            ("real_time_factor", repr(self.real_time_factor)),
+            ("first_sample_lag_s", repr(self.first_sample_lag_s)),
+            ("max_tick_lag_s", repr(max(self.tick_lags_s)) if self.tick_lags_s else "nan"),
+            ("markers_published", self.markers_published))]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         return arr
@@ -136,14 +255,16 @@ class PlantNode(Node):
             self._error(f"rejected command: {exc}")
             return
         self.received += 1
-        if not self._worker.submit((command, stamp_ns(msg.header.stamp))):
+        if not self._worker.submit((command, stamp_ns(msg.header.stamp), time.monotonic())):
             self.get_logger().warning("a newer command replaced one still waiting")
 
     def _run(self, job, stop) -> None:
-        command, start_ns = job
+        command, start_ns, received = job
         log = self.get_logger()
+        with self._cfg_lock:
+            cfg = self.cfg                  # the model of this motion (a new overlay: from the next)
         try:
-            plant = Plant.from_config(self.cfg)
+            plant = Plant.from_config(cfg)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             self._failed(exc)
             return
@@ -154,14 +275,30 @@ class PlantNode(Node):
             return
         log.info(f"simulating and publishing {len(command.t)} samples over {command.duration_s:.3f} s")
         wall0 = time.perf_counter()
-        ticks = TickPublisher(self.publish_rate_hz, stop, self.context.ok)
+        rtf = self.real_time_factor
+        ticks = TickPublisher(0.0 if rtf > 0 else self.publish_rate_hz, stop, self.context.ok)
         frame = self.frame_id
         samples = []
+        lags = []
+        self.tick_lags_s = lags
+        self.first_sample_lag_s = float("nan")
+        kin = DeltaKinematics(cfg.robot)
+        marker_period = 1.0 / self.markers_rate_hz if self.marker_pub is not None else None
+        next_marker = None
+        t_first = None
         try:
             for t, row in plant.stream(command):
+                if t_first is None:
+                    t_first = t
+                due = received + (t - t_first) / rtf if rtf > 0 else None
+                if due is not None:
+                    delay = due - time.monotonic()
+                    if delay > 0 and stop.wait(delay):
+                        return
                 if not ticks.tick():
                     return
-                stamp = time_msg_ns(start_ns + to_ns(t))
+                stamp_int = start_ns + to_ns(t)
+                stamp = time_msg_ns(stamp_int)
                 msgs = (joint_state(t, row["q"], row["dq"], row["tau"]),
                         point_stamped(t, row["p"], frame), vector3_stamped(t, row["v"], frame),
                         vector3_stamped(t, row["a"], frame))
@@ -170,16 +307,28 @@ class PlantNode(Node):
                 for pub, msg in zip((self.joint_pub, self.pos_pub, self.vel_pub, self.acc_pub), msgs):
                     msg.header.stamp = stamp
                     ticks.publish(pub, msg)
+                now = time.monotonic()
+                if not samples:
+                    self.first_sample_lag_s = now - received
+                lags.append(now - (received if due is None else due))
                 self.ticks_published += 1
                 samples.append((t, row))
+                if marker_period is not None and (next_marker is None or t >= next_marker - 1e-9):
+                    next_marker = (t if next_marker is None else next_marker) + marker_period
+                    pose = RobotPose.from_row(cfg.robot, row, kin)
+                    ticks.publish(self.marker_pub, marker_array(robot_markers(
+                        pose, stamp_int, frame=frame, deformation_scale=self.deformation_scale)))
+                    self.markers_published += 1
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             self._failed(exc, f" after {len(samples)} ticks")
             return
         self.last_result = plant.result(samples, time.perf_counter() - wall0)
         self.runs_published += 1
+        pace = (f"; real time x{rtf:g}: first sample {1e3 * self.first_sample_lag_s:.1f} ms after the command, "
+                f"largest tick lag {1e3 * max(lags):.1f} ms") if rtf > 0 and lags else ""
         log.info(f"simulated and published {len(samples)} ticks of '{plant.name}' on "
                  f"{self.joint_pub.topic_name} and {self.prefix}/delta/ee_* in "
-                 f"{time.perf_counter() - wall0:.2f} s")
+                 f"{time.perf_counter() - wall0:.2f} s{pace}")
 
     def _failed(self, exc: Exception, where: str = "") -> None:
         what = "" if isinstance(exc, DeltaTwinError) else f"{type(exc).__name__}: "
@@ -188,6 +337,13 @@ class PlantNode(Node):
 
     def destroy_node(self):
         self._worker.stop()
+        if self._overlay_dir is not None:          # the overlays auto_apply wrote: the node's own files
+            for f in Path(self._overlay_dir).glob("diagnosis_*.yaml"):
+                f.unlink(missing_ok=True)
+            try:
+                os.rmdir(self._overlay_dir)
+            except OSError:
+                pass
         return super().destroy_node()
 
 

@@ -17,6 +17,8 @@ streams and /clock in the recording's time base, the monitor compares the two. T
 then the one source of /clock: give the player ``clock_topic`` '/measured/clock' (the
 measurement's own clock, beside the twin's) or ``publish_clock`` false.
 
+Topic names are relative (``contract.relative``): under ``-r __ns:=/cell1`` the bag plays into /cell1.
+
 Pacing: ``rate`` is the speed relative to the bag's time (1 = as recorded, 2 = twice as fast);
 0 plays as fast as the subscribers acknowledge. Before playing, the player can wait for
 ``wait_for_subscribers`` subscribers on ``wait_topic`` (prefix applied) plus ``settle_s``
@@ -80,8 +82,8 @@ class PlayerNode(Node):
                 self.get_logger().error(f"{topic}: {exc}; not played")
                 continue
             qos = LATCHED_QOS if topic in latched else STREAM_QOS
-            self.pubs[topic] = self.create_publisher(cls, prefix + topic, qos)
-        self.clock_pub = (self.create_publisher(Clock, clock_topic, CLOCK_QOS)
+            self.pubs[topic] = self.create_publisher(cls, contract.relative(prefix + topic), qos)
+        self.clock_pub = (self.create_publisher(Clock, contract.relative(clock_topic), CLOCK_QOS)
                           if self.publish_clock else None)
         self.wait_pub = self.pubs.get(wait_topic)
         if self.wait_for_subscribers and self.wait_pub is None:

@@ -12,6 +12,10 @@ contract; messages without a sample stamp (e.g. /delta/deviation, and /diagnosti
 is the reporting node's clock) get the newest sample stamp seen so far.
 'receive' uses the node's clock at reception (sim time with ``use_sim_time``).
 
+Topics are taken in the node's namespace (``-r __ns:=/cell1`` records /cell1/joint_states...)
+and written into the bag under the names asked for (the contract's, e.g. /joint_states), so a bag
+of one cell reads as any other.
+
 The bag is written to ``bag_path`` on shutdown (Ctrl-C, SIGTERM or node destruction); until
 then it grows in a ``<bag_path>.partial-*`` folder, so a half-written bag never appears under
 the name. An existing bag is kept unless ``overwrite`` is true. Message types of ROS 2 Jazzy
@@ -31,7 +35,8 @@ from delta_twin.ros.msgconv import MessageError, header_stamp_ns, message_class
 
 DEFAULT_TOPICS = [
     contract.JOINT_STATES, contract.EE_POSITION, contract.EE_VELOCITY, contract.EE_ACCELERATION,
-    contract.JOINT_REFERENCE, contract.DEVIATION, contract.DIAGNOSTICS,
+    contract.JOINT_REFERENCE, contract.DEVIATION, contract.DIAGNOSTICS, contract.ROBOT_MARKERS,
+    contract.MEASURED_PREFIX + contract.ROBOT_MARKERS, contract.DIAGNOSIS,
 ]
 
 
@@ -42,7 +47,8 @@ class RecorderNode(Node):
         super().__init__(node_name, **kwargs)
         self.bag_path = declare(self, "bag_path", "delta_twin_bag", "bag directory to write")
         self.overwrite = declare(self, "overwrite", False, "replace an existing bag at bag_path")
-        self.wanted = declare(self, "topics", DEFAULT_TOPICS, "topics to record", array_of=str)
+        self.wanted = ["/" + contract.relative(t) for t in
+                       declare(self, "topics", DEFAULT_TOPICS, "topics to record", array_of=str)]
         self.stamp_source = declare(self, "stamp_source", "header", "log time of each message: "
                                     "'header' (its header.stamp) or 'receive' (node clock)",
                                     constraints="one of: header, receive")
@@ -67,13 +73,14 @@ class RecorderNode(Node):
             return
         available = dict(self.get_topic_names_and_types())
         for topic in missing:
-            if topic not in available:
+            live = self.resolve_topic_name(contract.relative(topic))
+            if live not in available:
                 continue
-            known = [t for t in available[topic] if has_definition(t)]
+            known = [t for t in available[live] if has_definition(t)]
             if not known:
                 if topic not in self._skipped:
                     self._skipped.add(topic)
-                    self.get_logger().error(f"{topic}: type {available[topic]} is not a ROS 2 Jazzy "
+                    self.get_logger().error(f"{live}: type {available[live]} is not a ROS 2 Jazzy "
                                             "message type, so the bag has no definition for it; not recorded")
                 continue
             msgtype = known[0]
@@ -83,7 +90,7 @@ class RecorderNode(Node):
                 self.get_logger().error(f"{topic}: {exc}; not recorded")
                 self._skipped.add(topic)
                 continue
-            infos = self.get_publishers_info_by_topic(topic)
+            infos = self.get_publishers_info_by_topic(live)
             if not infos:
                 continue
             best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
@@ -97,8 +104,8 @@ class RecorderNode(Node):
             self.writer.add_topic(topic, msgtype, preset)
             self.types[topic] = msgtype
             self.counts[topic] = 0
-            self.create_subscription(cls, topic, self._callback(topic, msgtype), qos, raw=True)
-            self.get_logger().info(f"recording {topic} ({msgtype}, {preset})")
+            self.create_subscription(cls, live, self._callback(topic, msgtype), qos, raw=True)
+            self.get_logger().info(f"recording {live} as {topic} ({msgtype}, {preset})")
 
     def _callback(self, topic: str, msgtype: str):
         use_header = self.stamp_source == "header"

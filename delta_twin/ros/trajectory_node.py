@@ -53,7 +53,8 @@ class TrajectoryNode(Node):
 
         cfg = load_config(self.config_files)
         self.command = QuinticTrajectory.from_config(cfg).sample(self.sample_rate_hz)
-        self.ref_pub = self.create_publisher(JointTrajectory, prefix + REFERENCE_TOPIC, LATCHED_QOS)
+        self.ref_pub = self.create_publisher(JointTrajectory, contract.relative(prefix + REFERENCE_TOPIC),
+                                              LATCHED_QOS)
         self.ref_pub.publish(command_to_trajectory(self.command))
         self.get_logger().info(
             f"published {len(self.command.t)} points over {self.command.duration_s:.3f} s on "
@@ -62,7 +63,7 @@ class TrajectoryNode(Node):
         self.streamed = 0
         self._worker = None
         if self.stream:
-            self.stream_pub = self.create_publisher(JointState, prefix + STREAM_TOPIC, STREAM_QOS)
+            self.stream_pub = self.create_publisher(JointState, contract.relative(prefix + STREAM_TOPIC), STREAM_QOS)
             self._worker = Worker("trajectory-stream", self._stream, self.get_logger())
             self._worker.submit(self.command)
 

@@ -383,6 +383,11 @@ class ResidualMonitor:
                 self._cache = (version, out, origin)
         return out
 
+    def measured_samples(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """{channel: (stamps [ns], measured values)} of the kept pairs (the latest pair per stamp)."""
+        with self._lock:
+            return {name: self._pairs[name].arrays()[:2] for name in self.channels if len(self._pairs[name])}
+
     @property
     def result_origin_ns(self) -> int | None:
         """The t = 0 [ns] of the residuals last computed (the command may have come since)."""

@@ -363,9 +363,12 @@ def test_nodes_yaml_sets_every_parameter_of_every_node(harness_factory, tmp_path
         w.add_topic(contract.JOINT_STATES, "sensor_msgs/msg/JointState")
         w.write(contract.JOINT_STATES, 0, {"name": list(contract.MOTOR_NAMES),
                                      "position": [0.0, 0.0, 0.0]})
-    extra = {"recorder": ["-p", f"bag_path:={tmp_path / 'rec_bag'}"], "player": ["-p", f"bag_path:={bag}"]}
+    from delta_twin.ros.foxglove_relay import FoxgloveRelay
+
+    extra = {"recorder": ["-p", f"bag_path:={tmp_path / 'rec_bag'}"], "player": ["-p", f"bag_path:={bag}"],
+             "foxglove": ["-p", "port:=0"]}
     classes = {"trajectory": TrajectoryNode, "plant": PlantNode, "plant_measured": PlantNode,
-               "monitor": MonitorNode, "recorder": RecorderNode, "player": PlayerNode}
+               "monitor": MonitorNode, "recorder": RecorderNode, "player": PlayerNode, "foxglove": FoxgloveRelay}
     assert set(sections) == set(classes)
     h = harness_factory(46)
     builtin = {"use_sim_time", "start_type_description_service"}
@@ -377,7 +380,7 @@ def test_nodes_yaml_sets_every_parameter_of_every_node(harness_factory, tmp_path
             in_file = set(sections[name]["ros__parameters"])
             assert declared == in_file, (name, declared ^ in_file)
             for key, value in sections[name]["ros__parameters"].items():
-                if key != "bag_path":
+                if key not in ("bag_path", "port"):
                     # an empty list cannot be typed by rcl: the array is then declared but unset
                     got = node.get_parameter_or(key, None).value
                     assert got == value or (value == [] and got is None), (name, key, got)
