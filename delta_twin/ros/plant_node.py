@@ -126,7 +126,8 @@ class PlantNode(Node):
         self.prefix = prefix
         self._cfg_lock = threading.Lock()
         self.cfg = load_config(self.config_files + self.overlay_files)
-        self.applied: list[str] = []        # overlays auto_apply took, in order
+        self.applied: list[str] = []        # the diagnoses auto_apply took (their diagnosis_id), in order
+        self._applied_docs: list = []       # the overlays it wrote (parsed)
         self._overlay_dir = None
 
         def out(topic: str) -> str:
@@ -197,22 +198,26 @@ class PlantNode(Node):
             if values.get("verdict") != "explained" or not values.get("overlay"):
                 continue
             key = values.get("diagnosis_id", "")
-            if key and key in self.applied:
+            if key in self.applied:
                 continue
             self._apply_overlay(values["overlay"], key)
 
     def _apply_overlay(self, text: str, key: str) -> None:
         """Write the diagnosis' overlay to a file of the node's own and append it to overlay_files."""
         try:
-            yaml.safe_load(text)
+            doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             self._error(f"auto_apply: the diagnosis' overlay is not YAML: {exc}")
             return
+        if doc in self._applied_docs:       # the same effects and values again: the model has them
+            self.applied.append(key)
+            return
+        self._applied_docs.append(doc)
         if self._overlay_dir is None:
             self._overlay_dir = tempfile.mkdtemp(prefix="delta_twin_overlays_")
-        path = os.path.join(self._overlay_dir, f"diagnosis_{len(self.applied) + 1}.yaml")
+        path = os.path.join(self._overlay_dir, f"diagnosis_{len(self._applied_docs)}.yaml")
         Path(path).write_text(text)
-        self.applied.append(key or path)
+        self.applied.append(key)
         result = self.set_parameters([Parameter("overlay_files", Parameter.Type.STRING_ARRAY,
                                                 self.overlay_files + [path])])[0]
         if result.successful:
