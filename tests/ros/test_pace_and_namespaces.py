@@ -1,0 +1,197 @@
+"""The plant node paced at real time (issue 8), and two twins under namespaces (issue 11, item 6).
+
+Nodes run as processes (their installed executables), a collector in this process records each
+message's wall-clock arrival. DDS on loopback.
+
+- Pace (ROS_DOMAIN_ID 64, 66): the ``plant`` with ``real_time_factor`` f (the rigid reference
+  model, 1 kHz command and output) gets a command; the sample for stamp t is due (t - t_0) / f
+  after the command was sent. The documented requirement at f = 1: the first sample within 50 ms
+  of the command, and every tick within 50 ms of its due time over the whole motion (each tick's
+  lag against the wall clock is measured and printed); today's plant is too slow for it (xfail,
+  issue 8), so the pacing itself is also checked at f = 0.05, a pace it keeps.
+- Namespaces (ROS_DOMAIN_ID 65): two plants under ``-r __ns:=/cell1`` and ``/cell2`` each get a
+  command of their own (stamped differently) on their own /cellN/delta/joint_reference; each
+  cell's /cellN/joint_states, /cellN/delta/ee_position and /cellN/diagnostics carry that cell's
+  samples only, and nothing reaches the un-namespaced /joint_states.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from delta_twin.ros.env import confine_dds_to_loopback, node_env
+
+confine_dds_to_loopback()
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PointStamped  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+from delta_twin.core import contract  # noqa: E402
+from delta_twin.core.trajectory import QuinticTrajectory  # noqa: E402
+from delta_twin.io.config import load_config  # noqa: E402
+from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
+from delta_twin.ros.msgconv import command_to_trajectory, stamp_ns  # noqa: E402
+from ros_harness import RosHarness, stop_process  # noqa: E402
+
+NS = 1_000_000_000
+#: the requirement (issue 8): first sample within 50 ms of the command, every tick within 50 ms of its due time
+MAX_LAG_S = 0.050
+
+
+def _executable(exe: str) -> str:
+    path = Path(sys.prefix) / "lib" / "delta_twin" / exe
+    if path.is_file() and os.access(path, os.X_OK):
+        return str(path)
+    found = shutil.which(exe, path=os.path.join(sys.prefix, "bin"))
+    if found is None:
+        pytest.fail(f"executable '{exe}' is not installed; run `pip install --no-deps .` first")
+    return found
+
+
+@pytest.fixture
+def processes(tmp_path):
+    started = []
+
+    def start(name, exe, domain, *ros_args):
+        with open(tmp_path / f"{name}.log", "wb") as out:
+            proc = subprocess.Popen([_executable(exe), "--ros-args", "-r", f"__node:={exe}", *ros_args],
+                                    env=node_env(domain), stdout=out, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL)
+        started.append((name, proc))
+        return proc
+
+    def logs():
+        return "\n".join(f"--- {n}\n{(tmp_path / f'{n}.log').read_text(errors='replace')[-2000:]}"
+                         for n, _p in started)
+
+    start.logs = logs
+    yield start
+    for _name, proc in reversed(started):
+        stop_process(proc)
+
+
+class Arrivals(Node):
+    """Every message of some topics with its wall-clock arrival (time.monotonic)."""
+
+    def __init__(self, name, topics: dict, **kwargs):
+        super().__init__(name, **kwargs)
+        self.got = {t: [] for t in topics}
+        self._lock = threading.Lock()
+        for topic, cls in topics.items():
+            self.create_subscription(cls, topic, self._keep(topic), SUBSCRIBE_QOS)
+
+    def _keep(self, topic):
+        def cb(msg):
+            with self._lock:
+                self.got[topic].append((time.monotonic(), msg))
+        return cb
+
+    def count(self, topic) -> int:
+        with self._lock:
+            return len(self.got[topic])
+
+
+def _command(rate_hz: float = 1000.0):
+    return QuinticTrajectory.from_config(load_config([])).sample(rate_hz)
+
+
+def _paced_run(h, processes, domain: int, factor: float):
+    """(stamps [s], lag [s] of each tick against the wall clock) of one command paced at ``factor``."""
+    col = h.add(Arrivals("pace_collector", {contract.JOINT_STATES: JointState}, **h.kw()))
+    talker = h.add(Node("pace_commander", **h.kw()))
+    pub = talker.create_publisher(JointTrajectory, contract.JOINT_REFERENCE, LATCHED_QOS)
+    processes("plant", "plant", domain, "-p", f"real_time_factor:={factor!r}", "-p", "markers_rate_hz:=0.0")
+    h.wait_for(lambda: pub.get_subscription_count() >= 1 and col.count_publishers(contract.JOINT_STATES) >= 1,
+               what="the plant", on_fail=processes.logs)
+    time.sleep(1.0)                                 # matched both ways (the start-up race)
+    command = _command()
+    n = len(command.t)
+    sent = time.monotonic()
+    pub.publish(command_to_trajectory(command))
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) >= n, timeout=60.0, what="every tick",
+               on_fail=processes.logs)
+    arrivals = col.got[contract.JOINT_STATES]
+    t = np.array([stamp_ns(m.header.stamp) / NS for _a, m in arrivals])
+    wall = np.array([a for a, _m in arrivals])
+    np.testing.assert_allclose(t, command.t, rtol=0, atol=1e-9)
+    lag = wall - (sent + (t - t[0]) / factor)       # each tick against the wall clock
+    print(f"real time x{factor:g}, rigid model, 1 kHz: first sample {1e3 * lag[0]:.1f} ms after the command; "
+          f"tick lag median {1e3 * np.median(lag):.1f} ms, max {1e3 * lag.max():.1f} ms "
+          f"(at t = {t[np.argmax(lag)]:.3f} s)")
+    assert np.all(lag > -0.005), "a tick went out before its time"
+    return t, lag
+
+
+@pytest.mark.xfail(reason="issue 8: today's plant runs the rigid reference at about 0.2x real time at 1 kHz output "
+                          "(0.2 s of motion in about 1 s, its first sample 150-200 ms after the command, measured "
+                          "on this machine: 197 ms, largest lag 861 ms); the kinematic fast path is to bring it "
+                          "beyond 50x: then this passes, and the mark goes", strict=False)
+def test_plant_paced_at_real_time(harness_factory, processes):
+    """The requirement: at 1x, first sample within 50 ms of the command, every tick within 50 ms of its time."""
+    _t, lag = _paced_run(harness_factory(64), processes, 64, 1.0)
+    assert lag[0] <= MAX_LAG_S, f"first sample {1e3 * lag[0]:.1f} ms after the command"
+    assert lag.max() <= MAX_LAG_S, f"the plant fell {1e3 * lag.max():.1f} ms behind real time"
+
+
+def test_plant_pacing_holds_a_pace_it_can_keep(harness_factory, processes):
+    """At 0.05x (a pace today's plant keeps) the ticks go out on time, never early (checked in
+    _paced_run), and once the start-up (model build, start pose, first step) is caught up they hold
+    the pace: over the second half their median lag stays within 50 ms (the median, not the
+    maximum: this machine's two cores are shared, and a loaded moment delays single deliveries)."""
+    t, lag = _paced_run(harness_factory(66), processes, 66, 0.05)
+    late = t >= t[0] + 0.5 * (t[-1] - t[0])
+    assert np.median(lag[late]) <= MAX_LAG_S, f"{1e3 * np.median(lag[late]):.1f} ms behind in the second half"
+
+
+def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, processes):
+    domain = 65
+    h = harness_factory(domain)
+    cells = ("/cell1", "/cell2")
+    topics = {}
+    for cell in cells:
+        topics[cell + contract.JOINT_STATES] = JointState
+        topics[cell + contract.EE_POSITION] = PointStamped
+        topics[cell + contract.DIAGNOSTICS] = DiagnosticArray
+    topics[contract.JOINT_STATES] = JointState                       # the un-namespaced name: must stay silent
+    col = h.add(Arrivals("ns_collector", topics, **h.kw()))
+    talker = h.add(Node("ns_commander", **h.kw()))
+    pubs = {cell: talker.create_publisher(JointTrajectory, cell + contract.JOINT_REFERENCE, LATCHED_QOS)
+            for cell in cells}
+    for cell in cells:
+        processes(f"plant{cell[1:]}", "plant", domain, "-r", f"__ns:={cell}", "-p", "diagnostics_rate_hz:=10.0",
+                  "-p", "markers_rate_hz:=0.0")
+    h.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
+               and all(col.count_publishers(c + contract.JOINT_STATES) >= 1 for c in cells),
+               what="both plants", on_fail=processes.logs)
+    time.sleep(1.0)
+    command = _command(500.0)
+    n = len(command.t)
+    start = {"/cell1": 1.0, "/cell2": 2.0}                           # each cell's command stamped apart
+    for cell in cells:
+        pubs[cell].publish(command_to_trajectory(command, header_t_s=start[cell]))
+    h.wait_for(lambda: all(col.count(c + t) >= n for c in cells for t in (contract.JOINT_STATES, contract.EE_POSITION)),
+               timeout=60.0, what="both twins' samples", on_fail=processes.logs)
+    h.wait_for(lambda: all(any("1 commands run" in s.message for _a, m in col.got[c + contract.DIAGNOSTICS]
+                               for s in m.status) for c in cells), what="both plants' diagnostics")
+    time.sleep(0.3)
+    for cell in cells:
+        for topic in (contract.JOINT_STATES, contract.EE_POSITION):
+            stamps = np.array([stamp_ns(m.header.stamp) for _a, m in col.got[cell + topic]])
+            expected = np.round((start[cell] + command.t) * NS).astype(np.int64)
+            assert len(stamps) == n and np.array_equal(np.sort(stamps), expected), (cell, topic)
+        names = {s.name for _a, m in col.got[cell + contract.DIAGNOSTICS] for s in m.status}
+        assert names == {"delta_twin/plant"}, names
+        messages = {s.message.split(";")[0] for _a, m in col.got[cell + contract.DIAGNOSTICS] for s in m.status}
+        assert not any(msg.startswith("2 commands run") for msg in messages), (cell, messages)   # not the other's
+    assert col.count(contract.JOINT_STATES) == 0
