@@ -332,7 +332,7 @@ class PlantNode(Node):
         pace = (f"; real time x{rtf:g}: first sample {1e3 * self.first_sample_lag_s:.1f} ms after the command, "
                 f"largest tick lag {1e3 * max(lags):.1f} ms") if rtf > 0 and lags else ""
         log.info(f"simulated and published {len(samples)} ticks of '{plant.name}' on "
-                 f"{self.joint_pub.topic_name} and {self.prefix}/delta/ee_* in "
+                 f"{self.joint_pub.topic_name} and {self.pos_pub.topic_name.rsplit('/', 1)[0]}/ee_* in "
                  f"{time.perf_counter() - wall0:.2f} s{pace}")
 
     def _failed(self, exc: Exception, where: str = "") -> None:

@@ -12,7 +12,8 @@ message's wall-clock arrival. DDS on loopback.
 - Namespaces (ROS_DOMAIN_ID 65): two plants under ``-r __ns:=/cell1`` and ``/cell2`` each get a
   command of their own (stamped differently) on their own /cellN/delta/joint_reference; each
   cell's /cellN/joint_states, /cellN/delta/ee_position and /cellN/diagnostics carry that cell's
-  samples only, and nothing reaches the un-namespaced /joint_states.
+  samples only, each cell's ``monitor`` (comparing its twin with itself) publishes that cell's
+  deviation rows only, and nothing reaches the un-namespaced /joint_states or /delta/deviation.
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PointStamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from delta_twin.core import contract  # noqa: E402
@@ -163,7 +165,9 @@ def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, pr
         topics[cell + contract.JOINT_STATES] = JointState
         topics[cell + contract.EE_POSITION] = PointStamped
         topics[cell + contract.DIAGNOSTICS] = DiagnosticArray
-    topics[contract.JOINT_STATES] = JointState                       # the un-namespaced name: must stay silent
+        topics[cell + contract.DEVIATION] = Float64MultiArray
+    topics[contract.JOINT_STATES] = JointState                       # the un-namespaced names: must stay silent
+    topics[contract.DEVIATION] = Float64MultiArray
     col = h.add(Arrivals("ns_collector", topics, **h.kw()))
     talker = h.add(Node("ns_commander", **h.kw()))
     pubs = {cell: talker.create_publisher(JointTrajectory, cell + contract.JOINT_REFERENCE, LATCHED_QOS)
@@ -171,16 +175,23 @@ def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, pr
     for cell in cells:
         processes(f"plant{cell[1:]}", "plant", domain, "-r", f"__ns:={cell}", "-p", "diagnostics_rate_hz:=10.0",
                   "-p", "markers_rate_hz:=0.0")
+        # each cell's monitor compares its twin with itself (measured_prefix ''): every residual 0
+        processes(f"monitor{cell[1:]}", "monitor", domain, "-r", f"__ns:={cell}", "-p", 'measured_prefix:=""',
+                  "-p", "diagnose:=false", "-p", "markers_rate_hz:=0.0")
     h.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
-               and all(col.count_publishers(c + contract.JOINT_STATES) >= 1 for c in cells),
-               what="both plants", on_fail=processes.logs)
+               and all(col.count_publishers(c + contract.JOINT_STATES) >= 1 for c in cells)
+               and all(col.count_publishers(c + contract.DEVIATION) >= 1 for c in cells)
+               # the collector's and the monitor's two (twin, measured) subscriptions
+               and all(talker.count_subscribers(c + contract.JOINT_STATES) >= 3 for c in cells),
+               what="both plants and monitors", on_fail=processes.logs)
     time.sleep(1.0)
     command = _command(500.0)
     n = len(command.t)
     start = {"/cell1": 1.0, "/cell2": 2.0}                           # each cell's command stamped apart
     for cell in cells:
         pubs[cell].publish(command_to_trajectory(command, header_t_s=start[cell]))
-    h.wait_for(lambda: all(col.count(c + t) >= n for c in cells for t in (contract.JOINT_STATES, contract.EE_POSITION)),
+    h.wait_for(lambda: all(col.count(c + t) >= n for c in cells
+                           for t in (contract.JOINT_STATES, contract.EE_POSITION, contract.DEVIATION)),
                timeout=60.0, what="both twins' samples", on_fail=processes.logs)
     h.wait_for(lambda: all(any("1 commands run" in s.message for _a, m in col.got[c + contract.DIAGNOSTICS]
                                for s in m.status) for c in cells), what="both plants' diagnostics")
@@ -190,8 +201,12 @@ def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, pr
             stamps = np.array([stamp_ns(m.header.stamp) for _a, m in col.got[cell + topic]])
             expected = np.round((start[cell] + command.t) * NS).astype(np.int64)
             assert len(stamps) == n and np.array_equal(np.sort(stamps), expected), (cell, topic)
+        rows = np.array([m.data for _a, m in col.got[cell + contract.DEVIATION]])
+        assert len(rows) == n and np.all(rows[:, 1:] == 0.0), cell
+        np.testing.assert_allclose(np.sort(rows[:, 0]), start[cell] + command.t, rtol=0, atol=1e-9)
         names = {s.name for _a, m in col.got[cell + contract.DIAGNOSTICS] for s in m.status}
-        assert names == {"delta_twin/plant"}, names
-        messages = {s.message.split(";")[0] for _a, m in col.got[cell + contract.DIAGNOSTICS] for s in m.status}
+        assert "delta_twin/plant" in names and "delta_twin/monitor" in names, names
+        messages = {s.message.split(";")[0] for _a, m in col.got[cell + contract.DIAGNOSTICS] for s in m.status
+                    if s.name == "delta_twin/plant"}
         assert not any(msg.startswith("2 commands run") for msg in messages), (cell, messages)   # not the other's
-    assert col.count(contract.JOINT_STATES) == 0
+    assert col.count(contract.JOINT_STATES) == 0 and col.count(contract.DEVIATION) == 0
