@@ -23,7 +23,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from delta_twin.core.errors import DeltaTwinError
 from delta_twin.core.contract import (CLOCK, EE_POSITION, EE_VELOCITY, FRAME, JOINT_REFERENCE, JOINT_STATES,
-                                      MOTOR_NAMES, TOPIC_TYPES)
+                                      MOTOR_NAMES, ROBOT_MARKERS, TOPIC_TYPES)
 from delta_twin.core.trajectory import JointCommand
 
 NS = 1_000_000_000
@@ -240,14 +240,20 @@ def message_class(msgtype: str):
 
 
 def header_stamp_ns(cdr: bytes, msgtype: str) -> int | None:
-    """The sample stamp of a serialised message of STAMPED_TYPES (its first Header or Time), else None.
+    """The sample stamp of a serialised message of STAMPED_TYPES (its first Header or Time), or of a
+    MarkerArray (its first marker's header), else None.
 
     CDR: 4 bytes of encapsulation (byte 1 odd = little endian), then int32 sec, uint32 nanosec.
     """
-    if msgtype not in STAMPED_TYPES or len(cdr) < 12:
+    little = bool(cdr[1] & 1) if len(cdr) > 1 else True
+    offset = 4
+    if msgtype == TOPIC_TYPES[ROBOT_MARKERS]:       # a sequence of Markers: the first one's header
+        if len(cdr) < 16 or struct.unpack_from("<I" if little else ">I", cdr, 4)[0] == 0:
+            return None
+        offset = 8
+    elif msgtype not in STAMPED_TYPES or len(cdr) < 12:
         return None
-    fmt = "<iI" if cdr[1] & 1 else ">iI"
-    sec, nanosec = struct.unpack_from(fmt, cdr, 4)
+    sec, nanosec = struct.unpack_from("<iI" if little else ">iI", cdr, offset)
     return sec * NS + nanosec
 
 
