@@ -146,3 +146,17 @@ def test_deviation_arrow_magnified_and_coloured():
     assert deviation_level(e, None) is None
     grey = deviation_marker(p, p + e, 7)
     assert grey["color"]["r"] == grey["color"]["g"] == grey["color"]["b"]
+
+
+def test_robot_view_renders_a_bag(tmp_path, kinematic_run):
+    """study.robot_view: the bag's markers drawn with matplotlib (the README's picture)."""
+    from delta_twin.study.robot_view import marker_frames, render_robot_view
+
+    cfg, command, result, _kin = kinematic_run
+    bag = write_run_bag(tmp_path / "run", result, command, robot=cfg.robot)
+    frames = marker_frames(bag)
+    assert list(frames) == [ROBOT_MARKERS] and len(frames[ROBOT_MARKERS]) == 11
+    png = render_robot_view(bag, tmp_path / "view.png", frames=3)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    with pytest.raises(ValueError, match="no /delta/robot_markers"):
+        marker_frames(write_run_bag(tmp_path / "plain", result, command))
