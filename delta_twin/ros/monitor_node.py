@@ -337,7 +337,7 @@ class MonitorNode(Node):
             return
         markers = robot_markers(pose, t_ns, ns="measured", color=MEASURED_COLOR, deformation_scale=1.0)
         if "p" in measured:
-            tool = dict(markers[-1])
+            tool = dict(next(mk for mk in markers if mk["ns"] == "measured/tool"))
             tool.update(ns="measured/tool_measured", type=SPHERE, header={"stamp": stamp_dict(t_ns),
                                                                           "frame_id": contract.FRAME})
             tool["pose"] = {"position": {"x": float(measured["p"][0]), "y": float(measured["p"][1]),
