@@ -255,8 +255,10 @@ class KinematicAnalysis:
         moment_arm = moment[:, :, 0::2] + moment[:, :, 1::2]
         gravity = _cross(0.5 * (mo["tip"] - self._pivot), self.crank_mass * self._g)
         tau = self.crank_axis_inertia * ddq + _dot(moment_arm - gravity, self._a) - motor_effects
+        ball = mo["tip"][:, :, k] + self._ball_offset                            # crank side; ideal joints:
+        centres = self._joint_order(ball, ball + L * e)                          # each ball on its socket centre
         return {"tau": tau, "p": mo["p"], "v": mo["v"], "a": mo["a"], "q": q, "dq": dq, "ddq": ddq,
-                "energy": self._energy(mo, dq), "joint_forces": forces}
+                "energy": self._energy(mo, dq), "joint_forces": forces, "balls": centres, "sockets": centres}
 
     def _loads(self, motion: RigidMotion):
         """The effects' torques on the rods at the crank and platform ends (3, N, 6) and on the motors (N, 3)."""

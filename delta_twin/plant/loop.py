@@ -168,6 +168,7 @@ class Plant:
         self._nu = len(self._uv)
         self._zeros = np.zeros(m.nv)
         self._needs_forces = any(e.uses_joint_forces for e in self.effects)
+        self._flexible = any(len(rod.joint_ids) > 1 for rod in self._dm.rods)
         self._prepare_indices()
         # friction depends on the joint forces and they on friction: start from no joint force (the
         # frictionless solve) and repeat twice; the loop gain is about 1e-3, so this converges to 1e-6,
@@ -281,7 +282,12 @@ class Plant:
             "energy": 0.5 * v @ M @ v + pin.computePotentialEnergy(m, d, q),
             "joint_forces": state.joint_forces,
             "closure_error": float(np.max(np.abs(err))) if closures else 0.0,
+            # the bodies, for drawing (core.drawing): ball and socket centres, a flexible rod's joints
+            "balls": pos[:n_sj].copy(), "sockets": pos[n_sj:].copy(),
         }
+        if self._flexible:
+            out["rod_nodes"] = np.array([[d.oMi[j].translation for j in rod.joint_ids] + [pos[2 * i + 1]]
+                                         for i, rod in enumerate(dm.rods)])
         return dy, out
 
     def _reactions(self, q, v, a_u, ddqm, lam, idx, all_joints=False) -> np.ndarray:
@@ -451,7 +457,7 @@ class Plant:
             if progress is not None:
                 progress(float(t[-1]), t_end)
             for j, tj in enumerate(t):
-                row = {key: out[key][j] for key in _ROW_KEYS}
+                row = {key: out[key][j] for key in _ROW_KEYS + ("balls", "sockets")}
                 row["closure_error"] = 0.0
                 yield float(tj), row
         self.last_stream_info = {"n_steps": 0, "n_evaluations": int(self.n_evaluations)}
@@ -483,10 +489,12 @@ class Plant:
         """The PlantResult of a streamed run: its (t, outputs) samples, in order."""
         t_out = np.array([t for t, _row in samples])
         rows = [row for _t, row in samples]
-        stack = {k: np.array([r[k] for r in rows]) for k in _ROW_KEYS}
+        keys = _ROW_KEYS + tuple(k for k in _BODY_KEYS if k in rows[0])
+        stack = {k: np.array([r[k] for r in rows]) for k in keys}
         return self._result(t_out, stack, max(r["closure_error"] for r in rows), wall_time_s)
 
     def _result(self, t_out, stack: dict, closure_error: float, wall_time_s: float) -> PlantResult:
+        bodies = {f"{k}_m": stack[k] for k in _BODY_KEYS if k in stack}     # for drawing (core.drawing)
         stack = {k: stack[k] for k in _ROW_KEYS}
         info = {
             "wall_time_s": wall_time_s,
@@ -499,12 +507,16 @@ class Plant:
             "energy_J": stack.pop("energy"),
             "joint_forces_N": stack.pop("joint_forces"),
             "effects": {e.name: e.report() for e in self.effects},
+            **bodies,
         }
         return PlantResult(t=t_out, scenario=self.name, info=info, **stack)
 
 
 #: the outputs of every sample (besides the closure error), in PlantResult and in every streamed row
 _ROW_KEYS = ("q", "dq", "ddq", "tau", "p", "v", "a", "energy", "joint_forces")
+#: the bodies' positions [m] where a plant gives them (ball and socket centres (12, 3), a flexible rod's
+#: joints), kept in PlantResult.info as KEY_m for drawing (core.drawing)
+_BODY_KEYS = ("balls", "sockets", "rod_nodes")
 
 
 def _command_samples(command, t: np.ndarray):
