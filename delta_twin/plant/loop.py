@@ -72,25 +72,28 @@ class SampledCommand:
 
     def __init__(self, command: JointCommand):
         self.command = command
-        y = np.stack([command.q, command.dq, command.ddq], axis=1)  # (N, 3 derivs, 3 joints)
-        self._poly = [BPoly.from_derivatives(command.t, y[:, :, k]) for k in range(3)]
+        # the quintic Hermite pieces' Bernstein control points in closed form (what BPoly.from_derivatives
+        # computes interval by interval, in Python: 120 ms for a 201-sample command, 0.1 ms here)
+        h = np.diff(command.t)[:, None]
+        q0, q1, d0, d1 = command.q[:-1], command.q[1:], command.dq[:-1], command.dq[1:]
+        a0, a1 = command.ddq[:-1], command.ddq[1:]
+        control = np.stack([q0, q0 + h * d0 / 5, q0 + 2 * h * d0 / 5 + h * h * a0 / 20,
+                            q1 - 2 * h * d1 / 5 + h * h * a1 / 20, q1 - h * d1 / 5, q1])   # (6, N - 1, 3)
+        self._poly = BPoly(control, command.t)
         self.t0, self.t1 = float(command.t[0]), float(command.t[-1])
 
     def evaluate_many(self, t: np.ndarray):
         """q, dq, ddq (N, 3) at the stamps t at once."""
         tc = np.clip(t, self.t0, self.t1)
         inside = ((t >= self.t0) & (t <= self.t1))[:, None]
-        q = np.stack([p(tc) for p in self._poly], axis=1)
-        dq = np.stack([p(tc, 1) for p in self._poly], axis=1) * inside
-        ddq = np.stack([p(tc, 2) for p in self._poly], axis=1) * inside
-        return q, dq, ddq
+        return self._poly(tc), self._poly(tc, 1) * inside, self._poly(tc, 2) * inside
 
     def evaluate(self, t: float):
         tc = min(max(t, self.t0), self.t1)
         inside = self.t0 <= t <= self.t1
-        q = np.array([p(tc) for p in self._poly])
-        dq = np.array([p(tc, 1) for p in self._poly]) if inside else np.zeros(3)
-        ddq = np.array([p(tc, 2) for p in self._poly]) if inside else np.zeros(3)
+        q = self._poly(tc)
+        dq = self._poly(tc, 1) if inside else np.zeros(3)
+        ddq = self._poly(tc, 2) if inside else np.zeros(3)
         return q, dq, ddq
 
 

@@ -7,8 +7,8 @@ message's wall-clock arrival. DDS on loopback.
   model, 1 kHz command and output) gets a command; the sample for stamp t is due (t - t_0) / f
   after the command was sent. The documented requirement at f = 1: the first sample within 50 ms
   of the command, and every tick within 50 ms of its due time over the whole motion (each tick's
-  lag against the wall clock is measured and printed); today's plant is too slow for it (xfail,
-  issue 8), so the pacing itself is also checked at f = 0.05, a pace it keeps.
+  lag against the wall clock is measured and printed); the rigid model is solved by the kinematic
+  analysis (issue 8), far faster than real time. The pacing is also checked at f = 0.05.
 - Namespaces (ROS_DOMAIN_ID 65): two plants under ``-r __ns:=/cell1`` and ``/cell2`` each get a
   command of their own (stamped differently) on their own /cellN/delta/joint_reference; each
   cell's /cellN/joint_states, /cellN/delta/ee_position and /cellN/diagnostics carry that cell's
@@ -135,10 +135,6 @@ def _paced_run(h, processes, domain: int, factor: float):
     return t, lag
 
 
-@pytest.mark.xfail(reason="issue 8: today's plant runs the rigid reference at about 0.2x real time at 1 kHz output "
-                          "(0.2 s of motion in about 1 s, its first sample 150-200 ms after the command, measured "
-                          "on this machine: 197 ms, largest lag 861 ms); the kinematic fast path is to bring it "
-                          "beyond 50x: then this passes, and the mark goes", strict=False)
 def test_plant_paced_at_real_time(harness_factory, processes):
     """The requirement: at 1x, first sample within 50 ms of the command, every tick within 50 ms of its time."""
     _t, lag = _paced_run(harness_factory(64), processes, 64, 1.0)
