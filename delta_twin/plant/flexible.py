@@ -1,0 +1,751 @@
+"""Fast plant for elastic rods (S2, S4): the rods' bending linearised about the rigid robot's motion.
+
+Assumption (``ASSUMPTION``, also in every result's ``info["assumption"]``)
+--------------------------------------------------------------------------
+The rods' elastic deflection is small (bending angles of a few milliradians on the paper's
+motion) and their modes (the pinned-pinned bending pairs, 33 Hz and up with the built-in rods)
+are stiff compared with the changes of the rigid motion, so the motion is the rigid robot's
+motion plus a small elastic correction:
+
+* the rigid motion is fixed by the prescribed motors alone (kinematic analysis): with straight
+  rods (bending coordinates b = 0) the motor angles fix every body; its velocities and
+  accelerations follow from the loop-closure Jacobians, its joint loads from Pinocchio's RNEA;
+* the bending coordinates b (8 per rod: 4 two-axis bending joints) obey the linear
+  time-varying system   M_r(t) b'' + C_r(t) b' + K_r(t) b = F(t),   the full model's equations
+  (``delta_twin.plant.loop.Plant``: Pinocchio tree, loops closed at the platform-side balls)
+  linearised about the rigid motion and projected on the loop-consistent bending directions
+  q = q_rigid + T(t) b. M_r = T^T M T; C_r and K_r hold the structural damping and stiffness
+  (``RodFlexibility``) plus every first-order term of the moving robot: Coriolis and gyroscopic
+  terms, centrifugal stiffening, and the geometric stiffness of the loop forces (the rod's axial
+  force acting on the bent rod), all from Pinocchio's RNEA derivatives
+  (``computeRNEADerivatives``); F = -T^T RNEA(rigid motion) are the rigid motion's inertial and
+  gravity loads on the rods. To first order the bending moves neither the platform nor another
+  rod (a rod's chord keeps its length), so the system splits into 6 systems of 8 coordinates;
+* second order where it is the first visible effect: a bent rod's chord is shorter by
+  dL = -1/2 b^T Q b (tens of micrometres on the paper's motion), which moves the platform and
+  P (r_P is asked within 1 um) and changes the platform's and rods' inertial loads on the motors;
+* outputs: torques, joint forces, P, v_P, a_P are the rigid values plus these linear (and the
+  chord-length) corrections, evaluated vectorised at the output stamps.
+
+Where it holds: small deflection (checked: ``MAX_BENDING_RAD``) and the structure above
+(checked numerically at every node: the bending does not move the platform to first order).
+Where a check fails, ``run`` warns and, by default, falls back to the full model (``Plant``).
+
+Numerics
+--------
+The linear system's matrices are built at nodes every ``NODE_SPACING_S`` (Pinocchio: CRBA, RNEA,
+RNEA derivatives, frame Jacobians), splined in time (their time derivatives, needed for
+dT/dt and d2T/dt2, from the splines), and frozen at each node interval's midpoint; the rigid
+loads are split at each node into their parts in d2q/dt2, in (dq/dt)(dq/dt) and gravity, so
+that the command's own rates and accelerations enter at every stamp (any smooth command, not
+only the quintic). Within an interval the system is integrated exactly for a forcing linear
+between steps (matrix exponential and phi-functions by Taylor series, ||A h|| <= 1/2), one step
+per output stamp or finer (``simulation.max_step_s`` and the Taylor bound).
+
+Friction (S4): the ball-joint friction of ``effects/friction.py`` (its law, its parameters) is
+evaluated at every stamp on the linearised motion: the joints' relative angular velocities
+include the rods' elastic end rotations, and the joint forces are the rigid ones plus the
+elastic correction plus friction's own feedback (three passes, as in ``Plant``: the loop gain is
+about 1e-3). Friction's torques enter the motor torques and the joint forces; their effect on
+the bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is left out.
+
+Entry point for the lead: ``FlexiblePlant.from_config(cfg).run(command, t_out)``, valid where
+``flexible_path_applies(cfg)`` is true (flexibility on, no clearance, only effects this path
+models); ``simulate_flexible(cfg)`` mirrors ``loop.simulate``.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from typing import Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+import scipy.linalg
+from scipy.interpolate import BPoly, CubicSpline
+
+from delta_twin.core.errors import KinematicsError, SimulationError
+from delta_twin.core.kinematics import PARALLEL_MARGIN, SERIAL_MARGIN, Z
+from delta_twin.core.results import PlantResult
+from delta_twin.core.robot import RobotParams
+from delta_twin.core.settings import Config, SimulationSettings
+from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
+from delta_twin.effects import build_effects
+from delta_twin.effects.base import Effect, ModelSpec
+from delta_twin.plant.model import DeltaModel
+
+LWA = pin.LOCAL_WORLD_ALIGNED
+#: CHOSEN: spacing of the nodes where the linear system is built [s]: the paper's 0.2 s motion
+#: changes its configuration on tens of milliseconds; halving it changes the outputs by < 1e-4
+#: of the tolerances (tests/integration/test_flexible_fast.py)
+NODE_SPACING_S = 5e-3
+#: CHOSEN: largest |bending angle| [rad] for which the linearisation is trusted: the neglected
+#: terms are O(angle^2) against the O(angle) kept, so 0.02 rad keeps them below 2 % of the
+#: elastic correction (on the paper's motion the rods bend by about 3e-3 rad: 0.3 %)
+MAX_BENDING_RAD = 0.02
+#: CHOSEN: the bending must leave the platform still to first order; a larger platform row of
+#: T (m per rad) means the structure assumed is not the model's
+MAX_PLATFORM_COUPLING = 1e-9
+#: CHOSEN: Taylor series bound ||A h||_1 for the exact step (error < 0.5^15 / 15! ~ 2e-17)
+TAYLOR_NORM = 0.5
+TAYLOR_TERMS = 16
+#: effects this path models (anything else: use Plant)
+SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
+
+ASSUMPTION = (
+    "linearised elastic rods: the rigid robot's motion (fixed by the motors) plus a small elastic "
+    "correction; bending coordinates obey the full model linearised about the rigid motion (Pinocchio "
+    "RNEA derivatives: mass, damping, stiffness incl. centrifugal and geometric stiffness), first order in "
+    "the bending, plus the chord shortening (second order) for the platform and P; valid while the rods "
+    f"bend by less than {MAX_BENDING_RAD} rad and their modes stay above the motion's content; "
+    "friction (S4) evaluated on that motion, its effect on the bending left out")
+
+
+def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
+    """(True, "") where ``FlexiblePlant`` models the config's effects, else (False, why)."""
+    effects = cfg_or_effects
+    if isinstance(cfg_or_effects, Config):
+        effects = build_effects(cfg_or_effects)
+    names = [e.name for e in effects]
+    if "flexibility" not in names:
+        return False, "no flexibility effect: the rods are rigid (use the rigid/kinematic path)"
+    other = [n for n in names if n not in SUPPORTED_EFFECTS]
+    if other:
+        return False, f"effects {', '.join(other)} are not modelled by the linearised flexible path"
+    return True, ""
+
+
+def _quintic_like(command):
+    """A vectorised evaluate(t_array) -> (q, dq, ddq) for the command."""
+    if isinstance(command, JointCommand):
+        y = np.stack([command.q, command.dq, command.ddq], axis=1)
+        polys = [BPoly.from_derivatives(command.t, y[:, :, k]) for k in range(3)]
+        t0, t1 = float(command.t[0]), float(command.t[-1])
+
+        def evaluate(t):
+            t = np.asarray(t, dtype=float)
+            tc = np.clip(t, t0, t1)
+            inside = ((t >= t0) & (t <= t1))[:, None]
+            q = np.stack([p(tc) for p in polys], axis=1)
+            dq = np.stack([p(tc, 1) for p in polys], axis=1) * inside
+            ddq = np.stack([p(tc, 2) for p in polys], axis=1) * inside
+            return q, dq, ddq
+
+        return evaluate, t0, t1
+    if isinstance(command, QuinticTrajectory):
+        return command.evaluate, 0.0, command.duration_s
+    # any object with evaluate(t) -> (q, dq, ddq) for a scalar t
+    t0 = float(getattr(command, "t0", 0.0))
+    t1 = float(getattr(command, "t1", getattr(command, "duration_s", 0.0)))
+
+    def evaluate(t):
+        rows = [command.evaluate(float(ti)) for ti in np.asarray(t, dtype=float)]
+        return tuple(np.array([r[i] for r in rows]) for i in range(3))
+
+    return evaluate, t0, t1
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _phi_functions(A: np.ndarray, h: float):
+    """exp(A h), h phi1(A h), h phi2(A h) for a stack of matrices (..., n, n).
+
+    Taylor series on h / 2^s with ||A h / 2^s||_1 <= TAYLOR_NORM, then s doublings:
+    E(2h) = E^2, P1(2h) = (E + I) P1, P2(2h) = (E P2 + P2 + P1) / 2, where
+    P1(h) = int_0^h exp(A (h - s)) ds and P2(h) = int_0^h exp(A (h - s)) s / h ds.
+    """
+    norm = float(np.max(np.abs(A).sum(axis=-2))) * h
+    squarings = max(0, int(math.ceil(math.log2(norm / TAYLOR_NORM)))) if norm > 0 else 0
+    hs = h / 2**squarings
+    Z_ = A * hs
+    n = A.shape[-1]
+    eye = np.broadcast_to(np.eye(n), A.shape)
+    E = eye.copy()
+    P1 = eye.copy()
+    P2 = eye / 2.0
+    term = eye.copy()
+    for k in range(1, TAYLOR_TERMS):
+        term = term @ Z_
+        E = E + term / math.factorial(k)
+        P1 = P1 + term / math.factorial(k + 1)
+        P2 = P2 + term / math.factorial(k + 2)
+    P1, P2 = hs * P1, hs * P2
+    for _ in range(squarings):
+        P2 = 0.5 * (E @ P2 + P2 + P1)
+        P1 = E @ P1 + P1
+        E = E @ E
+    return E, P1, P2
+
+
+class _Kinematics:
+    """Vectorised closed-form kinematics of P (the formulas of core/kinematics.DeltaKinematics, over N samples)."""
+
+    def __init__(self, kin):
+        self.kin = kin
+        self.u = kin.u
+        self.l0, self.l1, self.L, self.tool = kin.l0, kin.l1, kin.L, kin.tool
+
+    def centres(self, q):
+        return ((self.l0 + self.l1 * np.cos(q))[..., None] * self.u
+                - (self.l1 * np.sin(q))[..., None] * Z)
+
+    def motion(self, q, dq, ddq):
+        """P, v_P, a_P (N, 3) and the serial/parallel singularity measures (N, 3), (N,)."""
+        c = self.centres(q)
+        dc = (-self.l1 * np.sin(q))[..., None] * self.u - (self.l1 * np.cos(q))[..., None] * Z
+        ddc = (-self.l1 * np.cos(q))[..., None] * self.u + (self.l1 * np.sin(q))[..., None] * Z
+        e1 = c[:, 1] - c[:, 0]
+        e2 = c[:, 2] - c[:, 0]
+        n = np.cross(e1, e2)
+        A = np.stack([e1, e2], axis=1)                                   # (N, 2, 3)
+        b = 0.5 * np.stack([np.einsum("ij,ij->i", e1, c[:, 1] + c[:, 0]),
+                            np.einsum("ij,ij->i", e2, c[:, 2] + c[:, 0])], axis=1)
+        AAt = A @ np.swapaxes(A, 1, 2)
+        x0 = np.einsum("nji,nj->ni", A, np.linalg.solve(AAt, b[..., None])[..., 0])
+        d = n / np.linalg.norm(n, axis=1)[:, None]
+        w = x0 - c[:, 0]
+        bq = np.einsum("ij,ij->i", w, d)
+        cq = np.einsum("ij,ij->i", w, w) - self.L**2
+        disc = bq * bq - cq
+        if np.any(disc < 0):
+            raise KinematicsError("the command leaves the reachable workspace: no assembly "
+                                  f"(first at sample {int(np.argmax(disc < 0))})")
+        roots = np.stack([-bq + np.sqrt(disc), -bq - np.sqrt(disc)], axis=1)
+        pts = x0[:, None, :] + roots[..., None] * d[:, None, :]
+        pick = np.argmin(pts[..., 2], axis=1)
+        centre = pts[np.arange(len(q)), pick]
+        wv = centre[:, None, :] - c                                      # (N, 3 arms, 3)
+        jq = np.einsum("nij,nij->ni", wv, dc)
+        v = np.linalg.solve(wv, (jq * dq)[..., None])[..., 0]
+        wdot = v[:, None, :] - dc * dq[..., None]
+        rhs = jq * ddq + np.einsum("nij,nij->ni", wv, ddc) * dq**2 - np.einsum("nij,nij->ni", wdot, wdot)
+        a = np.linalg.solve(wv, rhs[..., None])[..., 0]
+        norms = np.linalg.norm(wv, axis=2)
+        serial = jq / (norms * self.l1)
+        parallel = np.abs(np.linalg.det(wv / norms[..., None]))
+        return centre + self.tool, v, a, serial, parallel
+
+
+class FlexiblePlant:
+    """The plant with elastic rods, linearised about the rigid motion (see the module docstring).
+
+    Same inputs as ``Plant`` (robot, effects, simulation, name) and the same ``run`` result
+    (a PlantResult with t, q, dq, ddq, tau, p, v, a and info: energy_J, joint_forces_N, effects,
+    n_steps, ..., plus ``assumption`` and ``flexible``: the checks of the assumption).
+    """
+
+    def __init__(self, robot: RobotParams, effects: Sequence[Effect] = (),
+                 simulation: SimulationSettings | None = None, name: str = "S2",
+                 node_spacing_s: float = NODE_SPACING_S, fallback: bool = True):
+        if simulation is None:
+            raise SimulationError(f"{name}: the plant needs its simulation settings (output rate, max_step_s)")
+        ok, why = flexible_path_applies(list(effects))
+        if not ok:
+            raise SimulationError(f"{name}: the linearised flexible path does not apply: {why}")
+        self.robot, self.effects, self.simulation, self.name = robot, list(effects), simulation, name
+        self.node_spacing_s = float(node_spacing_s)
+        self.fallback = fallback
+        spec = ModelSpec(robot)
+        for effect in self.effects:
+            effect.configure(spec)
+        if spec.clearance:
+            raise SimulationError(f"{name}: the linearised flexible path does not model clearance")
+        self.dm = DeltaModel(spec)
+        for effect in self.effects:
+            effect.bind(self.dm)
+        self.flex = next(e for e in self.effects if e.name == "flexibility")
+        self.friction = next((e for e in self.effects if e.name == "friction"), None)
+        self._prepare_indices()
+
+    @classmethod
+    def from_config(cls, cfg: Config, **kwargs) -> "FlexiblePlant":
+        return cls(cfg.robot, build_effects(cfg), cfg.simulation, cfg.scenario_name, **kwargs)
+
+    # -- structure ----------------------------------------------------------------------------
+    def _prepare_indices(self) -> None:
+        dm, m = self.dm, self.dm.model
+        self.model = m
+        self.data = dm.data               # one Pinocchio data (creating one costs ~10 ms on this model)
+        self.mv = dm.motor_v
+        self.rods = dm.rods
+        self.bv = np.concatenate([np.r_[sl.start:sl.stop] for rod in self.rods for sl in rod.bending_v])
+        self.nb_rod = 2 * len(self.rods[0].bending_v)
+        self.univ_joint = [rod.joint_ids[0] for rod in self.rods]
+        self.univ_v = np.array([[m.joints[j].idx_v, m.joints[j].idx_v + 1] for j in self.univ_joint])
+        jt = m.joints[dm.platform_joint - 1]
+        jr = m.joints[dm.platform_joint]
+        self.plat_q = np.r_[jt.idx_q:jt.idx_q + 3]
+        self.plat_v = np.r_[jt.idx_v:jt.idx_v + 3, jr.idx_v:jr.idx_v + 3]
+        self.p0 = m.jointPlacements[dm.platform_joint - 1].translation.copy()
+        self.dv = np.concatenate([self.univ_v.ravel(), self.plat_v])        # dependent coordinates (18)
+        rod_index = {(rod.arm, rod.rod): i for i, rod in enumerate(self.rods)}
+        self.closure_rod = [rod_index[(c.arm, c.rod)] for c in dm.closures]
+        assert self.closure_rod == list(range(len(self.rods))), "closures in rod order"
+        self.closure_parent = [m.frames[c.ball_frame].parentJoint for c in dm.closures]
+        self.closure_r = [m.frames[c.ball_frame].placement.translation.copy() for c in dm.closures]
+        self.rod_mass = np.array([sum(m.inertias[j].mass for j in rod.joint_ids) for rod in self.rods])
+        # spherical joints in dm.spherical order: crank side (end 1) -> crank force of its rod; platform side -> lambda
+        self.sph_rod = np.array([rod_index[(s.arm, s.rod)] for s in dm.spherical])
+        self.sph_end = np.array([s.end for s in dm.spherical])
+        # chord shortening dL = -1/2 b^T Q b of one rod (the rods are alike): cumulative bending angles
+        lengths = np.asarray(self.rods[0].element_lengths_m)
+        Lr = lengths.sum()
+        nj = len(lengths) - 1
+        C = np.tril(np.ones((nj + 1, nj)), -1)      # element e turned by the joints before it
+        Qp = C.T @ (np.diag(lengths) - np.outer(lengths, lengths) / Lr) @ C
+        Q = np.zeros((2 * nj, 2 * nj))
+        Q[0::2, 0::2] = Qp                              # rotations about local y (bending in x-z)
+        Q[1::2, 1::2] = Qp                              # rotations about local z (bending in x-y)
+        self.Q = Q
+        k, dmp = self.flex.k, self.flex.d
+        self.K_el = np.zeros(m.nv)
+        self.K_el[self.bv] = k
+        self.D_el = np.zeros(m.nv)
+        self.D_el[self.bv] = dmp
+        self._eye3 = np.eye(3)
+        self._eye_b = np.eye(len(self.bv))
+        self._zeros = np.zeros(m.nv)
+        self._lower = np.tril_indices(m.nv, -1)
+        self._diag = np.diag_indices(m.nv)
+        e = np.eye(3)
+        self._basis_v = [e[0], e[1], e[2], e[0] + e[1], e[0] + e[2], e[1] + e[2]]
+        self._grav_parts = np.zeros((10, len(self.rods), 3))
+        self._grav_parts[0] = -self.rod_mass[:, None] * m.gravity.linear[None, :]
+
+    # -- the rigid configuration ----------------------------------------------------------------
+    def _rigid_q(self, qm: np.ndarray, p_centre: np.ndarray) -> np.ndarray:
+        """Full configuration with straight rods at motor angles qm, platform centre p_centre."""
+        m, d, dm = self.model, self.data, self.dm
+        q = np.zeros(m.nq)
+        q[self.mv] = qm
+        q[self.plat_q] = p_centre - self.p0
+        pin.framesForwardKinematics(m, d, q)
+        L = self.robot.rod_length_m
+        for i, c in enumerate(dm.closures):
+            oM = d.oMi[self.univ_joint[i]]
+            dloc = oM.rotation.T @ (d.oMf[c.socket_frame].translation - oM.translation) / L
+            q[self.univ_v[i, 1]] = math.asin(max(-1.0, min(1.0, dloc[1])))
+            q[self.univ_v[i, 0]] = math.atan2(-dloc[2], dloc[0])
+        return q
+
+    # -- one node: the rigid motion's loads and the linear system ------------------------------
+    def _node(self, q: np.ndarray, dqm: np.ndarray, ddqm: np.ndarray) -> dict:
+        """The rigid motion at one node and the full model linearised about it (one Pinocchio data)."""
+        m, d, dm = self.model, self.data, self.dm
+        mv, dv, bv = self.mv, self.dv, self.bv
+        nv, nb, n_rod = m.nv, self.nb_rod, len(self.rods)
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        Phi = np.empty((3 * n_rod, nv))
+        err = 0.0
+        U = np.zeros((3 * n_rod, n_rod))
+        L = self.robot.rod_length_m
+        for i, c in enumerate(dm.closures):
+            Phi[3 * i:3 * i + 3] = (pin.getFrameJacobian(m, d, c.ball_frame, LWA)[:3]
+                                    - pin.getFrameJacobian(m, d, c.socket_frame, LWA)[:3])
+            socket = d.oMf[c.socket_frame].translation
+            err = max(err, float(np.max(np.abs(d.oMf[c.ball_frame].translation - socket))))
+            U[3 * i:3 * i + 3, i] = (socket - d.oMi[self.univ_joint[i]].translation) / L
+        Pinv = np.linalg.inv(Phi[:, dv])      # (18, 18): one inverse, then products (no multi-RHS solves)
+        Tm = np.zeros((nv, 3))
+        Tm[mv] = self._eye3
+        Tm[dv] = -Pinv @ Phi[:, mv]
+        T = np.zeros((nv, len(bv)))
+        T[bv] = self._eye_b
+        T[dv] = -Pinv @ Phi[:, bv]
+        TL = np.zeros((nv, n_rod))
+        TL[dv] = -Pinv @ U
+        JP = pin.getFrameJacobian(m, d, dm.tool_frame, LWA)[:3]
+        W = None
+        if self.friction is not None:
+            W = np.array([(pin.getFrameJacobian(m, d, s.ball_frame, LWA)[3:]
+                           - pin.getFrameJacobian(m, d, s.socket_frame, LWA)[3:]) for s in dm.spherical])
+        Jcom = np.array([pin.jacobianSubtreeCenterOfMass(m, d, q, j) for j in self.univ_joint])   # (6, 3, nv)
+        # rigid loads split into gravity, d2q/dt2 and (dq/dt)(dq/dt) parts: RNEA vector, rod momentum rates
+        zeros = self._zeros
+        g_tau = pin.rnea(m, d, q, zeros, zeros).copy()
+        parts_tau = np.empty((10, nv))
+        parts_mom = np.empty((10, n_rod, 3))            # rate of the rods' linear momentum (gravity part: 0)
+        parts_a = np.zeros((10, nv))
+        parts_tau[0] = g_tau
+        parts_mom[0] = 0.0
+        M = None
+        for c_, v3 in enumerate(self._basis_v):
+            v = Tm @ v3
+            pin.forwardKinematics(m, d, q, v, zeros)
+            gamma = np.concatenate([
+                pin.getFrameClassicalAcceleration(m, d, c.ball_frame, LWA).linear
+                - pin.getFrameClassicalAcceleration(m, d, c.socket_frame, LWA).linear for c in dm.closures])
+            a = parts_a[4 + c_]
+            a[dv] = -Pinv @ gamma
+            parts_tau[4 + c_] = pin.rnea(m, d, q, v, a) - g_tau
+            pin.centerOfMass(m, d, q, v, a, True)
+            parts_mom[4 + c_] = [self.rod_mass[i] * d.acom[j] for i, j in enumerate(self.univ_joint)]
+        for lst in (parts_tau, parts_mom, parts_a):      # polarisation: q0 q1, q0 q2, q1 q2 cross terms
+            lst[7] -= lst[4] + lst[5]
+            lst[8] -= lst[4] + lst[6]
+            lst[9] -= lst[5] + lst[6]
+        w = np.concatenate([[1.0], ddqm, dqm**2, [dqm[0] * dqm[1], dqm[0] * dqm[2], dqm[1] * dqm[2]]])
+        v_r = Tm @ dqm
+        parts_a[1:4] = Tm.T
+        a_r = w @ parts_a
+        for j in range(3):
+            parts_tau[1 + j] = pin.rnea(m, d, q, zeros, Tm[:, j]) - g_tau
+        parts_mom[1:4] = np.einsum("r,rxv,vj->jrx", self.rod_mass, Jcom, Tm)
+        # linearisation: RNEA derivatives with the rigid loop forces as external forces (local frames) ...
+        fext = pin.StdVec_Force()
+        for _ in range(m.njoints):
+            fext.append(pin.Force.Zero())
+        lam_parts = parts_tau[:, dv] @ Pinv                                   # (10, 18): Phi_d^-T R_d
+        lam_r = (w @ lam_parts).reshape(-1, 3)
+        Rs = []
+        for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
+            Rj = d.oMi[parent].rotation
+            f_loc = Rj.T @ lam_r[i]
+            fext[parent] = pin.Force(f_loc, np.cross(r, f_loc))
+            Rs.append(f_loc)
+        dtau_dq, dtau_dv, Mfull = pin.computeRNEADerivatives(m, d, q, v_r, a_r, fext)
+        Mfull = Mfull.copy()
+        Mfull[self._lower] = Mfull.T[self._lower]
+        Kq = dtau_dq.copy()
+        Dv = dtau_dv.copy()
+        # ... plus the turning of the world-fixed loop force in the rod's frame: -J^T G J_w
+        pin.computeJointJacobians(m, d, q)
+        for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
+            Jl = pin.getJointJacobian(m, d, parent, pin.LOCAL)
+            Sf = _skew(Rs[i])
+            G = np.vstack([Sf, _skew(r) @ Sf])
+            Kq -= Jl.T @ (G @ Jl[3:])
+        Kq[self._diag] += self.K_el
+        Dv[self._diag] += self.D_el
+        pin.computePotentialEnergy(m, d, q)
+        return {"T": T, "Tm": Tm, "TL": TL, "Pinv": Pinv, "M": Mfull, "Kq": Kq, "Dv": Dv,
+                "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
+                "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
+                "GP": JP @ TL, "Jcom": Jcom, "W": W, "err": err,
+                "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
+                "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
+                "p_mom": Mfull @ v_r, "grav": g_tau}
+
+    # -- a whole run ----------------------------------------------------------------------------
+    def run(self, command, t_out: np.ndarray | None = None,
+            progress: Callable[[float, float], None] | None = None) -> PlantResult:
+        """The run over ``command`` (QuinticTrajectory, JointCommand or any evaluate(t) command) at t_out."""
+        wall0 = time.perf_counter()
+        evaluate, t_start, t_end = _quintic_like(command)
+        sim = self.simulation
+        if t_out is None:
+            if isinstance(command, JointCommand):
+                t_out = command.t
+            else:
+                n = int(round((t_end - t_start) * sim.output_rate_hz)) + 1
+                t_out = np.linspace(t_start, t_end, n)
+        t_out = np.asarray(t_out, dtype=float)
+        if len(t_out) > 1 and np.any(np.diff(t_out) < 0):
+            raise SimulationError(f"{self.name}: output stamps must be in increasing order")
+        t0 = t_start - sim.settle_s
+        t_last = max(t_end, float(t_out[-1]) if len(t_out) else t_end)
+        n_nodes = max(4, int(math.ceil((t_last - t0) / self.node_spacing_s - 1e-9)) + 1)
+        nodes = np.linspace(t0, t_last, n_nodes)
+        kin = _Kinematics(self.dm.kin)
+        qn, dqn, ddqn = evaluate(nodes)
+        Pn, _, _, sn, pn = kin.motion(qn, dqn, ddqn)
+        self.dm.kin.check_path(nodes, qn, what=f"{self.name}: the command")
+        # -- nodes
+        rows = []
+        for k in range(n_nodes):
+            q = self._rigid_q(qn[k], Pn[k] - kin.tool)
+            rows.append(self._node(q, dqn[k], ddqn[k]))
+            if progress is not None:
+                progress(float(nodes[k]), t_end)
+        out = self._solve(rows, nodes, evaluate, kin, t0, t_out)
+        info = out["info"]
+        info["wall_time_s"] = time.perf_counter() - wall0
+        result = PlantResult(t=t_out, scenario=self.name, info=info,
+                             **{k: out[k] for k in ("q", "dq", "ddq", "tau", "p", "v", "a")})
+        problems = info["flexible"]["problems"]
+        if problems:
+            message = f"{self.name}: the linearised flexible path's assumption fails: {'; '.join(problems)}"
+            if not self.fallback:
+                warnings.warn(message + " (results kept: fallback off)", RuntimeWarning, stacklevel=2)
+                return result
+            warnings.warn(message + "; falling back to the full model (Plant)", RuntimeWarning, stacklevel=2)
+            from delta_twin.plant.loop import Plant
+            full = Plant(self.robot, build_effects_like(self.effects), self.simulation, self.name).run(
+                command, t_out=t_out, progress=progress)
+            full.info["assumption"] = "full model (fallback): " + message
+            full.info["flexible"] = info["flexible"]
+            return full
+        return result
+
+    def _solve(self, rows, nodes, evaluate, kin, t0, t_out) -> dict:
+        n_rod, nb = len(self.rods), self.nb_rod
+        dv, bv, mv = self.dv, self.bv, self.mv
+        nn = len(nodes)
+        stack = lambda key: np.array([r[key] for r in rows])
+        spl = lambda y: CubicSpline(nodes, y, axis=0)
+        cols = [slice(i * nb, (i + 1) * nb) for i in range(n_rod)]
+        # T, Tm, TL are nonzero on the dependent rows (18) only (T: plus the identity on the bending rows)
+        Td_ = stack("T")[:, dv]                                          # (n, 18, 48)
+        sT = spl(Td_)
+        Tdot, Tddot = sT(nodes, 1), sT(nodes, 2)
+        TLd_ = stack("TL")[:, dv]
+        sTL = spl(TLd_)
+        TLdot, TLddot = sTL(nodes, 1), sTL(nodes, 2)
+        Tmd_ = stack("Tm")[:, dv]
+        M, Dv, Kq = stack("M"), stack("Dv"), stack("Kq")
+
+        def times_T(X, Td, with_identity=True):
+            out = X[..., dv] @ Td
+            if with_identity:
+                out = out + X[..., bv]
+            return out
+
+        MT = times_T(M, Td_)
+        Cfull = 2 * times_T(M, Tdot, False) + times_T(Dv, Td_)          # coefficient of b' (69 x 48)
+        Kfull = times_T(M, Tddot, False) + times_T(Dv, Tdot, False) + times_T(Kq, Td_)   # of b
+        proj = lambda X: np.swapaxes(Td_, 1, 2) @ X[:, dv] + X[:, bv]   # T^T X
+        Mr, Cr, Kr = proj(MT), proj(Cfull), proj(Kfull)                  # (n, 48, 48)
+        blk = lambda X: np.stack([X[:, c, c] for c in cols], axis=1)     # per-rod diagonal blocks
+        Mb, Cb, Kb = blk(Mr), blk(Cr), blk(Kr)
+        off = Mr.copy()
+        for c in cols:
+            off[:, c, c] = 0.0
+        coupling = float(np.max(np.abs(off)) / np.max(np.abs(Mr)))
+        tm_proj = lambda X: X[:, mv] + np.swapaxes(Tmd_, 1, 2) @ X[:, dv]   # Tm^T X
+        Ga, Gv, Gq = tm_proj(MT), tm_proj(Cfull), tm_proj(Kfull)          # torque sensitivities (n, 3, 48)
+        MTL = M[..., dv] @ TLd_
+        Ha = tm_proj(MTL)
+        Hv = tm_proj(2 * M[..., dv] @ TLdot + Dv[..., dv] @ TLd_)
+        Hq = tm_proj(M[..., dv] @ TLddot + Dv[..., dv] @ TLdot)
+        # loop forces: the bending of rod r loads its own universal joint's rows only
+        uv = self.univ_v
+        Ua = np.stack([MT[:, uv[i]][:, :, cols[i]] for i in range(n_rod)], axis=1)      # (n, 6, 2, 8)
+        Uv = np.stack([Cfull[:, uv[i]][:, :, cols[i]] for i in range(n_rod)], axis=1)
+        Uq = np.stack([Kfull[:, uv[i]][:, :, cols[i]] for i in range(n_rod)], axis=1)
+        PdTu = np.swapaxes(stack("Pinv"), 1, 2)[:, :, :2 * n_rod]                    # (n, 18, 12)
+        Jcom = stack("Jcom")
+        Jloc = np.stack([Jcom[:, i][..., dv] @ Td_[:, :, cols[i]] + Jcom[:, i][..., bv[cols[i]]]
+                         for i in range(n_rod)], axis=1)                               # (n, 6, 3, 8)
+        # the elastic system, frozen at each node interval's midpoint
+        mids = 0.5 * (nodes[1:] + nodes[:-1])
+        Mm, Cm, Km = spl(Mb)(mids), spl(Cb)(mids), spl(Kb)(mids)        # (n-1, 6, 8, 8)
+        Minv = np.linalg.inv(Mm)
+        A = np.zeros(Mm.shape[:2] + (2 * nb, 2 * nb))
+        A[..., :nb, nb:] = np.eye(nb)
+        A[..., nb:, :nb] = -Minv @ Km
+        A[..., nb:, nb:] = -Minv @ Cm
+        # the step: at most max_step_s, dividing the output spacing
+        sim = self.simulation
+        h_max = sim.max_step_s
+        span = nodes[-1] - t0
+        uniform = len(t_out) > 1 and np.allclose(np.diff(t_out), t_out[1] - t_out[0], rtol=1e-9, atol=1e-12)
+        spacing = (t_out[1] - t_out[0]) if uniform else h_max
+        h = spacing / math.ceil(spacing / h_max - 1e-9)
+        n_steps = int(math.ceil(span / h - 1e-9))
+        grid = t0 + h * np.arange(n_steps + 1)
+        E, P1, P2 = _phi_functions(A, h)
+        G0 = (P1 - P2)[..., nb:] @ Minv                                     # input F, not M^-1 F
+        G1 = P2[..., nb:] @ Minv
+        # loads on the grid from the command's own rates and accelerations
+        sF = spl(stack("F_parts"))
+        qg, dqg, ddqg = evaluate(grid)
+        wg = self._weights(dqg, ddqg)
+        Fg = np.einsum("nc,nco->no", wg, sF(grid)).reshape(len(grid), n_rod, nb)
+        k_step = np.clip(np.searchsorted(nodes, 0.5 * (grid[1:] + grid[:-1])) - 1, 0, nn - 2)
+        c = np.einsum("srij,srj->sri", G0[k_step], Fg[:-1]) + np.einsum("srij,srj->sri", G1[k_step], Fg[1:])
+        # start: static sag under gravity (as RodFlexibility.initial_state)
+        x = np.zeros((n_rod, 2 * nb))
+        if self.flex.params["start_in_static_equilibrium"]:
+            F0 = stack("F_parts")[0, 0].reshape(n_rod, nb)                   # gravity part at the start
+            x[:, :nb] = np.linalg.solve(Kb[0], F0[..., None])[..., 0]
+        X = np.empty((len(grid), n_rod, 2 * nb))
+        X[0] = x
+        xs = x[..., None]
+        cs = c[..., None]
+        for s in range(n_steps):
+            xs = E[k_step[s]] @ xs + cs[s]
+            X[s + 1, :, :] = xs[..., 0]
+        k_grid = np.clip(np.searchsorted(nodes, grid, side="right") - 1, 0, nn - 2)
+        acc_grid = self._acc(X, Fg, Minv, Cm, Km, k_grid, nb)
+        # states at the output stamps: on the grid, or cubic Hermite between grid points
+        j = np.clip(np.round((t_out - t0) / h).astype(int), 0, n_steps)
+        if np.allclose(grid[j], t_out, rtol=0.0, atol=1e-9 * h):
+            b, bd, bdd = X[j, :, :nb], X[j, :, nb:], acc_grid[j]
+        else:
+            j = np.clip(np.searchsorted(grid, t_out, side="right") - 1, 0, n_steps - 1)
+            s_ = ((t_out - grid[j]) / h)[:, None, None]
+            b0, b1, v0, v1 = X[j, :, :nb], X[j + 1, :, :nb], X[j, :, nb:], X[j + 1, :, nb:]
+            a0, a1 = acc_grid[j], acc_grid[j + 1]
+            h00, h10 = 2 * s_**3 - 3 * s_**2 + 1, s_**3 - 2 * s_**2 + s_
+            h01, h11 = -2 * s_**3 + 3 * s_**2, s_**3 - s_**2
+            b = h00 * b0 + h10 * h * v0 + h01 * b1 + h11 * h * v1
+            bd = h00 * v0 + h10 * h * a0 + h01 * v1 + h11 * h * a1
+            kk = np.clip(np.searchsorted(nodes, t_out, side="right") - 1, 0, nn - 2)
+            Fo = np.einsum("nc,nco->no", self._weights(*evaluate(t_out)[1:]), sF(t_out)).reshape(len(t_out), n_rod, nb)
+            bdd = self._acc(np.concatenate([b, bd], axis=2), Fo, Minv, Cm, Km, kk, nb)
+        N = len(t_out)
+        B, Bd, Bdd = b.reshape(N, -1), bd.reshape(N, -1), bdd.reshape(N, -1)
+        # chord shortening of every rod and its rates
+        Q = self.Q
+        dL = -0.5 * np.einsum("nri,ij,nrj->nr", b, Q, b)
+        dLd = -np.einsum("nri,ij,nrj->nr", b, Q, bd)
+        dLdd = -(np.einsum("nri,ij,nrj->nr", bd, Q, bd) + np.einsum("nri,ij,nrj->nr", b, Q, bdd))
+        # outputs: rigid (the command's rates at every stamp) + elastic corrections
+        qo, dqo, ddqo = evaluate(t_out)
+        wo = self._weights(dqo, ddqo)
+        ko = np.clip(np.searchsorted(nodes, t_out, side="right") - 1, 0, nn - 2)
+        so = (t_out - nodes[ko]) / (nodes[ko + 1] - nodes[ko])
+
+        def lin(X):          # linear interpolation between nodes (the large, slowly varying sensitivities)
+            sh = (N,) + (1,) * (X.ndim - 1)
+            return X[ko] + so.reshape(sh) * (X[ko + 1] - X[ko])
+
+        mv_ = lambda S, x: np.einsum("n...i,ni->n...", S, x)
+        tau = (np.einsum("nc,nco->no", wo, spl(stack("tau_parts"))(t_out))
+               + mv_(lin(Ga), Bdd) + mv_(lin(Gv), Bd) + mv_(lin(Gq), B)
+               + mv_(spl(Ha)(t_out), dLdd) + mv_(spl(Hv)(t_out), dLd) + mv_(spl(Hq)(t_out), dL))
+        p_r, v_r, a_r, serial, parallel = kin.motion(qo, dqo, ddqo)
+        if np.any(np.abs(serial) < SERIAL_MARGIN) or np.any(parallel < PARALLEL_MARGIN):
+            self.dm.kin.check_path(t_out, qo, what=f"{self.name}: the command")   # names the time and arm
+        sGP = spl(stack("GP"))
+        GP, GPd, GPdd = sGP(t_out), sGP(t_out, 1), sGP(t_out, 2)
+        p = p_r + mv_(GP, dL)
+        v = v_r + mv_(GPd, dL) + mv_(GP, dLd)
+        a = a_r + mv_(GPdd, dL) + 2 * mv_(GPd, dLd) + mv_(GP, dLdd)
+        # joint forces: loop forces (platform side) and crank forces (crank side), rigid + elastic
+        dRu = (np.einsum("nrij,nrj->nri", lin(Ua), bdd) + np.einsum("nrij,nrj->nri", lin(Uv), bd)
+               + np.einsum("nrij,nrj->nri", lin(Uq), b)).reshape(N, -1)
+        dlam = mv_(lin(PdTu), dRu).reshape(N, n_rod, 3)
+        lam3 = np.einsum("nc,nco->no", wo, spl(stack("lam_parts"))(t_out)).reshape(N, n_rod, 3) + dlam
+        sJ = spl(Jloc)
+        dacom = (np.einsum("nrxi,nri->nrx", sJ(t_out), bdd) + 2 * np.einsum("nrxi,nri->nrx", sJ(t_out, 1), bd)
+                 + np.einsum("nrxi,nri->nrx", sJ(t_out, 2), b))
+        fc = (np.einsum("nc,ncrx->nrx", wo, spl(stack("fc_parts"))(t_out)) + self.rod_mass[None, :, None] * dacom
+              - dlam)
+        forces = self._joint_forces(fc, lam3)
+        fric_info = {}
+        if self.friction is not None:
+            tau, forces, fric_info = self._friction(rows, lin, spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
+                                                    tau, fc, lam3)
+        # energy (kinetic + gravity, as Plant reports it): rigid, to first order in the bending
+        pm, gr = stack("p_mom"), stack("grav")
+        eT = pm[:, dv, None].transpose(0, 2, 1) @ Td_
+        eT = eT[:, 0] + pm[:, bv]
+        eTd = (pm[:, None, dv] @ Tdot)[:, 0]
+        gT = (gr[:, None, dv] @ Td_)[:, 0] + gr[:, bv]
+        se = spl(np.concatenate([eT, eTd, gT], axis=1))(t_out)
+        nbt = n_rod * nb
+        energy = (0.5 * np.einsum("ni,nij,nj->n", dqo, spl(stack("Mm"))(t_out), dqo) + spl(stack("Vg"))(t_out)
+                  + np.einsum("ni,ni->n", se[:, :nbt], Bd) + np.einsum("ni,ni->n", se[:, nbt:2 * nbt] + se[:, 2 * nbt:], B))
+        # the assumption's checks
+        max_bend = float(np.max(np.abs(X[..., :nb])))
+        w2 = np.linalg.eigvals(np.linalg.solve(Mb[0], Kb[0]))
+        f_low = float(np.sqrt(np.min(np.real(w2))) / (2 * np.pi))
+        problems = []
+        if max_bend > MAX_BENDING_RAD:
+            problems.append(f"the rods bend by {max_bend:.3g} rad > {MAX_BENDING_RAD} rad")
+        pc = max(r["platform_coupling"] for r in rows)
+        if pc > MAX_PLATFORM_COUPLING:
+            problems.append(f"the bending moves the platform to first order ({pc:.3g} m/rad)")
+        if coupling > 1e-9:
+            problems.append(f"the rods' elastic systems are coupled (relative {coupling:.3g})")
+        info = {
+            "n_steps": int(n_steps),
+            "n_evaluations": int(len(rows)),
+            "method": "linearised-flexible",
+            "rtol": None,
+            "max_closure_error_m": float(max(r["err"] for r in rows)),
+            "energy_J": energy,
+            "joint_forces_N": forces,
+            "effects": {e.name: e.report() for e in self.effects},
+            "assumption": ASSUMPTION,
+            "flexible": {
+                "problems": problems,
+                "max_bending_angle_rad": max_bend,
+                "max_chord_shortening_m": float(np.max(-dL)) if len(dL) else 0.0,
+                "lowest_elastic_frequency_Hz": f_low,
+                "node_spacing_s": float(nodes[1] - nodes[0]),
+                "step_s": float(h),
+                "platform_coupling_m_rad": pc,
+                **fric_info,
+            },
+        }
+        return {"q": qo, "dq": dqo, "ddq": ddqo, "tau": tau, "p": p, "v": v, "a": a, "info": info}
+
+    @staticmethod
+    def _weights(dq, ddq) -> np.ndarray:
+        """Weights of the load parts [1, ddq (3), dq0^2, dq1^2, dq2^2, dq0 dq1, dq0 dq2, dq1 dq2] (N, 10)."""
+        return np.concatenate([np.ones((len(dq), 1)), ddq, dq**2, dq[:, :1] * dq[:, 1:2], dq[:, :1] * dq[:, 2:3],
+                               dq[:, 1:2] * dq[:, 2:3]], axis=1)
+
+    @staticmethod
+    def _acc(X, Fg, Minv, Cm, Km, k, nb):
+        b, bd = X[..., :nb], X[..., nb:]
+        return np.einsum("nrij,nrj->nri", Minv[k], Fg - np.einsum("nrij,nrj->nri", Cm[k], bd)
+                         - np.einsum("nrij,nrj->nri", Km[k], b))
+
+    def _joint_forces(self, fc, lam3) -> np.ndarray:
+        """(N, 12, 3) forces on the balls in dm.spherical order."""
+        out = np.empty((fc.shape[0], len(self.sph_rod), 3))
+        crank = self.sph_end == 1
+        out[:, crank] = fc[:, self.sph_rod[crank]]
+        out[:, ~crank] = lam3[:, self.sph_rod[~crank]]
+        return out
+
+    def _friction(self, rows, lin, spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd, tau, fc, lam3):
+        """Ball-joint friction on the linearised motion (the law and parameters of effects/friction.py).
+
+        Relative angular velocities W (Tm dq + T b' + dT/dt b) at every stamp; joint forces as
+        computed above plus friction's own feedback, three passes (as Plant: the loop gain is ~1e-3).
+        """
+        fr = self.friction
+        par = fr.params
+        dv, bv, mv = self.dv, self.bv, self.mv
+        W = np.array([r["W"] for r in rows])                                  # (n, 12, 3, nv)
+        WTm = W[..., mv] + W[..., dv] @ Tmd_[:, None]                         # (n, 12, 3, 3)
+        rod = self.sph_rod
+        WT = np.stack([W[:, j][..., dv] @ Td_[:, :, cols[r]] + W[:, j][..., bv[cols[r]]]
+                       for j, r in enumerate(rod)], axis=1)                    # (n, 12, 3, 8)
+        WTd = np.stack([W[:, j][..., dv] @ Tdot[:, :, cols[r]] for j, r in enumerate(rod)], axis=1)
+        Wd = W[..., dv]                                                       # (n, 12, 3, 18)
+        Pinv = np.array([r["Pinv"] for r in rows])                            # Phi_d^-1
+        WTm_o = spl(WTm)(t_out)
+        w = (np.einsum("njxk,nk->njx", WTm_o, dqo) + np.einsum("njxi,nji->njx", lin(WT), bd[:, rod])
+             + np.einsum("njxi,nji->njx", lin(WTd), b[:, rod]))
+        Wd_o, PdT_o = lin(Wd), np.swapaxes(lin(Pinv), 1, 2)
+        speed = np.linalg.norm(w, axis=2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            direction = np.where(speed[..., None] > 0.0, w / speed[..., None], 0.0)
+        law = fr.coefficient(speed) * par["ball_radius_m"] * np.tanh(speed / par["regularisation_velocity_rad_s"])
+        N = len(dqo)
+        dlam = np.zeros_like(lam3)
+        changes = []
+        for _ in range(3):
+            forces = self._joint_forces(fc - dlam, lam3 + dlam)
+            torques = -(law * np.linalg.norm(forces, axis=2))[..., None] * direction     # (N, 12, 3)
+            Qd = np.einsum("njxd,njx->nd", Wd_o, torques)                                 # friction on the 18 rows
+            new = -np.einsum("nde,ne->nd", PdT_o, Qd).reshape(N, -1, 3)
+            changes.append(float(np.max(np.abs(new - dlam))))
+            dlam = new
+        forces = self._joint_forces(fc - dlam, lam3 + dlam)
+        tau = tau - np.einsum("njxk,njx->nk", WTm_o, torques)
+        return tau, forces, {"friction_last_pass_change_N": changes[-1],
+                             "friction_elastic_coupling": "friction torques load the motors and the joints; "
+                                                          "their effect on the bending is left out"}
+
+
+def build_effects_like(effects: Sequence[Effect]) -> list[Effect]:
+    """Fresh copies of ``effects`` (same classes and parameters), for a fallback run."""
+    return [type(e)(dict(e.params)) for e in effects]
+
+
+def simulate_flexible(cfg: Config, command=None, t_out=None, progress=None) -> PlantResult:
+    """``loop.simulate`` for the flexible path: run ``FlexiblePlant`` of ``cfg`` over ``command``."""
+    plant = FlexiblePlant.from_config(cfg)
+    if command is None:
+        command = QuinticTrajectory.from_config(cfg)
+    return plant.run(command, t_out=t_out, progress=progress)
