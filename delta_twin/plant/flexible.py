@@ -90,6 +90,9 @@ MAX_PLATFORM_COUPLING = 1e-9
 #: CHOSEN: Taylor series bound ||A h||_1 for the exact step (error < 0.5^15 / 15! ~ 2e-17)
 TAYLOR_NORM = 0.5
 TAYLOR_TERMS = 16
+#: CHOSEN: finite-difference step of the RNEA's configuration derivative [rad or m]: truncation
+#: ~1e-6 relative, round-off ~1e-13 / 1e-6 of the loads
+FD_STEP_RAD = 1e-6
 #: effects this path models (anything else: use Plant)
 SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
 
@@ -312,6 +315,14 @@ class FlexiblePlant:
         self._diag = np.diag_indices(m.nv)
         e = np.eye(3)
         self._basis_v = [e[0], e[1], e[2], e[0] + e[1], e[0] + e[2], e[1] + e[2]]
+        # finite differences of the RNEA (Pinocchio's RNEA derivatives disagree with finite differences for
+        # universal and Z-Y-X spherical joints in pin 4.1: checked in tests/integration/test_flexible_fast.py)
+        self.rod_coords = [np.concatenate([self.univ_v[i], self.bv[i * self.nb_rod:(i + 1) * self.nb_rod]])
+                           for i in range(len(self.rods))]
+        arm_motor = {k: self.mv[k] for k in range(3)}
+        self.rod_rows = [np.concatenate([[arm_motor[rod.arm]], self.rod_coords[i]]) for i, rod in enumerate(self.rods)]
+        self.rod_coords_in_T = self.rod_coords        # rows of T that a rod's columns touch
+        self.fd_groups = [[i for i, rod in enumerate(self.rods) if rod.rod == j] for j in sorted({r.rod for r in self.rods})]
         self._grav_parts = np.zeros((10, len(self.rods), 3))
         self._grav_parts[0] = -self.rod_mass[:, None] * m.gravity.linear[None, :]
 
@@ -330,6 +341,10 @@ class FlexiblePlant:
             q[self.univ_v[i, 1]] = math.asin(max(-1.0, min(1.0, dloc[1])))
             q[self.univ_v[i, 0]] = math.atan2(-dloc[2], dloc[0])
         return q
+
+    def _rod_momentum_rate(self, d) -> np.ndarray:
+        """(6, 3) m a_com of every rod [N], world frame, after pin.centerOfMass (acom of a subtree is in its joint's frame)."""
+        return np.array([self.rod_mass[i] * (d.oMi[j].rotation @ d.acom[j]) for i, j in enumerate(self.univ_joint)])
 
     # -- one node: the rigid motion's loads and the linear system ------------------------------
     def _node(self, q: np.ndarray, dqm: np.ndarray, ddqm: np.ndarray) -> dict:
@@ -363,7 +378,6 @@ class FlexiblePlant:
         if self.friction is not None:
             W = np.array([(pin.getFrameJacobian(m, d, s.ball_frame, LWA)[3:]
                            - pin.getFrameJacobian(m, d, s.socket_frame, LWA)[3:]) for s in dm.spherical])
-        Jcom = np.array([pin.jacobianSubtreeCenterOfMass(m, d, q, j) for j in self.univ_joint])   # (6, 3, nv)
         # rigid loads split into gravity, d2q/dt2 and (dq/dt)(dq/dt) parts: RNEA vector, rod momentum rates
         zeros = self._zeros
         g_tau = pin.rnea(m, d, q, zeros, zeros).copy()
@@ -372,7 +386,6 @@ class FlexiblePlant:
         parts_a = np.zeros((10, nv))
         parts_tau[0] = g_tau
         parts_mom[0] = 0.0
-        M = None
         for c_, v3 in enumerate(self._basis_v):
             v = Tm @ v3
             pin.forwardKinematics(m, d, q, v, zeros)
@@ -383,7 +396,7 @@ class FlexiblePlant:
             a[dv] = -Pinv @ gamma
             parts_tau[4 + c_] = pin.rnea(m, d, q, v, a) - g_tau
             pin.centerOfMass(m, d, q, v, a, True)
-            parts_mom[4 + c_] = [self.rod_mass[i] * d.acom[j] for i, j in enumerate(self.univ_joint)]
+            parts_mom[4 + c_] = self._rod_momentum_rate(d)
         for lst in (parts_tau, parts_mom, parts_a):      # polarisation: q0 q1, q0 q2, q1 q2 cross terms
             lst[7] -= lst[4] + lst[5]
             lst[8] -= lst[4] + lst[6]
@@ -394,38 +407,76 @@ class FlexiblePlant:
         a_r = w @ parts_a
         for j in range(3):
             parts_tau[1 + j] = pin.rnea(m, d, q, zeros, Tm[:, j]) - g_tau
-        parts_mom[1:4] = np.einsum("r,rxv,vj->jrx", self.rod_mass, Jcom, Tm)
-        # linearisation: RNEA derivatives with the rigid loop forces as external forces (local frames) ...
+        # the rods' centre-of-mass Jacobians (centerOfMass with v = 0 gives J a)
+        for j in range(3):
+            pin.centerOfMass(m, d, q, zeros, Tm[:, j], True)
+            parts_mom[1 + j] = self._rod_momentum_rate(d)
+        Jloc = np.empty((n_rod, 3, nb))
+        for group in self.fd_groups:
+            for c_ in range(nb):
+                a = np.zeros(nv)
+                for i in group:
+                    a += T[:, i * nb + c_]
+                pin.centerOfMass(m, d, q, zeros, a, True)
+                rate = self._rod_momentum_rate(d)
+                for i in group:
+                    Jloc[i, :, c_] = rate[i] / self.rod_mass[i]
+        lam_parts = parts_tau[:, dv] @ Pinv                                   # (10, 18): Phi_d^-T R_d
+        lam_r = (w @ lam_parts).reshape(-1, 3)
+        # linearisation by finite differences of the RNEA with the rigid loop forces as external forces:
+        # d/dq with the forces fixed in the rods' frames (plus, below, their turning), d/dv central (exact:
+        # the RNEA is quadratic in v); the rods of one group lie on different arms, so one perturbation
+        # serves them all (a rod's coordinates load only that rod and its arm's motor)
         fext = pin.StdVec_Force()
         for _ in range(m.njoints):
             fext.append(pin.Force.Zero())
-        lam_parts = parts_tau[:, dv] @ Pinv                                   # (10, 18): Phi_d^-T R_d
-        lam_r = (w @ lam_parts).reshape(-1, 3)
+        pin.forwardKinematics(m, d, q)
         Rs = []
         for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
-            Rj = d.oMi[parent].rotation
-            f_loc = Rj.T @ lam_r[i]
+            f_loc = d.oMi[parent].rotation.T @ lam_r[i]
             fext[parent] = pin.Force(f_loc, np.cross(r, f_loc))
             Rs.append(f_loc)
-        dtau_dq, dtau_dv, Mfull = pin.computeRNEADerivatives(m, d, q, v_r, a_r, fext)
-        Mfull = Mfull.copy()
-        Mfull[self._lower] = Mfull.T[self._lower]
-        Kq = dtau_dq.copy()
-        Dv = dtau_dv.copy()
+        nc = len(self.rod_coords[0])
+        KqR = np.zeros((nv, n_rod * nc))
+        DvR = np.zeros((nv, n_rod * nc))
+        eps = FD_STEP_RAD
+        R0 = pin.rnea(m, d, q, v_r, a_r, fext).copy()
+        for group in self.fd_groups:
+            for c_ in range(nc):
+                idx = [self.rod_coords[i][c_] for i in group]
+                qp = q.copy()
+                qp[idx] += eps
+                dR = (pin.rnea(m, d, qp, v_r, a_r, fext) - R0) / eps
+                vp = v_r.copy()
+                vp[idx] += 1.0
+                vm = v_r.copy()
+                vm[idx] -= 1.0
+                dD = 0.5 * (pin.rnea(m, d, q, vp, a_r) - pin.rnea(m, d, q, vm, a_r))
+                for i in group:
+                    rows = self.rod_rows[i]
+                    KqR[rows, i * nc + c_] = dR[rows]
+                    DvR[rows, i * nc + c_] = dD[rows]
+        DvP = np.zeros((nv, len(self.plat_v)))
+        for c_, iv in enumerate(self.plat_v):
+            vp = v_r.copy()
+            vp[iv] += 1.0
+            vm = v_r.copy()
+            vm[iv] -= 1.0
+            DvP[:, c_] = 0.5 * (pin.rnea(m, d, q, vp, a_r) - pin.rnea(m, d, q, vm, a_r))
         # ... plus the turning of the world-fixed loop force in the rod's frame: -J^T G J_w
         pin.computeJointJacobians(m, d, q)
         for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
             Jl = pin.getJointJacobian(m, d, parent, pin.LOCAL)
             Sf = _skew(Rs[i])
             G = np.vstack([Sf, _skew(r) @ Sf])
-            Kq -= Jl.T @ (G @ Jl[3:])
-        Kq[self._diag] += self.K_el
-        Dv[self._diag] += self.D_el
+            KqR[:, i * nc:(i + 1) * nc] -= Jl.T @ (G @ Jl[3:, self.rod_coords[i]])
+        Mfull = pin.crba(m, d, q).copy()
+        Mfull[self._lower] = Mfull.T[self._lower]
         pin.computePotentialEnergy(m, d, q)
-        return {"T": T, "Tm": Tm, "TL": TL, "Pinv": Pinv, "M": Mfull, "Kq": Kq, "Dv": Dv,
+        return {"T": T, "Tm": Tm, "TL": TL, "Pinv": Pinv, "M": Mfull, "KqR": KqR, "DvR": DvR, "DvP": DvP,
                 "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
                 "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
-                "GP": JP @ TL, "Jcom": Jcom, "W": W, "err": err,
+                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err,
                 "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
                 "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
                 "p_mom": Mfull @ v_r, "grav": g_tau}
@@ -496,7 +547,22 @@ class FlexiblePlant:
         sTL = spl(TLd_)
         TLdot, TLddot = sTL(nodes, 1), sTL(nodes, 2)
         Tmd_ = stack("Tm")[:, dv]
-        M, Dv, Kq = stack("M"), stack("Dv"), stack("Kq")
+        M, KqR, DvR, DvP = stack("M"), stack("KqR"), stack("DvR"), stack("DvP")
+        nc = len(self.rod_coords[0])
+
+        def rod_apply(XR, Y, rows_of=None):
+            """X Y for X known on the rod coordinates' columns (XR) and Y zero elsewhere (Y rod-local: T, dT/dt)."""
+            out = np.zeros((nn, XR.shape[1], Y.shape[-1]))
+            for i in range(n_rod):
+                Yi = Y[:, self.rod_coords_in_T[i]][:, :, cols[i]]
+                out[:, :, cols[i]] = XR[:, :, i * nc:(i + 1) * nc] @ Yi
+            return out
+
+        T_full = stack("T")
+        Tdot_full = np.zeros_like(T_full)
+        Tdot_full[:, dv] = Tdot
+        Tddot_full = np.zeros_like(T_full)
+        Tddot_full[:, dv] = Tddot
 
         def times_T(X, Td, with_identity=True):
             out = X[..., dv] @ Td
@@ -505,8 +571,23 @@ class FlexiblePlant:
             return out
 
         MT = times_T(M, Td_)
-        Cfull = 2 * times_T(M, Tdot, False) + times_T(Dv, Td_)          # coefficient of b' (69 x 48)
-        Kfull = times_T(M, Tddot, False) + times_T(Dv, Tdot, False) + times_T(Kq, Td_)   # of b
+        DvT = rod_apply(DvR, T_full)
+        DvT[:, bv] += self.flex.d * np.eye(len(bv))
+        DvTdot = rod_apply(DvR, Tdot_full)
+        KqT = rod_apply(KqR, T_full)
+        KqT[:, bv] += self.flex.k * np.eye(len(bv))
+        Cfull = 2 * times_T(M, Tdot, False) + DvT                           # coefficient of b' (69 x 48)
+        Kfull = times_T(M, Tddot, False) + DvTdot + KqT                     # of b
+
+        def dv_TL(Y):        # Dv Y for Y on the universal (rod) and platform rows
+            out = DvP @ Y[:, self.plat_v]
+            for i in range(n_rod):
+                out = out + DvR[:, :, i * nc:i * nc + 2] @ Y[:, self.univ_v[i]]
+            return out
+
+        TL_full = stack("TL")
+        TLdot_full = np.zeros_like(TL_full)
+        TLdot_full[:, dv] = TLdot
         proj = lambda X: np.swapaxes(Td_, 1, 2) @ X[:, dv] + X[:, bv]   # T^T X
         Mr, Cr, Kr = proj(MT), proj(Cfull), proj(Kfull)                  # (n, 48, 48)
         blk = lambda X: np.stack([X[:, c, c] for c in cols], axis=1)     # per-rod diagonal blocks
@@ -519,17 +600,15 @@ class FlexiblePlant:
         Ga, Gv, Gq = tm_proj(MT), tm_proj(Cfull), tm_proj(Kfull)          # torque sensitivities (n, 3, 48)
         MTL = M[..., dv] @ TLd_
         Ha = tm_proj(MTL)
-        Hv = tm_proj(2 * M[..., dv] @ TLdot + Dv[..., dv] @ TLd_)
-        Hq = tm_proj(M[..., dv] @ TLddot + Dv[..., dv] @ TLdot)
+        Hv = tm_proj(2 * M[..., dv] @ TLdot + dv_TL(TL_full))
+        Hq = tm_proj(M[..., dv] @ TLddot + dv_TL(TLdot_full))
         # loop forces: the bending of rod r loads its own universal joint's rows only
         uv = self.univ_v
         Ua = np.stack([MT[:, uv[i]][:, :, cols[i]] for i in range(n_rod)], axis=1)      # (n, 6, 2, 8)
         Uv = np.stack([Cfull[:, uv[i]][:, :, cols[i]] for i in range(n_rod)], axis=1)
         Uq = np.stack([Kfull[:, uv[i]][:, :, cols[i]] for i in range(n_rod)], axis=1)
         PdTu = np.swapaxes(stack("Pinv"), 1, 2)[:, :, :2 * n_rod]                    # (n, 18, 12)
-        Jcom = stack("Jcom")
-        Jloc = np.stack([Jcom[:, i][..., dv] @ Td_[:, :, cols[i]] + Jcom[:, i][..., bv[cols[i]]]
-                         for i in range(n_rod)], axis=1)                               # (n, 6, 3, 8)
+        Jloc = stack("Jloc")                                                  # (n, 6, 3, 8) rod COM Jacobians on b
         # the elastic system, frozen at each node interval's midpoint
         mids = 0.5 * (nodes[1:] + nodes[:-1])
         Mm, Cm, Km = spl(Mb)(mids), spl(Cb)(mids), spl(Kb)(mids)        # (n-1, 6, 8, 8)
