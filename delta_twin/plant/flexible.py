@@ -93,6 +93,9 @@ TAYLOR_TERMS = 16
 #: CHOSEN: finite-difference step of the RNEA's configuration derivative [rad or m]: truncation
 #: ~1e-6 relative, round-off ~1e-13 / 1e-6 of the loads
 FD_STEP_RAD = 1e-6
+#: CHOSEN: passes for the elastic loop forces' geometric stiffness (bilinear in the bending): one pass
+#: changes b by ~0.5 %, a second by < 1e-4 of that (tests/integration/test_flexible_fast.py)
+SECOND_ORDER_PASSES = 1
 #: effects this path models (anything else: use Plant)
 SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
 
@@ -342,6 +345,10 @@ class FlexiblePlant:
             q[self.univ_v[i, 0]] = math.atan2(-dloc[2], dloc[0])
         return q
 
+    def _tau_rows(self, Gtau_node) -> np.ndarray:
+        """(6, 3 force components, 3 motors, 8): a rod's torque sensitivity on the three motors."""
+        return Gtau_node
+
     def _rod_momentum_rate(self, d) -> np.ndarray:
         """(6, 3) m a_com of every rod [N], world frame, after pin.centerOfMass (acom of a subtree is in its joint's frame)."""
         return np.array([self.rod_mass[i] * (d.oMi[j].rotation @ d.acom[j]) for i, j in enumerate(self.univ_joint)])
@@ -358,9 +365,10 @@ class FlexiblePlant:
         err = 0.0
         U = np.zeros((3 * n_rod, n_rod))
         L = self.robot.rod_length_m
+        Jb0 = []
         for i, c in enumerate(dm.closures):
-            Phi[3 * i:3 * i + 3] = (pin.getFrameJacobian(m, d, c.ball_frame, LWA)[:3]
-                                    - pin.getFrameJacobian(m, d, c.socket_frame, LWA)[:3])
+            Jb0.append(pin.getFrameJacobian(m, d, c.ball_frame, LWA)[:3].copy())
+            Phi[3 * i:3 * i + 3] = Jb0[i] - pin.getFrameJacobian(m, d, c.socket_frame, LWA)[:3]
             socket = d.oMf[c.socket_frame].translation
             err = max(err, float(np.max(np.abs(d.oMf[c.ball_frame].translation - socket))))
             U[3 * i:3 * i + 3, i] = (socket - d.oMi[self.univ_joint[i]].translation) / L
@@ -470,13 +478,30 @@ class FlexiblePlant:
             Sf = _skew(Rs[i])
             G = np.vstack([Sf, _skew(r) @ Sf])
             KqR[:, i * nc:(i + 1) * nc] -= Jl.T @ (G @ Jl[3:, self.rod_coords[i]])
+        # geometric stiffness of a unit world-fixed force at each rod's platform-side ball (x, y, z): the
+        # elastic part of the loop forces (second pass of _solve) acting on the bent rods
+        Gq = np.zeros((n_rod, 3, nv, nc))
+        for group in self.fd_groups:
+            for c_ in range(nc):
+                qp = q.copy()
+                qp[[self.rod_coords[i][c_] for i in group]] += eps
+                pin.computeJointJacobians(m, d, qp)
+                for i in group:
+                    Gq[i, :, :, c_] = (pin.getFrameJacobian(m, d, dm.closures[i].ball_frame, LWA)[:3] - Jb0[i]) / eps
+        Gt = np.empty((n_rod, 3, nb, nb))
+        Gtau = np.empty((n_rod, 3, 3, nb))
+        for i in range(n_rod):
+            ci = slice(i * nb, (i + 1) * nb)
+            X = Gq[i] @ T[self.rod_coords[i], ci]                  # (3, nv, 8)
+            Gt[i] = T[:, ci].T @ X
+            Gtau[i] = X[:, mv] + Tm[dv].T @ X[:, dv]
         Mfull = pin.crba(m, d, q).copy()
         Mfull[self._lower] = Mfull.T[self._lower]
         pin.computePotentialEnergy(m, d, q)
         return {"T": T, "Tm": Tm, "TL": TL, "Pinv": Pinv, "M": Mfull, "KqR": KqR, "DvR": DvR, "DvP": DvP,
                 "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
                 "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
-                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err,
+                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err, "Gt": Gt, "Gtau": Gtau,
                 "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
                 "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
                 "p_mom": Mfull @ v_r, "grav": g_tau}
@@ -650,6 +675,30 @@ class FlexiblePlant:
             X[s + 1, :, :] = xs[..., 0]
         k_grid = np.clip(np.searchsorted(nodes, grid, side="right") - 1, 0, nn - 2)
         acc_grid = self._acc(X, Fg, Minv, Cm, Km, k_grid, nb)
+        # second pass: the elastic part of the loop forces acting on the bent rods (geometric stiffness
+        # of dlambda(t), bilinear: forcing sum_x dlambda_x Gt_x b from the first pass' motion)
+        s_grid = (grid - nodes[k_grid]) / (nodes[k_grid + 1] - nodes[k_grid])
+
+        def lin_at(Xn, k, s):
+            return Xn[k] + s.reshape((len(k),) + (1,) * (Xn.ndim - 1)) * (Xn[k + 1] - Xn[k])
+
+        Gt_n = stack("Gt")
+        for _ in range(SECOND_ORDER_PASSES):
+            bg, bdg = X[..., :nb], X[..., nb:]
+            dRu_g = (np.einsum("nrij,nrj->nri", lin_at(Ua, k_grid, s_grid), acc_grid)
+                     + np.einsum("nrij,nrj->nri", lin_at(Uv, k_grid, s_grid), bdg)
+                     + np.einsum("nrij,nrj->nri", lin_at(Uq, k_grid, s_grid), bg)).reshape(len(grid), -1)
+            dlam_g = np.einsum("nde,ne->nd", lin_at(PdTu, k_grid, s_grid), dRu_g).reshape(len(grid), n_rod, 3)
+            F_extra = np.einsum("nrx,nrxij,nrj->nri", dlam_g, lin_at(Gt_n, k_grid, s_grid), bg)
+            Ft = Fg + F_extra
+            c = (np.einsum("srij,srj->sri", G0[k_step], Ft[:-1]) + np.einsum("srij,srj->sri", G1[k_step], Ft[1:]))
+            xs = x[..., None]
+            cs = c[..., None]
+            for s in range(n_steps):
+                xs = E[k_step[s]] @ xs + cs[s]
+                X[s + 1, :, :] = xs[..., 0]
+            acc_grid = self._acc(X, Ft, Minv, Cm, Km, k_grid, nb)
+        Fg = Ft if SECOND_ORDER_PASSES else Fg
         # states at the output stamps: on the grid, or cubic Hermite between grid points
         j = np.clip(np.round((t_out - t0) / h).astype(int), 0, n_steps)
         if np.allclose(grid[j], t_out, rtol=0.0, atol=1e-9 * h):
@@ -700,6 +749,7 @@ class FlexiblePlant:
                + np.einsum("nrij,nrj->nri", lin(Uq), b)).reshape(N, -1)
         dlam = mv_(lin(PdTu), dRu).reshape(N, n_rod, 3)
         lam3 = np.einsum("nc,nco->no", wo, spl(stack("lam_parts"))(t_out)).reshape(N, n_rod, 3) + dlam
+        tau = tau - np.einsum("nrx,nrxoi,nri->no", dlam, lin(np.stack([self._tau_rows(g) for g in stack("Gtau")])), b)
         sJ = spl(Jloc)
         dacom = (np.einsum("nrxi,nri->nrx", sJ(t_out), bdd) + 2 * np.einsum("nrxi,nri->nrx", sJ(t_out, 1), bd)
                  + np.einsum("nrxi,nri->nrx", sJ(t_out, 2), b))
