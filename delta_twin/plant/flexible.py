@@ -186,6 +186,23 @@ def _phi_functions(A: np.ndarray, h: float):
     return E, P1, P2
 
 
+def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.ndarray) -> np.ndarray:
+    """einsum(spec, M(t), *x) with M linear between nodes: (1 - s) f(M[k]) + s f(M[k + 1]), one interval
+    at a time (the points are sorted, so each interval's points are one slice: no gathered copies of M)."""
+    n = len(k)
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [n]])
+    out = None
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        kk = k[a]
+        parts = [x[a:b] for x in xs]
+        y0 = np.einsum(spec, Mn[kk], *parts)
+        y1 = np.einsum(spec, Mn[kk + 1], *parts)
+        if out is None:
+            out = np.empty((n,) + y0.shape[1:])
+        out[a:b] = y0 + s[a:b].reshape((b - a,) + (1,) * (y0.ndim - 1)) * (y1 - y0)
+    return out
+
+
 class _Kinematics:
     """Vectorised closed-form kinematics of P (the formulas of core/kinematics.DeltaKinematics, over N samples)."""
 
@@ -415,20 +432,12 @@ class FlexiblePlant:
         a_r = w @ parts_a
         for j in range(3):
             parts_tau[1 + j] = pin.rnea(m, d, q, zeros, Tm[:, j]) - g_tau
-        # the rods' centre-of-mass Jacobians (centerOfMass with v = 0 gives J a)
-        for j in range(3):
-            pin.centerOfMass(m, d, q, zeros, Tm[:, j], True)
-            parts_mom[1 + j] = self._rod_momentum_rate(d)
+        # the rods' centre-of-mass Jacobians (world frame): their acceleration parts and the bending's
         Jloc = np.empty((n_rod, 3, nb))
-        for group in self.fd_groups:
-            for c_ in range(nb):
-                a = np.zeros(nv)
-                for i in group:
-                    a += T[:, i * nb + c_]
-                pin.centerOfMass(m, d, q, zeros, a, True)
-                rate = self._rod_momentum_rate(d)
-                for i in group:
-                    Jloc[i, :, c_] = rate[i] / self.rod_mass[i]
+        for i, jj in enumerate(self.univ_joint):
+            Jc = pin.jacobianSubtreeCenterOfMass(m, d, q, jj)
+            Jloc[i] = Jc[:, self.rod_coords[i]] @ T[self.rod_coords[i], i * nb:(i + 1) * nb]
+            parts_mom[1:4, i] = self.rod_mass[i] * (Jc @ Tm).T
         lam_parts = parts_tau[:, dv] @ Pinv                                   # (10, 18): Phi_d^-T R_d
         lam_r = (w @ lam_parts).reshape(-1, 3)
         # linearisation by finite differences of the RNEA with the rigid loop forces as external forces:
@@ -685,11 +694,11 @@ class FlexiblePlant:
         Gt_n = stack("Gt")
         for _ in range(SECOND_ORDER_PASSES):
             bg, bdg = X[..., :nb], X[..., nb:]
-            dRu_g = (np.einsum("nrij,nrj->nri", lin_at(Ua, k_grid, s_grid), acc_grid)
-                     + np.einsum("nrij,nrj->nri", lin_at(Uv, k_grid, s_grid), bdg)
-                     + np.einsum("nrij,nrj->nri", lin_at(Uq, k_grid, s_grid), bg)).reshape(len(grid), -1)
-            dlam_g = np.einsum("nde,ne->nd", lin_at(PdTu, k_grid, s_grid), dRu_g).reshape(len(grid), n_rod, 3)
-            F_extra = np.einsum("nrx,nrxij,nrj->nri", dlam_g, lin_at(Gt_n, k_grid, s_grid), bg)
+            dRu_g = (_lin_apply(Ua, "rij,nrj->nri", k_grid, s_grid, acc_grid)
+                     + _lin_apply(Uv, "rij,nrj->nri", k_grid, s_grid, bdg)
+                     + _lin_apply(Uq, "rij,nrj->nri", k_grid, s_grid, bg)).reshape(len(grid), -1)
+            dlam_g = _lin_apply(PdTu, "de,ne->nd", k_grid, s_grid, dRu_g).reshape(len(grid), n_rod, 3)
+            F_extra = _lin_apply(Gt_n, "rxij,nrx,nrj->nri", k_grid, s_grid, dlam_g, bg)
             Ft = Fg + F_extra
             c = (np.einsum("srij,srj->sri", G0[k_step], Ft[:-1]) + np.einsum("srij,srj->sri", G1[k_step], Ft[1:]))
             xs = x[..., None]
@@ -734,7 +743,8 @@ class FlexiblePlant:
 
         mv_ = lambda S, x: np.einsum("n...i,ni->n...", S, x)
         tau = (np.einsum("nc,nco->no", wo, spl(stack("tau_parts"))(t_out))
-               + mv_(lin(Ga), Bdd) + mv_(lin(Gv), Bd) + mv_(lin(Gq), B)
+               + _lin_apply(Ga, "oi,ni->no", ko, so, Bdd) + _lin_apply(Gv, "oi,ni->no", ko, so, Bd)
+               + _lin_apply(Gq, "oi,ni->no", ko, so, B)
                + mv_(spl(Ha)(t_out), dLdd) + mv_(spl(Hv)(t_out), dLd) + mv_(spl(Hq)(t_out), dL))
         p_r, v_r, a_r, serial, parallel = kin.motion(qo, dqo, ddqo)
         if np.any(np.abs(serial) < SERIAL_MARGIN) or np.any(parallel < PARALLEL_MARGIN):
@@ -745,11 +755,11 @@ class FlexiblePlant:
         v = v_r + mv_(GPd, dL) + mv_(GP, dLd)
         a = a_r + mv_(GPdd, dL) + 2 * mv_(GPd, dLd) + mv_(GP, dLdd)
         # joint forces: loop forces (platform side) and crank forces (crank side), rigid + elastic
-        dRu = (np.einsum("nrij,nrj->nri", lin(Ua), bdd) + np.einsum("nrij,nrj->nri", lin(Uv), bd)
-               + np.einsum("nrij,nrj->nri", lin(Uq), b)).reshape(N, -1)
-        dlam = mv_(lin(PdTu), dRu).reshape(N, n_rod, 3)
+        dRu = (_lin_apply(Ua, "rij,nrj->nri", ko, so, bdd) + _lin_apply(Uv, "rij,nrj->nri", ko, so, bd)
+               + _lin_apply(Uq, "rij,nrj->nri", ko, so, b)).reshape(N, -1)
+        dlam = _lin_apply(PdTu, "de,ne->nd", ko, so, dRu).reshape(N, n_rod, 3)
         lam3 = np.einsum("nc,nco->no", wo, spl(stack("lam_parts"))(t_out)).reshape(N, n_rod, 3) + dlam
-        tau = tau - np.einsum("nrx,nrxoi,nri->no", dlam, lin(np.stack([self._tau_rows(g) for g in stack("Gtau")])), b)
+        tau = tau - _lin_apply(stack("Gtau"), "rxoi,nrx,nri->no", ko, so, dlam, b)
         sJ = spl(Jloc)
         dacom = (np.einsum("nrxi,nri->nrx", sJ(t_out), bdd) + 2 * np.einsum("nrxi,nri->nrx", sJ(t_out, 1), bd)
                  + np.einsum("nrxi,nri->nrx", sJ(t_out, 2), b))
@@ -758,7 +768,7 @@ class FlexiblePlant:
         forces = self._joint_forces(fc, lam3)
         fric_info = {}
         if self.friction is not None:
-            tau, forces, fric_info = self._friction(rows, lin, spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
+            tau, forces, fric_info = self._friction(rows, (ko, so), spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
                                                     tau, fc, lam3)
         # energy (kinetic + gravity, as Plant reports it): rigid, to first order in the bending
         pm, gr = stack("p_mom"), stack("grav")
@@ -843,9 +853,9 @@ class FlexiblePlant:
         Wd = W[..., dv]                                                       # (n, 12, 3, 18)
         Pinv = np.array([r["Pinv"] for r in rows])                            # Phi_d^-1
         WTm_o = spl(WTm)(t_out)
-        w = (np.einsum("njxk,nk->njx", WTm_o, dqo) + np.einsum("njxi,nji->njx", lin(WT), bd[:, rod])
-             + np.einsum("njxi,nji->njx", lin(WTd), b[:, rod]))
-        Wd_o, PdT_o = lin(Wd), np.swapaxes(lin(Pinv), 1, 2)
+        ko, so = lin
+        w = (np.einsum("njxk,nk->njx", WTm_o, dqo) + _lin_apply(WT, "jxi,nji->njx", ko, so, bd[:, rod])
+             + _lin_apply(WTd, "jxi,nji->njx", ko, so, b[:, rod]))
         speed = np.linalg.norm(w, axis=2)
         with np.errstate(invalid="ignore", divide="ignore"):
             direction = np.where(speed[..., None] > 0.0, w / speed[..., None], 0.0)
@@ -856,8 +866,8 @@ class FlexiblePlant:
         for _ in range(3):
             forces = self._joint_forces(fc - dlam, lam3 + dlam)
             torques = -(law * np.linalg.norm(forces, axis=2))[..., None] * direction     # (N, 12, 3)
-            Qd = np.einsum("njxd,njx->nd", Wd_o, torques)                                 # friction on the 18 rows
-            new = -np.einsum("nde,ne->nd", PdT_o, Qd).reshape(N, -1, 3)
+            Qd = _lin_apply(Wd, "jxd,njx->nd", ko, so, torques)                           # friction on the 18 rows
+            new = -_lin_apply(Pinv, "ed,ne->nd", ko, so, Qd).reshape(N, -1, 3)
             changes.append(float(np.max(np.abs(new - dlam))))
             dlam = new
         forces = self._joint_forces(fc - dlam, lam3 + dlam)
