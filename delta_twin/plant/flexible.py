@@ -77,9 +77,9 @@ from delta_twin.plant.model import DeltaModel
 
 LWA = pin.LOCAL_WORLD_ALIGNED
 #: CHOSEN: spacing of the nodes where the linear system is built [s]: the paper's 0.2 s motion
-#: changes its configuration on tens of milliseconds; halving it changes the outputs by < 1e-4
-#: of the tolerances (tests/integration/test_flexible_fast.py)
-NODE_SPACING_S = 5e-3
+#: changes its configuration on tens of milliseconds; halving it to 5 ms moves r_P by < 0.1 um and the
+#: torques by < 0.05 % of their peaks (tests/integration/test_flexible_fast.py checks the refinement)
+NODE_SPACING_S = 1e-2
 #: CHOSEN: largest |bending angle| [rad] for which the linearisation is trusted: the neglected
 #: terms are O(angle^2) against the O(angle) kept, so 0.02 rad keeps them below 2 % of the
 #: elastic correction (on the paper's motion the rods bend by about 3e-3 rad: 0.3 %)
@@ -93,6 +93,9 @@ TAYLOR_TERMS = 16
 #: CHOSEN: finite-difference step of the RNEA's configuration derivative [rad or m]: truncation
 #: ~1e-6 relative, round-off ~1e-13 / 1e-6 of the loads
 FD_STEP_RAD = 1e-6
+#: CHOSEN: step of the velocity derivative [rad/s or m/s]: the RNEA is quadratic in v, so the forward
+#: difference errs by FD_STEP_V x (a centrifugal term of order 1) against damping terms of order 1-10
+FD_STEP_V = 1e-5
 #: CHOSEN: passes for the elastic loop forces' geometric stiffness (bilinear in the bending): one pass
 #: changes b by ~0.5 %, a second by < 1e-4 of that (tests/integration/test_flexible_fast.py)
 SECOND_ORDER_PASSES = 1
@@ -441,8 +444,8 @@ class FlexiblePlant:
         lam_parts = parts_tau[:, dv] @ Pinv                                   # (10, 18): Phi_d^-T R_d
         lam_r = (w @ lam_parts).reshape(-1, 3)
         # linearisation by finite differences of the RNEA with the rigid loop forces as external forces:
-        # d/dq with the forces fixed in the rods' frames (plus, below, their turning), d/dv central (exact:
-        # the RNEA is quadratic in v); the rods of one group lie on different arms, so one perturbation
+        # d/dq with the forces fixed in the rods' frames (plus, below, their turning), d/dv forward (the RNEA
+        # is quadratic in v); the rods of one group lie on different arms, so one perturbation
         # serves them all (a rod's coordinates load only that rod and its arm's motor)
         fext = pin.StdVec_Force()
         for _ in range(m.njoints):
@@ -465,10 +468,8 @@ class FlexiblePlant:
                 qp[idx] += eps
                 dR = (pin.rnea(m, d, qp, v_r, a_r, fext) - R0) / eps
                 vp = v_r.copy()
-                vp[idx] += 1.0
-                vm = v_r.copy()
-                vm[idx] -= 1.0
-                dD = 0.5 * (pin.rnea(m, d, q, vp, a_r) - pin.rnea(m, d, q, vm, a_r))
+                vp[idx] += FD_STEP_V
+                dD = (pin.rnea(m, d, q, vp, a_r, fext) - R0) / FD_STEP_V
                 for i in group:
                     rows = self.rod_rows[i]
                     KqR[rows, i * nc + c_] = dR[rows]
@@ -476,10 +477,8 @@ class FlexiblePlant:
         DvP = np.zeros((nv, len(self.plat_v)))
         for c_, iv in enumerate(self.plat_v):
             vp = v_r.copy()
-            vp[iv] += 1.0
-            vm = v_r.copy()
-            vm[iv] -= 1.0
-            DvP[:, c_] = 0.5 * (pin.rnea(m, d, q, vp, a_r) - pin.rnea(m, d, q, vm, a_r))
+            vp[iv] += FD_STEP_V
+            DvP[:, c_] = (pin.rnea(m, d, q, vp, a_r, fext) - R0) / FD_STEP_V
         # ... plus the turning of the world-fixed loop force in the rod's frame: -J^T G J_w
         pin.computeJointJacobians(m, d, q)
         for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
