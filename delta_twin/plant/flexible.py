@@ -511,7 +511,7 @@ class FlexiblePlant:
                 "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
                 "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err, "Gt": Gt, "Gtau": Gtau,
                 "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
-                "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
+                "v_r": v_r, "a_r": a_r, "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
                 "p_mom": Mfull @ v_r, "grav": g_tau}
 
     # -- a whole run ----------------------------------------------------------------------------
