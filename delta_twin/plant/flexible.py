@@ -206,6 +206,19 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.
     return out
 
 
+def _const_apply(Mk: np.ndarray, spec: str, k: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """einsum(spec, M[k(n)], x[n]) for M constant on each interval (the frozen elastic matrices)."""
+    n = len(k)
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [n]])
+    out = None
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        y = np.einsum(spec, Mk[k[a]], x[a:b])
+        if out is None:
+            out = np.empty((n,) + y.shape[1:])
+        out[a:b] = y
+    return out
+
+
 class _Kinematics:
     """Vectorised closed-form kinematics of P (the formulas of core/kinematics.DeltaKinematics, over N samples)."""
 
@@ -668,7 +681,7 @@ class FlexiblePlant:
         wg = self._weights(dqg, ddqg)
         Fg = np.einsum("nc,nco->no", wg, sF(grid)).reshape(len(grid), n_rod, nb)
         k_step = np.clip(np.searchsorted(nodes, 0.5 * (grid[1:] + grid[:-1])) - 1, 0, nn - 2)
-        c = np.einsum("srij,srj->sri", G0[k_step], Fg[:-1]) + np.einsum("srij,srj->sri", G1[k_step], Fg[1:])
+        c = _const_apply(G0, "rij,nrj->nri", k_step, Fg[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Fg[1:])
         # start: static sag under gravity (as RodFlexibility.initial_state)
         x = np.zeros((n_rod, 2 * nb))
         if self.flex.params["start_in_static_equilibrium"]:
@@ -697,9 +710,9 @@ class FlexiblePlant:
                      + _lin_apply(Uv, "rij,nrj->nri", k_grid, s_grid, bdg)
                      + _lin_apply(Uq, "rij,nrj->nri", k_grid, s_grid, bg)).reshape(len(grid), -1)
             dlam_g = _lin_apply(PdTu, "de,ne->nd", k_grid, s_grid, dRu_g).reshape(len(grid), n_rod, 3)
-            F_extra = _lin_apply(Gt_n, "rxij,nrx,nrj->nri", k_grid, s_grid, dlam_g, bg)
+            F_extra = np.einsum("nrxi,nrx->nri", _lin_apply(Gt_n, "rxij,nrj->nrxi", k_grid, s_grid, bg), dlam_g)
             Ft = Fg + F_extra
-            c = (np.einsum("srij,srj->sri", G0[k_step], Ft[:-1]) + np.einsum("srij,srj->sri", G1[k_step], Ft[1:]))
+            c = _const_apply(G0, "rij,nrj->nri", k_step, Ft[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Ft[1:])
             xs = x[..., None]
             cs = c[..., None]
             for s in range(n_steps):
@@ -727,9 +740,10 @@ class FlexiblePlant:
         B, Bd, Bdd = b.reshape(N, -1), bd.reshape(N, -1), bdd.reshape(N, -1)
         # chord shortening of every rod and its rates
         Q = self.Q
-        dL = -0.5 * np.einsum("nri,ij,nrj->nr", b, Q, b)
-        dLd = -np.einsum("nri,ij,nrj->nr", b, Q, bd)
-        dLdd = -(np.einsum("nri,ij,nrj->nr", bd, Q, bd) + np.einsum("nri,ij,nrj->nr", b, Q, bdd))
+        bQ = b @ Q
+        dL = -0.5 * np.sum(bQ * b, axis=2)
+        dLd = -np.sum(bQ * bd, axis=2)
+        dLdd = -(np.sum((bd @ Q) * bd, axis=2) + np.sum(bQ * bdd, axis=2))
         # outputs: rigid (the command's rates at every stamp) + elastic corrections
         qo, dqo, ddqo = evaluate(t_out)
         wo = self._weights(dqo, ddqo)
@@ -758,7 +772,7 @@ class FlexiblePlant:
                + _lin_apply(Uq, "rij,nrj->nri", ko, so, b)).reshape(N, -1)
         dlam = _lin_apply(PdTu, "de,ne->nd", ko, so, dRu).reshape(N, n_rod, 3)
         lam3 = np.einsum("nc,nco->no", wo, spl(stack("lam_parts"))(t_out)).reshape(N, n_rod, 3) + dlam
-        tau = tau - _lin_apply(stack("Gtau"), "rxoi,nrx,nri->no", ko, so, dlam, b)
+        tau = tau - np.einsum("nrxo,nrx->no", _lin_apply(stack("Gtau"), "rxoi,nri->nrxo", ko, so, b), dlam)
         sJ = spl(Jloc)
         dacom = (np.einsum("nrxi,nri->nrx", sJ(t_out), bdd) + 2 * np.einsum("nrxi,nri->nrx", sJ(t_out, 1), bd)
                  + np.einsum("nrxi,nri->nrx", sJ(t_out, 2), b))
@@ -777,7 +791,7 @@ class FlexiblePlant:
         gT = (gr[:, None, dv] @ Td_)[:, 0] + gr[:, bv]
         se = spl(np.concatenate([eT, eTd, gT], axis=1))(t_out)
         nbt = n_rod * nb
-        energy = (0.5 * np.einsum("ni,nij,nj->n", dqo, spl(stack("Mm"))(t_out), dqo) + spl(stack("Vg"))(t_out)
+        energy = (0.5 * np.einsum("ni,ni->n", np.einsum("nij,nj->ni", spl(stack("Mm"))(t_out), dqo), dqo) + spl(stack("Vg"))(t_out)
                   + np.einsum("ni,ni->n", se[:, :nbt], Bd) + np.einsum("ni,ni->n", se[:, nbt:2 * nbt] + se[:, 2 * nbt:], B))
         # the assumption's checks
         max_bend = float(np.max(np.abs(X[..., :nb])))
@@ -823,8 +837,8 @@ class FlexiblePlant:
     @staticmethod
     def _acc(X, Fg, Minv, Cm, Km, k, nb):
         b, bd = X[..., :nb], X[..., nb:]
-        return np.einsum("nrij,nrj->nri", Minv[k], Fg - np.einsum("nrij,nrj->nri", Cm[k], bd)
-                         - np.einsum("nrij,nrj->nri", Km[k], b))
+        return _const_apply(Minv, "rij,nrj->nri", k, Fg - _const_apply(Cm, "rij,nrj->nri", k, bd)
+                            - _const_apply(Km, "rij,nrj->nri", k, b))
 
     def _joint_forces(self, fc, lam3) -> np.ndarray:
         """(N, 12, 3) forces on the balls in dm.spherical order."""
