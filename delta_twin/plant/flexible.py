@@ -99,6 +99,10 @@ FD_STEP_V = 1e-5
 #: CHOSEN: passes for the elastic loop forces' geometric stiffness (bilinear in the bending): one pass
 #: changes b by ~0.5 %, a second by < 1e-4 of that (tests/integration/test_flexible_fast.py)
 SECOND_ORDER_PASSES = 1
+#: CHOSEN: longest integration step [s] (also bounded by simulation.max_step_s): the step is exact for a
+#: forcing linear over it; outputs between steps come from the quintic through b, b', b''.
+#: 0.5 ms keeps r_P within 0.05 um and the torques within 0.02 % of their peaks of the 0.1 ms steps
+STEP_S = 5e-4
 #: effects this path models (anything else: use Plant)
 SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
 
@@ -204,6 +208,23 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.
             out = np.empty((n,) + y0.shape[1:])
         out[a:b] = y0 + s[a:b].reshape((b - a,) + (1,) * (y0.ndim - 1)) * (y1 - y0)
     return out
+
+
+def _quintic_hermite(p0, v0, a0, p1, v1, a1, s, h):
+    """Value, first and second time derivative of the quintic through (p, p', p'') at both ends of a step h."""
+    s = s.reshape((len(s),) + (1,) * (p0.ndim - 1))
+    s2, s3, s4, s5 = s * s, s**3, s**4, s**5
+    H = (1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
+         10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * s3 - s4 + 0.5 * s5)
+    dH = (-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, s - 4.5 * s2 + 6 * s3 - 2.5 * s4,
+          30 * s2 - 60 * s3 + 30 * s4, -12 * s2 + 28 * s3 - 15 * s4, 1.5 * s2 - 4 * s3 + 2.5 * s4)
+    ddH = (-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, 1 - 9 * s + 18 * s2 - 10 * s3,
+           60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 3 * s - 12 * s2 + 10 * s3)
+    terms = (p0, h * v0, h * h * a0, p1, h * v1, h * h * a1)
+    value = sum(c * t for c, t in zip(H, terms))
+    rate = sum(c * t for c, t in zip(dH, terms)) / h
+    acc = sum(c * t for c, t in zip(ddH, terms)) / (h * h)
+    return value, rate, acc
 
 
 def _const_apply(Mk: np.ndarray, spec: str, k: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -665,11 +686,14 @@ class FlexiblePlant:
         A[..., nb:, nb:] = -Minv @ Cm
         # the step: at most max_step_s, dividing the output spacing
         sim = self.simulation
-        h_max = sim.max_step_s
+        h_max = min(sim.max_step_s, STEP_S)
         span = nodes[-1] - t0
         uniform = len(t_out) > 1 and np.allclose(np.diff(t_out), t_out[1] - t_out[0], rtol=1e-9, atol=1e-12)
         spacing = (t_out[1] - t_out[0]) if uniform else h_max
-        h = spacing / math.ceil(spacing / h_max - 1e-9)
+        if spacing >= h_max:            # a step that divides the output spacing: every stamp on the grid
+            h = spacing / math.ceil(spacing / h_max - 1e-9)
+        else:                           # stamps denser than the steps: quintic Hermite between grid points
+            h = h_max
         n_steps = int(math.ceil(span / h - 1e-9))
         grid = t0 + h * np.arange(n_steps + 1)
         E, P1, P2 = _phi_functions(A, h)
@@ -720,22 +744,14 @@ class FlexiblePlant:
                 X[s + 1, :, :] = xs[..., 0]
             acc_grid = self._acc(X, Ft, Minv, Cm, Km, k_grid, nb)
         Fg = Ft if SECOND_ORDER_PASSES else Fg
-        # states at the output stamps: on the grid, or cubic Hermite between grid points
+        # states at the output stamps: on the grid, or quintic Hermite (b, b', b'') between grid points
         j = np.clip(np.round((t_out - t0) / h).astype(int), 0, n_steps)
         if np.allclose(grid[j], t_out, rtol=0.0, atol=1e-9 * h):
             b, bd, bdd = X[j, :, :nb], X[j, :, nb:], acc_grid[j]
         else:
             j = np.clip(np.searchsorted(grid, t_out, side="right") - 1, 0, n_steps - 1)
-            s_ = ((t_out - grid[j]) / h)[:, None, None]
-            b0, b1, v0, v1 = X[j, :, :nb], X[j + 1, :, :nb], X[j, :, nb:], X[j + 1, :, nb:]
-            a0, a1 = acc_grid[j], acc_grid[j + 1]
-            h00, h10 = 2 * s_**3 - 3 * s_**2 + 1, s_**3 - 2 * s_**2 + s_
-            h01, h11 = -2 * s_**3 + 3 * s_**2, s_**3 - s_**2
-            b = h00 * b0 + h10 * h * v0 + h01 * b1 + h11 * h * v1
-            bd = h00 * v0 + h10 * h * a0 + h01 * v1 + h11 * h * a1
-            kk = np.clip(np.searchsorted(nodes, t_out, side="right") - 1, 0, nn - 2)
-            Fo = np.einsum("nc,nco->no", self._weights(*evaluate(t_out)[1:]), sF(t_out)).reshape(len(t_out), n_rod, nb)
-            bdd = self._acc(np.concatenate([b, bd], axis=2), Fo, Minv, Cm, Km, kk, nb)
+            b, bd, bdd = _quintic_hermite(X[j, :, :nb], X[j, :, nb:], acc_grid[j], X[j + 1, :, :nb],
+                                          X[j + 1, :, nb:], acc_grid[j + 1], (t_out - grid[j]) / h, h)
         N = len(t_out)
         B, Bd, Bdd = b.reshape(N, -1), bd.reshape(N, -1), bdd.reshape(N, -1)
         # chord shortening of every rod and its rates
