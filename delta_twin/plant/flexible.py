@@ -103,6 +103,9 @@ SECOND_ORDER_PASSES = 1
 #: forcing linear over it; outputs between steps come from the quintic through b, b', b''.
 #: 0.5 ms keeps r_P within 0.05 um and the torques within 0.02 % of their peaks of the 0.1 ms steps
 STEP_S = 5e-4
+#: friction from the frictionless joint forces, then once more from the forces with friction: the same
+#: three solves as Plant (its loop gain is about 1e-3)
+FRICTION_PASSES = 2
 #: effects this path models (anything else: use Plant)
 SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
 
@@ -207,6 +210,20 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.
         if out is None:
             out = np.empty((n,) + y0.shape[1:])
         out[a:b] = y0 + s[a:b].reshape((b - a,) + (1,) * (y0.ndim - 1)) * (y1 - y0)
+    return out
+
+
+def _bundle(nodes, arrays: dict, t, derivatives=(0,)) -> list[dict]:
+    """One cubic spline through many node arrays (n, ...) at once; [{name: value at t}] per derivative."""
+    names = list(arrays)
+    flat = [np.asarray(arrays[k]).reshape(len(nodes), -1) for k in names]
+    sizes = np.cumsum([0] + [f.shape[1] for f in flat])
+    spline = CubicSpline(nodes, np.concatenate(flat, axis=1), axis=0)
+    out = []
+    for nu in derivatives:
+        y = spline(t, nu)
+        out.append({k: y[:, sizes[i]:sizes[i + 1]].reshape((len(t),) + np.shape(arrays[k])[1:])
+                    for i, k in enumerate(names)})
     return out
 
 
@@ -730,9 +747,8 @@ class FlexiblePlant:
         Gt_n = stack("Gt")
         for _ in range(SECOND_ORDER_PASSES):
             bg, bdg = X[..., :nb], X[..., nb:]
-            dRu_g = (_lin_apply(Ua, "rij,nrj->nri", k_grid, s_grid, acc_grid)
-                     + _lin_apply(Uv, "rij,nrj->nri", k_grid, s_grid, bdg)
-                     + _lin_apply(Uq, "rij,nrj->nri", k_grid, s_grid, bg)).reshape(len(grid), -1)
+            dRu_g = _lin_apply(np.concatenate([Ua, Uv, Uq], axis=3), "rij,nrj->nri", k_grid, s_grid,
+                               np.concatenate([acc_grid, bdg, bg], axis=2)).reshape(len(grid), -1)
             dlam_g = _lin_apply(PdTu, "de,ne->nd", k_grid, s_grid, dRu_g).reshape(len(grid), n_rod, 3)
             F_extra = np.einsum("nrxi,nrx->nri", _lin_apply(Gt_n, "rxij,nrj->nrxi", k_grid, s_grid, bg), dlam_g)
             Ft = Fg + F_extra
@@ -771,44 +787,41 @@ class FlexiblePlant:
             return X[ko] + so.reshape(sh) * (X[ko + 1] - X[ko])
 
         mv_ = lambda S, x: np.einsum("n...i,ni->n...", S, x)
-        tau = (np.einsum("nc,nco->no", wo, spl(stack("tau_parts"))(t_out))
-               + _lin_apply(Ga, "oi,ni->no", ko, so, Bdd) + _lin_apply(Gv, "oi,ni->no", ko, so, Bd)
-               + _lin_apply(Gq, "oi,ni->no", ko, so, B)
-               + mv_(spl(Ha)(t_out), dLdd) + mv_(spl(Hv)(t_out), dLd) + mv_(spl(Hq)(t_out), dL))
+        pm, gr = stack("p_mom"), stack("grav")
+        eT = (pm[:, None, dv] @ Td_)[:, 0] + pm[:, bv]
+        eTd = (pm[:, None, dv] @ Tdot)[:, 0]
+        gT = (gr[:, None, dv] @ Td_)[:, 0] + gr[:, bv]
+        (o,) = _bundle(nodes, {"tau_parts": stack("tau_parts"), "lam_parts": stack("lam_parts"),
+                               "fc_parts": stack("fc_parts"), "Ha": Ha, "Hv": Hv, "Hq": Hq, "Mm": stack("Mm"),
+                               "Vg": stack("Vg"), "eT": eT, "eTdgT": eTd + gT}, t_out)
+        o0, o1, o2 = _bundle(nodes, {"GP": stack("GP"), "Jloc": Jloc}, t_out, (0, 1, 2))
+        tau = (np.einsum("nc,nco->no", wo, o["tau_parts"])
+               + _lin_apply(np.concatenate([Ga, Gv, Gq], axis=2), "oi,ni->no", ko, so, np.concatenate([Bdd, Bd, B], 1))
+               + mv_(o["Ha"], dLdd) + mv_(o["Hv"], dLd) + mv_(o["Hq"], dL))
         p_r, v_r, a_r, serial, parallel = kin.motion(qo, dqo, ddqo)
         if np.any(np.abs(serial) < SERIAL_MARGIN) or np.any(parallel < PARALLEL_MARGIN):
             self.dm.kin.check_path(t_out, qo, what=f"{self.name}: the command")   # names the time and arm
-        sGP = spl(stack("GP"))
-        GP, GPd, GPdd = sGP(t_out), sGP(t_out, 1), sGP(t_out, 2)
+        GP, GPd, GPdd = o0["GP"], o1["GP"], o2["GP"]
         p = p_r + mv_(GP, dL)
         v = v_r + mv_(GPd, dL) + mv_(GP, dLd)
         a = a_r + mv_(GPdd, dL) + 2 * mv_(GPd, dLd) + mv_(GP, dLdd)
         # joint forces: loop forces (platform side) and crank forces (crank side), rigid + elastic
-        dRu = (_lin_apply(Ua, "rij,nrj->nri", ko, so, bdd) + _lin_apply(Uv, "rij,nrj->nri", ko, so, bd)
-               + _lin_apply(Uq, "rij,nrj->nri", ko, so, b)).reshape(N, -1)
+        U3 = np.concatenate([Ua, Uv, Uq], axis=3)
+        dRu = _lin_apply(U3, "rij,nrj->nri", ko, so, np.concatenate([bdd, bd, b], axis=2)).reshape(N, -1)
         dlam = _lin_apply(PdTu, "de,ne->nd", ko, so, dRu).reshape(N, n_rod, 3)
-        lam3 = np.einsum("nc,nco->no", wo, spl(stack("lam_parts"))(t_out)).reshape(N, n_rod, 3) + dlam
+        lam3 = np.einsum("nc,nco->no", wo, o["lam_parts"]).reshape(N, n_rod, 3) + dlam
         tau = tau - np.einsum("nrxo,nrx->no", _lin_apply(stack("Gtau"), "rxoi,nri->nrxo", ko, so, b), dlam)
-        sJ = spl(Jloc)
-        dacom = (np.einsum("nrxi,nri->nrx", sJ(t_out), bdd) + 2 * np.einsum("nrxi,nri->nrx", sJ(t_out, 1), bd)
-                 + np.einsum("nrxi,nri->nrx", sJ(t_out, 2), b))
-        fc = (np.einsum("nc,ncrx->nrx", wo, spl(stack("fc_parts"))(t_out)) + self.rod_mass[None, :, None] * dacom
-              - dlam)
+        dacom = (np.einsum("nrxi,nri->nrx", o0["Jloc"], bdd) + 2 * np.einsum("nrxi,nri->nrx", o1["Jloc"], bd)
+                 + np.einsum("nrxi,nri->nrx", o2["Jloc"], b))
+        fc = (np.einsum("nc,ncrx->nrx", wo, o["fc_parts"]) + self.rod_mass[None, :, None] * dacom - dlam)
         forces = self._joint_forces(fc, lam3)
         fric_info = {}
         if self.friction is not None:
             tau, forces, fric_info = self._friction(rows, (ko, so), spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
                                                     tau, fc, lam3)
         # energy (kinetic + gravity, as Plant reports it): rigid, to first order in the bending
-        pm, gr = stack("p_mom"), stack("grav")
-        eT = pm[:, dv, None].transpose(0, 2, 1) @ Td_
-        eT = eT[:, 0] + pm[:, bv]
-        eTd = (pm[:, None, dv] @ Tdot)[:, 0]
-        gT = (gr[:, None, dv] @ Td_)[:, 0] + gr[:, bv]
-        se = spl(np.concatenate([eT, eTd, gT], axis=1))(t_out)
-        nbt = n_rod * nb
-        energy = (0.5 * np.einsum("ni,ni->n", np.einsum("nij,nj->ni", spl(stack("Mm"))(t_out), dqo), dqo) + spl(stack("Vg"))(t_out)
-                  + np.einsum("ni,ni->n", se[:, :nbt], Bd) + np.einsum("ni,ni->n", se[:, nbt:2 * nbt] + se[:, 2 * nbt:], B))
+        energy = (0.5 * np.einsum("ni,ni->n", np.einsum("nij,nj->ni", o["Mm"], dqo), dqo) + o["Vg"]
+                  + np.einsum("ni,ni->n", o["eT"], Bd) + np.einsum("ni,ni->n", o["eTdgT"], B))
         # the assumption's checks
         max_bend = float(np.max(np.abs(X[..., :nb])))
         w2 = np.linalg.eigvals(np.linalg.solve(Mb[0], Kb[0]))
@@ -868,7 +881,7 @@ class FlexiblePlant:
         """Ball-joint friction on the linearised motion (the law and parameters of effects/friction.py).
 
         Relative angular velocities W (Tm dq + T b' + dT/dt b) at every stamp; joint forces as
-        computed above plus friction's own feedback, three passes (as Plant: the loop gain is ~1e-3).
+        computed above plus friction's own feedback (FRICTION_PASSES; Plant: the loop gain is ~1e-3).
         """
         fr = self.friction
         par = fr.params
@@ -883,8 +896,9 @@ class FlexiblePlant:
         Pinv = np.array([r["Pinv"] for r in rows])                            # Phi_d^-1
         WTm_o = spl(WTm)(t_out)
         ko, so = lin
-        w = (np.einsum("njxk,nk->njx", WTm_o, dqo) + _lin_apply(WT, "jxi,nji->njx", ko, so, bd[:, rod])
-             + _lin_apply(WTd, "jxi,nji->njx", ko, so, b[:, rod]))
+        w = (np.einsum("njxk,nk->njx", WTm_o, dqo)
+             + _lin_apply(np.concatenate([WT, WTd], axis=3), "jxi,nji->njx", ko, so,
+                          np.concatenate([bd, b], axis=2)[:, rod]))
         speed = np.linalg.norm(w, axis=2)
         with np.errstate(invalid="ignore", divide="ignore"):
             direction = np.where(speed[..., None] > 0.0, w / speed[..., None], 0.0)
@@ -892,7 +906,7 @@ class FlexiblePlant:
         N = len(dqo)
         dlam = np.zeros_like(lam3)
         changes = []
-        for _ in range(3):
+        for _ in range(FRICTION_PASSES):
             forces = self._joint_forces(fc - dlam, lam3 + dlam)
             torques = -(law * np.linalg.norm(forces, axis=2))[..., None] * direction     # (N, 12, 3)
             Qd = _lin_apply(Wd, "jxd,njx->nd", ko, so, torques)                           # friction on the 18 rows
