@@ -106,6 +106,9 @@ STEP_S = 5e-4
 #: friction from the frictionless joint forces, then once more from the forces with friction: the same
 #: three solves as Plant (its loop gain is about 1e-3)
 FRICTION_PASSES = 2
+#: CHOSEN: the finite-difference linearisation at every 2nd node (20 ms), linear in between; the rigid
+#: loads stay at every node (they carry the motion). Every node instead moves r_P by < 0.05 um
+LINEARISE_EVERY = 2
 #: effects this path models (anything else: use Plant)
 SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
 
@@ -425,7 +428,7 @@ class FlexiblePlant:
         return np.array([self.rod_mass[i] * (d.oMi[j].rotation @ d.acom[j]) for i, j in enumerate(self.univ_joint)])
 
     # -- one node: the rigid motion's loads and the linear system ------------------------------
-    def _node(self, q: np.ndarray, dqm: np.ndarray, ddqm: np.ndarray) -> dict:
+    def _node(self, q: np.ndarray, dqm: np.ndarray, ddqm: np.ndarray, linearise: bool = True) -> dict:
         """The rigid motion at one node and the full model linearised about it (one Pinocchio data)."""
         m, d, dm = self.model, self.data, self.dm
         mv, dv, bv = self.mv, self.dv, self.bv
@@ -508,6 +511,18 @@ class FlexiblePlant:
             fext[parent] = pin.Force(f_loc, np.cross(r, f_loc))
             Rs.append(f_loc)
         nc = len(self.rod_coords[0])
+        Mfull = pin.crba(m, d, q).copy()
+        Mfull[self._lower] = Mfull.T[self._lower]
+        pin.computePotentialEnergy(m, d, q)
+        row = {"T": T, "Tm": Tm, "TL": TL, "Pinv": Pinv, "M": Mfull,
+               "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
+               "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
+               "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err,
+               "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
+               "v_r": v_r, "a_r": a_r, "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
+               "p_mom": Mfull @ v_r, "grav": g_tau}
+        if not linearise:
+            return row
         KqR = np.zeros((nv, n_rod * nc))
         DvR = np.zeros((nv, n_rod * nc))
         eps = FD_STEP_RAD
@@ -547,6 +562,13 @@ class FlexiblePlant:
                 pin.computeJointJacobians(m, d, qp)
                 for i in group:
                     Gq[i, :, :, c_] = (pin.getFrameJacobian(m, d, dm.closures[i].ball_frame, LWA)[:3] - Jb0[i]) / eps
+        row.update({"KqR": KqR, "DvR": DvR, "DvP": DvP, "Gq": Gq})
+        return row
+
+    def _geometric(self, row: dict) -> None:
+        """Project a node's unit-force geometric stiffness on the bending: Gt (6, 3, 8, 8), Gtau (6, 3, 3, 8)."""
+        n_rod, nb, mv, dv = len(self.rods), self.nb_rod, self.mv, self.dv
+        T, Tm, Gq = row["T"], row["Tm"], row["Gq"]
         Gt = np.empty((n_rod, 3, nb, nb))
         Gtau = np.empty((n_rod, 3, 3, nb))
         for i in range(n_rod):
@@ -554,16 +576,7 @@ class FlexiblePlant:
             X = Gq[i] @ T[self.rod_coords[i], ci]                  # (3, nv, 8)
             Gt[i] = T[:, ci].T @ X
             Gtau[i] = X[:, mv] + Tm[dv].T @ X[:, dv]
-        Mfull = pin.crba(m, d, q).copy()
-        Mfull[self._lower] = Mfull.T[self._lower]
-        pin.computePotentialEnergy(m, d, q)
-        return {"T": T, "Tm": Tm, "TL": TL, "Pinv": Pinv, "M": Mfull, "KqR": KqR, "DvR": DvR, "DvP": DvP,
-                "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
-                "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
-                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err, "Gt": Gt, "Gtau": Gtau,
-                "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
-                "v_r": v_r, "a_r": a_r, "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
-                "p_mom": Mfull @ v_r, "grav": g_tau}
+        row["Gt"], row["Gtau"] = Gt, Gtau
 
     # -- a whole run ----------------------------------------------------------------------------
     def run(self, command, t_out: np.ndarray | None = None,
@@ -593,9 +606,19 @@ class FlexiblePlant:
         rows = []
         for k in range(n_nodes):
             q = self._rigid_q(qn[k], Pn[k] - kin.tool)
-            rows.append(self._node(q, dqn[k], ddqn[k]))
+            rows.append(self._node(q, dqn[k], ddqn[k], linearise=(k % LINEARISE_EVERY == 0 or k == n_nodes - 1)))
             if progress is not None:
                 progress(float(nodes[k]), t_end)
+        # the linearisation (finite differences: the costly part) at every LINEARISE_EVERY-th node, linear between
+        done = [k for k, r in enumerate(rows) if "KqR" in r]
+        for k, r in enumerate(rows):
+            if "KqR" not in r:
+                lo = max(i for i in done if i < k)
+                hi = min(i for i in done if i > k)
+                s = (nodes[k] - nodes[lo]) / (nodes[hi] - nodes[lo])
+                for key in ("KqR", "DvR", "DvP", "Gq"):
+                    r[key] = (1 - s) * rows[lo][key] + s * rows[hi][key]
+            self._geometric(r)
         out = self._solve(rows, nodes, evaluate, kin, t0, t_out)
         info = out["info"]
         info["wall_time_s"] = time.perf_counter() - wall0

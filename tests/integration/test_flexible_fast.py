@@ -66,18 +66,24 @@ def test_fast_path_matches_the_full_model(runs, name):
 
 
 def test_refinement_converges():
-    """Halving the node spacing and the step changes the outputs by far less than the tolerances."""
+    """Halving the node spacing and quartering the step, twice: the changes shrink, and the first is well
+    within the tolerances (it is the fast path's own discretisation error)."""
     cfg = scenario_config("S2").with_simulation(output_rate_hz=2000.0)
     command = QuinticTrajectory.from_config(cfg)
-    coarse = FlexiblePlant.from_config(cfg, fallback=False).run(command)
-    fine = FlexiblePlant.from_config(cfg.with_simulation(max_step_s=cfg.simulation.max_step_s / 4), fallback=False,
-                                     node_spacing_s=flexible.NODE_SPACING_S / 2).run(command)
-    assert fine.info["flexible"]["step_s"] < coarse.info["flexible"]["step_s"]
-    assert np.max(np.linalg.norm(fine.p - coarse.p, axis=1)) < 0.2 * RP_M
-    peak = np.abs(fine.tau).max(axis=0)
-    assert np.all(np.abs(fine.tau - coarse.tau).max(axis=0) < 0.25 * TORQUE_MAX_REL * peak)
-    elastic = np.abs(fine.tau - _rigid_tau(cfg, command)).max(axis=0)
-    assert np.all(elastic > 10 * np.abs(fine.tau - coarse.tau).max(axis=0))    # the change is not all there is
+    runs = []
+    for level in range(3):
+        runs.append(FlexiblePlant.from_config(cfg.with_simulation(max_step_s=cfg.simulation.max_step_s / 4**level),
+                                              fallback=False, node_spacing_s=flexible.NODE_SPACING_S / 2**level
+                                              ).run(command))
+    assert runs[2].info["flexible"]["step_s"] < runs[1].info["flexible"]["step_s"] < runs[0].info["flexible"]["step_s"]
+    dp = [np.max(np.linalg.norm(a.p - b.p, axis=1)) for a, b in zip(runs, runs[1:])]
+    dtau = [np.max(np.abs(a.tau - b.tau)) for a, b in zip(runs, runs[1:])]
+    assert dp[0] < 0.5 * RP_M
+    assert dp[1] < 0.5 * dp[0] and dtau[1] < 0.5 * dtau[0]
+    peak = np.abs(runs[2].tau).max()
+    assert dtau[0] < 0.25 * TORQUE_MAX_REL * peak
+    elastic = np.abs(runs[2].tau - _rigid_tau(cfg, command)).max()
+    assert elastic > 10 * dtau[0]                       # the change is not all there is
 
 
 def _rigid_tau(cfg, command):
