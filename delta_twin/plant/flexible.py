@@ -216,6 +216,25 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.
     return out
 
 
+def _spline_at(spline: CubicSpline, t: np.ndarray, nu: int = 0) -> np.ndarray:
+    """A scipy CubicSpline (axis 0, 2-D values) and its derivative nu at sorted t, one interval at a time
+    (a (points x 4) by (4 x values) product per interval: scipy's pointwise evaluation is ~10x slower here)."""
+    x, c = spline.x, spline.c                              # c: (4, intervals, values), highest power first
+    k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
+    ds = (t - x[k])[:, None]
+    if nu == 0:
+        basis = np.hstack([ds**3, ds**2, ds, np.ones_like(ds)])
+    elif nu == 1:
+        basis = np.hstack([3 * ds**2, 2 * ds, np.ones_like(ds), np.zeros_like(ds)])
+    else:
+        basis = np.hstack([6 * ds, 2 * np.ones_like(ds), np.zeros_like(ds), np.zeros_like(ds)])
+    out = np.empty((len(t), c.shape[2]))
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [len(t)]])
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        out[a:b] = basis[a:b] @ c[:, k[a], :]
+    return out
+
+
 def _bundle(nodes, arrays: dict, t, derivatives=(0,)) -> list[dict]:
     """One cubic spline through many node arrays (n, ...) at once; [{name: value at t}] per derivative."""
     names = list(arrays)
@@ -224,7 +243,7 @@ def _bundle(nodes, arrays: dict, t, derivatives=(0,)) -> list[dict]:
     spline = CubicSpline(nodes, np.concatenate(flat, axis=1), axis=0)
     out = []
     for nu in derivatives:
-        y = spline(t, nu)
+        y = _spline_at(spline, t, nu)
         out.append({k: y[:, sizes[i]:sizes[i + 1]].reshape((len(t),) + np.shape(arrays[k])[1:])
                     for i, k in enumerate(names)})
     return out
@@ -607,6 +626,7 @@ class FlexiblePlant:
         for k in range(n_nodes):
             q = self._rigid_q(qn[k], Pn[k] - kin.tool)
             rows.append(self._node(q, dqn[k], ddqn[k], linearise=(k % LINEARISE_EVERY == 0 or k == n_nodes - 1)))
+            rows[-1]["node_t"] = float(nodes[k])
             if progress is not None:
                 progress(float(nodes[k]), t_end)
         # the linearisation (finite differences: the costly part) at every LINEARISE_EVERY-th node, linear between
@@ -740,10 +760,11 @@ class FlexiblePlant:
         G0 = (P1 - P2)[..., nb:] @ Minv                                     # input F, not M^-1 F
         G1 = P2[..., nb:] @ Minv
         # loads on the grid from the command's own rates and accelerations
-        sF = spl(stack("F_parts"))
+        F_nodes = stack("F_parts")
+        sF = CubicSpline(nodes, F_nodes.reshape(nn, -1), axis=0)
         qg, dqg, ddqg = evaluate(grid)
         wg = self._weights(dqg, ddqg)
-        Fg = np.einsum("nc,nco->no", wg, sF(grid)).reshape(len(grid), n_rod, nb)
+        Fg = np.einsum("nc,nco->no", wg, _spline_at(sF, grid).reshape(len(grid), 10, -1)).reshape(len(grid), n_rod, nb)
         k_step = np.clip(np.searchsorted(nodes, 0.5 * (grid[1:] + grid[:-1])) - 1, 0, nn - 2)
         c = _const_apply(G0, "rij,nrj->nri", k_step, Fg[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Fg[1:])
         # start: static sag under gravity (as RodFlexibility.initial_state)
@@ -917,7 +938,7 @@ class FlexiblePlant:
         WTd = np.stack([W[:, j][..., dv] @ Tdot[:, :, cols[r]] for j, r in enumerate(rod)], axis=1)
         Wd = W[..., dv]                                                       # (n, 12, 3, 18)
         Pinv = np.array([r["Pinv"] for r in rows])                            # Phi_d^-1
-        WTm_o = spl(WTm)(t_out)
+        (WTm_o,) = [o["WTm"] for o in _bundle(np.array([r["node_t"] for r in rows]), {"WTm": WTm}, t_out)]
         ko, so = lin
         w = (np.einsum("njxk,nk->njx", WTm_o, dqo)
              + _lin_apply(np.concatenate([WT, WTd], axis=3), "jxi,nji->njx", ko, so,
