@@ -937,7 +937,7 @@ class FlexiblePlant:
                        for j, r in enumerate(rod)], axis=1)                    # (n, 12, 3, 8)
         WTd = np.stack([W[:, j][..., dv] @ Tdot[:, :, cols[r]] for j, r in enumerate(rod)], axis=1)
         Wd = W[..., dv]                                                       # (n, 12, 3, 18)
-        Pinv = np.array([r["Pinv"] for r in rows])                            # Phi_d^-1
+        PW = -(Wd @ np.array([r["Pinv"] for r in rows])[:, None])              # (n, 12, 3, 18): lambda per torque
         (WTm_o,) = [o["WTm"] for o in _bundle(np.array([r["node_t"] for r in rows]), {"WTm": WTm}, t_out)]
         ko, so = lin
         w = (np.einsum("njxk,nk->njx", WTm_o, dqo)
@@ -953,8 +953,7 @@ class FlexiblePlant:
         for _ in range(FRICTION_PASSES):
             forces = self._joint_forces(fc - dlam, lam3 + dlam)
             torques = -(law * np.linalg.norm(forces, axis=2))[..., None] * direction     # (N, 12, 3)
-            Qd = _lin_apply(Wd, "jxd,njx->nd", ko, so, torques)                           # friction on the 18 rows
-            new = -_lin_apply(Pinv, "ed,ne->nd", ko, so, Qd).reshape(N, -1, 3)
+            new = _lin_apply(PW, "jxd,njx->nd", ko, so, torques).reshape(N, -1, 3)     # -Phi_d^-T W_d^T torques
             changes.append(float(np.max(np.abs(new - dlam))))
             dlam = new
         forces = self._joint_forces(fc - dlam, lam3 + dlam)
