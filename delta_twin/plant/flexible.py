@@ -539,7 +539,7 @@ class FlexiblePlant:
                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err,
                "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
                "v_r": v_r, "a_r": a_r, "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
-               "p_mom": Mfull @ v_r, "grav": g_tau}
+               "p_mom": Mfull @ v_r, "grav": g_tau, "rnea_r": w @ parts_tau}
         if not linearise:
             return row
         KqR = np.zeros((nv, n_rod * nc))
@@ -659,6 +659,19 @@ class FlexiblePlant:
             return full
         return result
 
+    def stream(self, command, t_out: np.ndarray | None = None,
+               progress: Callable[[float, float], None] | None = None):
+        """(t, outputs) per stamp, as Plant.stream yields them (tau, p, v, a, q, dq, ddq, energy, joint_forces,
+        closure_error). The whole command is solved first (it takes a fraction of its duration), then yielded."""
+        result = self.run(command, t_out, progress)
+        self.last_stream_info = {"n_steps": result.info["n_steps"], "n_evaluations": result.info["n_evaluations"]}
+        for k, t in enumerate(result.t):
+            yield float(t), {"tau": result.tau[k], "p": result.p[k], "v": result.v[k], "a": result.a[k],
+                             "q": result.q[k], "dq": result.dq[k], "ddq": result.ddq[k],
+                             "energy": float(result.info["energy_J"][k]),
+                             "joint_forces": result.info["joint_forces_N"][k],
+                             "closure_error": result.info["max_closure_error_m"]}
+
     def _solve(self, rows, nodes, evaluate, kin, t0, t_out) -> dict:
         n_rod, nb = len(self.rods), self.nb_rod
         dv, bv, mv = self.dv, self.bv, self.mv
@@ -772,6 +785,8 @@ class FlexiblePlant:
         if self.flex.params["start_in_static_equilibrium"]:
             F0 = stack("F_parts")[0, 0].reshape(n_rod, nb)                   # gravity part at the start
             x[:, :nb] = np.linalg.solve(Kb[0], F0[..., None])[..., 0]
+            # the effect's own report (RodFlexibility.initial_state sets it in Plant's start)
+            self.flex.stats["static_sag_max_joint_angle_rad"] = float(np.max(np.abs(x[:, :nb])))
         X = np.empty((len(grid), n_rod, 2 * nb))
         X[0] = x
         xs = x[..., None]
@@ -834,7 +849,10 @@ class FlexiblePlant:
         pm, gr = stack("p_mom"), stack("grav")
         eT = (pm[:, None, dv] @ Td_)[:, 0] + pm[:, bv]
         eTd = (pm[:, None, dv] @ Tdot)[:, 0]
-        gT = (gr[:, None, dv] @ Td_)[:, 0] + gr[:, bv]
+        # dE/dq = dKE/dq + g = d(M v)/dt + 2 g - RNEA (Lagrange's equations along the rigid motion)
+        pdot = CubicSpline(nodes, pm, axis=0)(nodes, 1)
+        dEq = pdot + 2 * gr - stack("rnea_r")
+        gT = (dEq[:, None, dv] @ Td_)[:, 0] + dEq[:, bv]
         (o,) = _bundle(nodes, {"tau_parts": stack("tau_parts"), "lam_parts": stack("lam_parts"),
                                "fc_parts": stack("fc_parts"), "Ha": Ha, "Hv": Hv, "Hq": Hq, "Mm": stack("Mm"),
                                "Vg": stack("Vg"), "eT": eT, "eTdgT": eTd + gT}, t_out)
@@ -865,7 +883,8 @@ class FlexiblePlant:
                                                     tau, fc, lam3)
         # energy (kinetic + gravity, as Plant reports it): rigid, to first order in the bending
         energy = (0.5 * np.einsum("ni,ni->n", np.einsum("nij,nj->ni", o["Mm"], dqo), dqo) + o["Vg"]
-                  + np.einsum("ni,ni->n", o["eT"], Bd) + np.einsum("ni,ni->n", o["eTdgT"], B))
+                  + np.einsum("ni,ni->n", o["eT"], Bd) + np.einsum("ni,ni->n", o["eTdgT"], B)
+                  + 0.5 * np.sum(_const_apply(Mm, "rij,nrj->nri", ko, bd) * bd, axis=(1, 2)))   # the bending's own
         # the assumption's checks
         max_bend = float(np.max(np.abs(X[..., :nb])))
         w2 = np.linalg.eigvals(np.linalg.solve(Mb[0], Kb[0]))
