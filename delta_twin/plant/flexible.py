@@ -2,10 +2,10 @@
 
 Assumption (``ASSUMPTION``, also in every result's ``info["assumption"]``)
 --------------------------------------------------------------------------
-The rods' elastic deflection is small (bending angles of a few milliradians on the paper's
-motion) and their modes (the pinned-pinned bending pairs, 33 Hz and up with the built-in rods)
-are stiff compared with the changes of the rigid motion, so the motion is the rigid robot's
-motion plus a small elastic correction:
+The rods' elastic deflection is small (bending angles of about 5e-3 rad, mid-span deflections of a
+few millimetres on the paper's motion) and their modes (pinned-pinned bending pairs from 33 Hz up
+with the built-in rods) are stiff compared with the changes of the rigid motion, so the motion is
+the rigid robot's motion plus a small elastic correction:
 
 * the rigid motion is fixed by the prescribed motors alone (kinematic analysis): with straight
   rods (bending coordinates b = 0) the motor angles fix every body; its velocities and
@@ -15,43 +15,51 @@ motion plus a small elastic correction:
   (``delta_twin.plant.loop.Plant``: Pinocchio tree, loops closed at the platform-side balls)
   linearised about the rigid motion and projected on the loop-consistent bending directions
   q = q_rigid + T(t) b. M_r = T^T M T; C_r and K_r hold the structural damping and stiffness
-  (``RodFlexibility``) plus every first-order term of the moving robot: Coriolis and gyroscopic
-  terms, centrifugal stiffening, and the geometric stiffness of the loop forces (the rod's axial
-  force acting on the bent rod), all from Pinocchio's RNEA derivatives
-  (``computeRNEADerivatives``); F = -T^T RNEA(rigid motion) are the rigid motion's inertial and
-  gravity loads on the rods. To first order the bending moves neither the platform nor another
-  rod (a rod's chord keeps its length), so the system splits into 6 systems of 8 coordinates;
-* second order where it is the first visible effect: a bent rod's chord is shorter by
-  dL = -1/2 b^T Q b (tens of micrometres on the paper's motion), which moves the platform and
-  P (r_P is asked within 1 um) and changes the platform's and rods' inertial loads on the motors;
-* outputs: torques, joint forces, P, v_P, a_P are the rigid values plus these linear (and the
-  chord-length) corrections, evaluated vectorised at the output stamps.
+  (``RodFlexibility``) plus every first-order term of the moving robot (Coriolis and gyroscopic
+  terms, centrifugal stiffening, the geometric stiffness of the rigid loop forces), from finite
+  differences of Pinocchio's RNEA (its analytical RNEA derivatives disagree with finite
+  differences for the universal and Z-Y-X joints of this model in pin 4.1: a test keeps watch);
+  F = -T^T RNEA(rigid motion): the rigid motion's inertial and gravity loads on the rods. To
+  first order the bending moves neither the platform nor another rod (a rod's chord keeps its
+  length), so the system splits into 6 systems of 8 coordinates (checked at every node);
+* second order where it is the first visible effect: (1) a bent rod's chord is shorter by
+  dL = -1/2 b^T Q b (13 um on the paper's motion), which moves the platform and P (r_P is asked
+  within 1 um) and changes the platform's and rods' inertial loads on the motors; (2) the elastic
+  part of the loop forces acting on the bent rods (geometric stiffness of dlambda(t), bilinear in
+  the bending: one more pass with it as forcing; without it the 33 Hz vibration drifts in phase
+  and r_P is off by 1.1 um instead of 0.3 um);
+* outputs: torques, joint forces, P, v_P, a_P, energy are the rigid values plus these corrections,
+  evaluated vectorised at the output stamps.
 
-Where it holds: small deflection (checked: ``MAX_BENDING_RAD``) and the structure above
-(checked numerically at every node: the bending does not move the platform to first order).
-Where a check fails, ``run`` warns and, by default, falls back to the full model (``Plant``).
+Where it holds: small deflection (checked: ``MAX_BENDING_RAD``) and the structure above (the
+bending leaves the platform still to first order, the rods' systems uncoupled). Where a check
+fails, ``run`` warns and, by default, falls back to the full model (``Plant``).
+
+Accuracy against Plant (tests/integration/test_flexible_fast.py; paper motion, 10 kHz): S2 torque
+maxima within 0.15 %, r_P within 0.31 um, v_P and a_P maxima within 0.003 %; S4 within 0.16 %,
+0.29 um, 0.004 %; joint forces within 0.4 % of their peak.
 
 Numerics
 --------
-The linear system's matrices are built at nodes every ``NODE_SPACING_S`` (Pinocchio: CRBA, RNEA,
-RNEA derivatives, frame Jacobians), splined in time (their time derivatives, needed for
-dT/dt and d2T/dt2, from the splines), and frozen at each node interval's midpoint; the rigid
-loads are split at each node into their parts in d2q/dt2, in (dq/dt)(dq/dt) and gravity, so
-that the command's own rates and accelerations enter at every stamp (any smooth command, not
-only the quintic). Within an interval the system is integrated exactly for a forcing linear
-between steps (matrix exponential and phi-functions by Taylor series, ||A h|| <= 1/2), one step
-per output stamp or finer (``simulation.max_step_s`` and the Taylor bound).
+The rigid motion and its loads are built at nodes every ``NODE_SPACING_S`` (10 ms), the
+finite-difference linearisation at every ``LINEARISE_EVERY``-th node; the rigid loads are split
+at each node into their parts in d2q/dt2, in (dq/dt)(dq/dt) and gravity, so that the command's
+own rates and accelerations enter at every stamp (any smooth command, not only the quintic).
+The elastic matrices are frozen at each node interval's midpoint and the system is stepped
+exactly for a forcing linear over each step (matrix exponential and phi-functions: Taylor series
+with scaling and squaring), steps of at most ``STEP_S`` and ``simulation.max_step_s``; outputs
+between steps come from the quintic through b, b', b''.
 
 Friction (S4): the ball-joint friction of ``effects/friction.py`` (its law, its parameters) is
 evaluated at every stamp on the linearised motion: the joints' relative angular velocities
 include the rods' elastic end rotations, and the joint forces are the rigid ones plus the
-elastic correction plus friction's own feedback (three passes, as in ``Plant``: the loop gain is
-about 1e-3). Friction's torques enter the motor torques and the joint forces; their effect on
-the bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is left out.
+elastic correction plus friction's own feedback (Plant's three solves: the loop gain is about
+1e-3). Friction's torques enter the motor torques and the joint forces; their effect on the
+bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is left out.
 
-Entry point for the lead: ``FlexiblePlant.from_config(cfg).run(command, t_out)``, valid where
-``flexible_path_applies(cfg)`` is true (flexibility on, no clearance, only effects this path
-models); ``simulate_flexible(cfg)`` mirrors ``loop.simulate``.
+Entry point for the lead: ``FlexiblePlant.from_config(cfg).run(command, t_out)`` (or ``stream``,
+or ``simulate_flexible(cfg)`` as ``loop.simulate``), valid where ``flexible_path_applies(cfg)``
+is true: flexibility on, no clearance, and otherwise only friction, payload_mass, encoder_offset.
 """
 from __future__ import annotations
 
