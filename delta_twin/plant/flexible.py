@@ -393,6 +393,7 @@ class FlexiblePlant:
         assert self.closure_rod == list(range(len(self.rods))), "closures in rod order"
         self.closure_parent = [m.frames[c.ball_frame].parentJoint for c in dm.closures]
         self.closure_r = [m.frames[c.ball_frame].placement.translation.copy() for c in dm.closures]
+        self.closure_rskew = [_skew(r) for r in self.closure_r]
         self.rod_mass = np.array([sum(m.inertias[j].mass for j in rod.joint_ids) for rod in self.rods])
         # spherical joints in dm.spherical order: crank side (end 1) -> crank force of its rod; platform side -> lambda
         self.sph_rod = np.array([rod_index[(s.arm, s.rod)] for s in dm.spherical])
@@ -535,7 +536,7 @@ class FlexiblePlant:
         Rs = []
         for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
             f_loc = d.oMi[parent].rotation.T @ lam_r[i]
-            fext[parent] = pin.Force(f_loc, np.cross(r, f_loc))
+            fext[parent] = pin.Force(f_loc, self.closure_rskew[i] @ f_loc)
             Rs.append(f_loc)
         nc = len(self.rod_coords[0])
         Mfull = pin.crba(m, d, q).copy()
@@ -577,7 +578,7 @@ class FlexiblePlant:
         for i, (parent, r) in enumerate(zip(self.closure_parent, self.closure_r)):
             Jl = pin.getJointJacobian(m, d, parent, pin.LOCAL)
             Sf = _skew(Rs[i])
-            G = np.vstack([Sf, _skew(r) @ Sf])
+            G = np.vstack([Sf, self.closure_rskew[i] @ Sf])
             KqR[:, i * nc:(i + 1) * nc] -= Jl.T @ (G @ Jl[3:, self.rod_coords[i]])
         # geometric stiffness of a unit world-fixed force at each rod's platform-side ball (x, y, z): the
         # elastic part of the loop forces (second pass of _solve) acting on the bent rods
@@ -777,7 +778,14 @@ class FlexiblePlant:
             h = h_max
         n_steps = int(math.ceil(span / h - 1e-9))
         grid = t0 + h * np.arange(n_steps + 1)
-        E, P1, P2 = _phi_functions(A, h)
+        # balanced first-order form [w b, b'] (w ~ the highest elastic frequency): ||A h|| drops from ~w^2 h
+        # to ~w h, so the exponential needs a few squarings instead of ~14
+        w_s = math.sqrt(float(np.max(np.abs(A[..., nb:, :nb]).sum(axis=-1))))
+        D = np.concatenate([np.full(nb, w_s), np.ones(nb)])
+        Ab = A * D[:, None] / D[None, :]
+        E, P1, P2 = _phi_functions(Ab, h)
+        E = E / D[:, None] * D[None, :]
+        P1, P2 = P1 / D[:, None] * D[None, :], P2 / D[:, None] * D[None, :]
         G0 = (P1 - P2)[..., nb:] @ Minv                                     # input F, not M^-1 F
         G1 = P2[..., nb:] @ Minv
         # loads on the grid from the command's own rates and accelerations
