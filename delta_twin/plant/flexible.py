@@ -628,8 +628,15 @@ class FlexiblePlant:
         nodes = np.linspace(t0, t_last, n_nodes)
         kin = _Kinematics(self.dm.kin)
         qn, dqn, ddqn = evaluate(nodes)
-        Pn, _, _, sn, pn = kin.motion(qn, dqn, ddqn)
-        self.dm.kin.check_path(nodes, qn, what=f"{self.name}: the command")
+        # the workspace check of core/kinematics (its margins), vectorised; its own message where it fails
+        try:
+            Pn, _, _, sn, pn = kin.motion(qn, dqn, ddqn)
+            bad = bool(np.any(np.abs(sn) < SERIAL_MARGIN) or np.any(pn < PARALLEL_MARGIN)
+                       or np.any(np.diff(np.sign(sn), axis=0) != 0))
+        except KinematicsError:
+            bad = True
+        if bad:
+            self.dm.kin.check_path(nodes, qn, what=f"{self.name}: the command")
         # -- nodes
         rows = []
         for k in range(n_nodes):
@@ -877,7 +884,8 @@ class FlexiblePlant:
                + _lin_apply(np.concatenate([Ga, Gv, Gq], axis=2), "oi,ni->no", ko, so, np.concatenate([Bdd, Bd, B], 1))
                + mv_(o["Ha"], dLdd) + mv_(o["Hv"], dLd) + mv_(o["Hq"], dL))
         p_r, v_r, a_r, serial, parallel = kin.motion(qo, dqo, ddqo)
-        if np.any(np.abs(serial) < SERIAL_MARGIN) or np.any(parallel < PARALLEL_MARGIN):
+        if (np.any(np.abs(serial) < SERIAL_MARGIN) or np.any(parallel < PARALLEL_MARGIN)
+                or np.any(np.diff(np.sign(serial), axis=0) != 0)):
             self.dm.kin.check_path(t_out, qo, what=f"{self.name}: the command")   # names the time and arm
         GP, GPd, GPdd = o0["GP"], o1["GP"], o2["GP"]
         p = p_r + mv_(GP, dL)
