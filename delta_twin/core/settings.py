@@ -94,8 +94,9 @@ class SimulationSettings:
     max_step_s: float
     settle_s: float = 0.0
     method: str = "RK45"
-    #: kinematic (rigid robot, ideal joints: solved at each stamp, no integration), dynamic (integrated
-    #: with ``method``, the reference solution) or auto (kinematic wherever it applies)
+    #: kinematic (rigid robot, ideal joints: solved at each stamp, no integration), linearised (elastic rods:
+    #: the rigid motion plus the bending linearised about it), dynamic (integrated with ``method``, the
+    #: reference solution) or auto (kinematic wherever it applies, else linearised, else dynamic)
     analysis: str = "auto"
     baumgarte_rad_s: float = 200.0
     #: evaluations of the equations of motion allowed per simulated second (a deterministic guard
@@ -121,8 +122,9 @@ class SimulationSettings:
         return {k: (str(v) if k in ("method", "analysis") else float(v)) for k, v in values.items()}
 
     def __post_init__(self) -> None:
-        if self.analysis not in ("auto", "kinematic", "dynamic"):
-            raise ConfigError(f"simulation.analysis: '{self.analysis}' is not one of auto, kinematic, dynamic")
+        if self.analysis not in ("auto", "kinematic", "linearised", "dynamic"):
+            raise ConfigError(f"simulation.analysis: '{self.analysis}' is not one of auto, kinematic, linearised, "
+                              "dynamic")
 
     def replace(self, **changes) -> "SimulationSettings":
         return dataclasses.replace(self, **self._typed(changes))

@@ -57,9 +57,10 @@ elastic correction plus friction's own feedback (Plant's three solves: the loop 
 1e-3). Friction's torques enter the motor torques and the joint forces; their effect on the
 bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is left out.
 
-Entry point for the lead: ``FlexiblePlant.from_config(cfg).run(command, t_out)`` (or ``stream``,
-or ``simulate_flexible(cfg)`` as ``loop.simulate``), valid where ``flexible_path_applies(cfg)``
-is true: flexibility on, no clearance, and otherwise only friction, payload_mass, encoder_offset.
+The plant (``plant.loop.Plant``) takes this path for ``simulation.analysis: linearised``, and for
+``auto`` where ``flexible_path_applies`` (flexibility on, no clearance, otherwise only friction,
+payload_mass, encoder_offset); where the assumption fails in a run, it warns and runs its dynamic
+analysis instead (``fallback``).
 """
 from __future__ import annotations
 
@@ -342,11 +343,13 @@ class FlexiblePlant:
     Same inputs as ``Plant`` (robot, effects, simulation, name) and the same ``run`` result
     (a PlantResult with t, q, dq, ddq, tau, p, v, a and info: energy_J, joint_forces_N, effects,
     n_steps, ..., plus ``assumption`` and ``flexible``: the checks of the assumption).
+    ``fallback``: what runs the full model where the assumption fails (``Plant`` passes its dynamic
+    analysis: ``run(command, t_out, progress) -> PlantResult``); None: warn and keep this result.
     """
 
     def __init__(self, robot: RobotParams, effects: Sequence[Effect] = (),
                  simulation: SimulationSettings | None = None, name: str = "S2",
-                 node_spacing_s: float = NODE_SPACING_S, fallback: bool = True):
+                 node_spacing_s: float = NODE_SPACING_S, fallback: Callable | None = None):
         if simulation is None:
             raise SimulationError(f"{name}: the plant needs its simulation settings (output rate, max_step_s)")
         ok, why = flexible_path_applies(list(effects))
@@ -667,9 +670,7 @@ class FlexiblePlant:
                 warnings.warn(message + " (results kept: fallback off)", RuntimeWarning, stacklevel=2)
                 return result
             warnings.warn(message + "; falling back to the full model (Plant)", RuntimeWarning, stacklevel=2)
-            from delta_twin.plant.loop import Plant
-            full = Plant(self.robot, build_effects_like(self.effects), self.simulation, self.name).run(
-                command, t_out=t_out, progress=progress)
+            full = self.fallback(command, t_out, progress)
             full.info["assumption"] = "full model (fallback): " + message
             full.info["flexible"] = info["flexible"]
             return full
@@ -1009,11 +1010,3 @@ class FlexiblePlant:
 def build_effects_like(effects: Sequence[Effect]) -> list[Effect]:
     """Fresh copies of ``effects`` (same classes and parameters), for a fallback run."""
     return [type(e)(dict(e.params)) for e in effects]
-
-
-def simulate_flexible(cfg: Config, command=None, t_out=None, progress=None) -> PlantResult:
-    """``loop.simulate`` for the flexible path: run ``FlexiblePlant`` of ``cfg`` over ``command``."""
-    plant = FlexiblePlant.from_config(cfg)
-    if command is None:
-        command = QuinticTrajectory.from_config(cfg)
-    return plant.run(command, t_out=t_out, progress=progress)

@@ -45,6 +45,7 @@ from delta_twin.core.settings import Config, SimulationSettings
 from delta_twin.effects.base import Effect, ModelSpec, PlantState, StartContext
 from delta_twin.core.errors import SimulationError
 from delta_twin.core.kinematics import DeltaKinematics
+from delta_twin.plant.flexible import FlexiblePlant, build_effects_like, flexible_path_applies
 from delta_twin.plant.kinematic import KinematicAnalysis
 from delta_twin.plant.model import DeltaModel
 from delta_twin.core.results import PlantResult
@@ -56,8 +57,9 @@ SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau, "BDF": 
 #: CHOSEN: the command's path is checked against the workspace at 2 kHz (a 0.5 ms grid: the
 #: paper's motion moves less than 0.4 degree per sample)
 PATH_CHECK_RATE_HZ = 2000.0
-#: simulation.analysis: kinematic (rigid robot, ideal joints: no integration), dynamic (integrated), auto
-ANALYSES = ("auto", "kinematic", "dynamic")
+#: simulation.analysis: kinematic (rigid robot, ideal joints: no integration), linearised (elastic rods:
+#: the rigid motion plus the bending linearised about it, plant/flexible.py), dynamic (integrated), auto
+ANALYSES = ("auto", "kinematic", "linearised", "dynamic")
 #: CHOSEN: stamps the kinematic analysis solves at once when streaming (a node publishes the first of
 #: 64 samples about a millisecond after the command arrives; the batch run solves all stamps at once)
 KINEMATIC_CHUNK = 64
@@ -125,6 +127,8 @@ class Plant:
         self.analysis = self._choose_analysis(simulation.analysis)
         self.kinematic = (KinematicAnalysis(robot, self.effects, self.spec.payload_mass_delta_kg)
                           if self.analysis == "kinematic" else None)
+        self.linearised = (FlexiblePlant(robot, self.effects, simulation, name, fallback=self._run_dynamic)
+                           if self.analysis == "linearised" else None)
         self._dm: DeltaModel | None = None
         if self.analysis == "dynamic":
             self._build()
@@ -142,16 +146,29 @@ class Plant:
         return None
 
     def _choose_analysis(self, wanted: str) -> str:
-        """``simulation.analysis``: auto (kinematic where it applies, else dynamic), kinematic or dynamic."""
+        """``simulation.analysis``: auto (kinematic where it applies, else linearised where it applies, else
+        dynamic), kinematic, linearised or dynamic."""
         if wanted not in ANALYSES:
             raise SimulationError(f"{self.name}: simulation.analysis '{wanted}' is not one of {', '.join(ANALYSES)}")
         obstacle = self.kinematic_obstacle()
         if wanted == "kinematic" and obstacle:
             raise SimulationError(f"{self.name}: simulation.analysis 'kinematic' cannot solve this plant: {obstacle}; "
                                   "use 'auto' or 'dynamic'")
+        flexible_ok, why = flexible_path_applies(self.effects)
+        if self.spec.clearance:
+            flexible_ok, why = False, "clearance frees the balls in their sockets"
+        if wanted == "linearised" and not flexible_ok:
+            raise SimulationError(f"{self.name}: simulation.analysis 'linearised' cannot solve this plant: {why}; "
+                                  "use 'auto' or 'dynamic'")
         if wanted == "auto":
-            return "dynamic" if obstacle else "kinematic"
+            return "kinematic" if not obstacle else ("linearised" if flexible_ok else "dynamic")
         return wanted
+
+    def _run_dynamic(self, command, t_out=None, progress=None) -> PlantResult:
+        """The same plant integrated (the reference solution): where a faster analysis's assumption fails."""
+        dynamic = Plant(self.robot, build_effects_like(self.effects), self.simulation.replace(analysis="dynamic"),
+                        self.name)
+        return dynamic.run(command, t_out, progress)
 
     @property
     def dm(self) -> DeltaModel:
@@ -389,6 +406,16 @@ class Plant:
         joint_forces, closure_error); after the last one, ``self.last_stream_info`` holds the
         integrator's statistics.
         """
+        if self.linearised is not None:      # solved whole, then yielded (a fraction of the motion's time)
+            result = self.run(command, t_out, progress)
+            self.last_stream_info = {k: result.info[k] for k in ("n_steps", "n_evaluations")}
+            for k, t in enumerate(result.t):
+                yield float(t), {"tau": result.tau[k], "p": result.p[k], "v": result.v[k], "a": result.a[k],
+                                 "q": result.q[k], "dq": result.dq[k], "ddq": result.ddq[k],
+                                 "energy": float(result.info["energy_J"][k]),
+                                 "joint_forces": result.info["joint_forces_N"][k],
+                                 "closure_error": result.info["max_closure_error_m"]}
+            return
         command, t_out, t_start, t_end = self._prepare(command, t_out)
         self.check_reachable(command, t_start - self.settle_s, t_end)
         if self.kinematic is not None:
@@ -476,6 +503,10 @@ class Plant:
             progress: Callable[[float, float], None] | None = None) -> PlantResult:
         """Integrate over the command; outputs at t_out (default: the command's own stamps or the output rate)."""
         wall0 = time.perf_counter()
+        if self.linearised is not None:
+            result = self.linearised.run(command, t_out, progress)
+            result.info.setdefault("analysis", "linearised")
+            return result
         if self.kinematic is not None:       # every stamp at once: no rows to build
             command, t_out, t_start, t_end = self._prepare(command, t_out)
             self.check_reachable(command, t_start - self.settle_s, t_end)

@@ -223,16 +223,18 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
                              "paper_adams": [78.68, 216.4], "segments": segments},
         "refinement": {},
     }
-    # the kinematic analysis (rigid robot, ideal joints: no integration) against the integrated plant,
-    # the reference solution: the ideal robot and, where run, S1 (its torque deviation too)
+    # the faster analyses (kinematic: rigid robot, ideal joints, no integration; linearised: elastic rods)
+    # against the integrated plant, the reference solution: the ideal robot and, where run, S1 and S2
+    # (their deviations from the ideal robot too)
     ref_dynamic = simulate_scenario(ref_cfg.with_simulation(analysis="dynamic"), progress)[0]
-    out["kinematic_vs_dynamic"] = {"reference": _agreement(ref, ref_dynamic)}
-    if "S1" in results and results["S1"].info["analysis"] == "kinematic":
-        s1_dynamic = simulate_scenario(configs["S1"].with_simulation(analysis="dynamic"), progress)[0]
-        entry = _agreement(results["S1"], s1_dynamic)
-        dev_k, dev_d = results["S1"].tau - ref.tau, s1_dynamic.tau - ref_dynamic.tau
-        entry["torque_deviation_max_rel"] = float(np.abs(dev_k - dev_d).max() / np.abs(dev_d).max())
-        out["kinematic_vs_dynamic"]["S1"] = entry
+    out["fast_vs_dynamic"] = {"reference": {"analysis": ref.info["analysis"], **_agreement(ref, ref_dynamic)}}
+    for name in ("S1", "S2"):
+        if name in results and results[name].info["analysis"] != "dynamic":
+            dynamic = simulate_scenario(configs[name].with_simulation(analysis="dynamic"), progress)[0]
+            entry = {"analysis": results[name].info["analysis"], **_agreement(results[name], dynamic)}
+            dev_fast, dev_dynamic = results[name].tau - ref.tau, dynamic.tau - ref_dynamic.tau
+            entry["torque_deviation_max_rel"] = float(np.abs(dev_fast - dev_dynamic).max() / np.abs(dev_dynamic).max())
+            out["fast_vs_dynamic"][name] = entry
     # the integrated scenarios once more with the tolerance tightened tenfold: how much every maximum moves
     # (the clearance runs' convergence is asserted by tests/test_clearance.py, S7_preload)
     for name in ("S1", "S2"):
@@ -305,10 +307,10 @@ def verification_text(ver: dict | None) -> str:
              f"springs) {ff['rfe'][0]:.1f} / {ff['rfe'][1]:.1f} Hz, Euler-Bernoulli {ff['euler_bernoulli'][0]:.1f} / "
              f"{ff['euler_bernoulli'][1]:.1f} Hz, the paper's ADAMS body {ff['paper_adams'][0]} / {ff['paper_adams'][1]} Hz "
              "(about 4.5 % above Euler-Bernoulli for the stated size)."]
-    for name, agree in ver.get("kinematic_vs_dynamic", {}).items():
+    for name, agree in ver.get("fast_vs_dynamic", {}).items():
         dev = (f", its torque deviation from the ideal robot within {100 * agree['torque_deviation_max_rel']:.2g} %"
                if "torque_deviation_max_rel" in agree else "")
-        lines.append(f"* {name}, kinematic analysis against the integrated plant (the reference solution): torque maxima "
+        lines.append(f"* {name}, {agree['analysis']} analysis against the integrated plant (the reference solution): torque maxima "
                      f"within {100 * agree['torque_max_rel']:.2g} % (required 0.5 %), r_P within {agree['r_P_max_m']:.2g} m "
                      f"(required 1e-6 m), v_P and a_P maxima within {100 * agree['v_P_max_rel']:.2g} % and "
                      f"{100 * agree['a_P_max_rel']:.2g} %{dev}.")
@@ -324,7 +326,9 @@ def verification_text(ver: dict | None) -> str:
 
 def _solved_by(info: dict) -> str:
     """How a run was solved, for a progress line: 'kinematic analysis' or 'N steps'."""
-    return "kinematic analysis" if info.get("analysis") == "kinematic" else f"{info['n_steps']} steps"
+    if info.get("analysis") in ("kinematic", "linearised"):
+        return f"{info['analysis']} analysis"
+    return f"{info['n_steps']} steps"
 
 
 def _md_table(headers, rows) -> str:
@@ -387,6 +391,9 @@ def render_report(summary: dict, cases) -> str:
                           summary["scenarios"][c.name]["analysis"],
                           str(summary["scenarios"][c.name]["n_steps"])] for c in cases]),
               "", "Kinematic: the rigid robot with ideal joints, solved at every output stamp (no integration: "
-              "plant/kinematic.py, checked against the integrated plant). Dynamic: integrated (scipy, error-controlled).",
+              "plant/kinematic.py). Linearised: elastic rods as the rigid motion plus their bending linearised about "
+              "it (plant/flexible.py; its assumption: the rods bend by less than 0.02 rad, checked in every run, "
+              "the integrated model where it fails). Both are checked against the integrated plant (Verification). "
+              "Dynamic: integrated (scipy, error-controlled).",
               "", f"Whole study: {summary['study_wall_time_s']:.0f} s on this machine.", ""]
     return "\n".join(parts)

@@ -58,7 +58,7 @@ def run_scenario(scenario, models, out: Path, progress: bool = True, print_fn: C
                "reference" if name == "reference" else name: summary,
                "effects": result.info["effects"], "plot": str(out / f"{name}.png")}
         write_json(work / "summary.json", doc)
-    solved = ("kinematic analysis" if result.info["analysis"] == "kinematic"
+    solved = (f"{result.info['analysis']} analysis" if result.info["analysis"] in ("kinematic", "linearised")
               else f"{result.info['n_steps']} steps")
     print_fn(f"{name}: {cfg.scenario_description}  (wall time {result.info['wall_time_s']:.2f} s, {solved})")
     print_fn(format_table(reference_table(summary)))

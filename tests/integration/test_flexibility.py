@@ -118,7 +118,8 @@ def test_static_start_is_in_equilibrium(overlay, reference_run):
 
 @pytest.fixture(scope="module")
 def s2_run():
-    return simulate(load_config([S2]))
+    """The RFE model itself, integrated (the linearised path is checked against it: test_flexible_fast.py)."""
+    return simulate(load_config([S2]).with_simulation(analysis="dynamic"))
 
 
 def test_s2_torque_deviation_oscillates_at_the_rod_bending_frequency(s2_run, reference_run):
@@ -159,7 +160,7 @@ def test_very_stiff_rods_reproduce_the_rigid_reference(overlay, s2_run, referenc
     # 100 x steel: the explicit integrator's step is bounded by the highest RFE mode (cost ~ sqrt(E)),
     # so 1e6 x steel would take about 100 times longer for no more evidence
     cfg = load_config([S2, overlay({"robot": {"material": {"youngs_modulus_Pa": 100 * E}}})])
-    stiff = simulate(cfg)
+    stiff = simulate(cfg.with_simulation(analysis="dynamic"))
     e_stiff = np.abs(stiff.tau - reference_run.tau).max(axis=0)
     e_steel = np.abs(s2_run.tau - reference_run.tau).max(axis=0)
     peak_ref = np.abs(reference_run.tau).max(axis=0)

@@ -39,7 +39,7 @@ def runs():
         with warnings.catch_warnings():
             warnings.simplefilter("error")          # the assumption holds on the paper's motion: no warning
             fast = FlexiblePlant.from_config(cfg, fallback=False).run(command)
-        out[name] = (fast, Plant.from_config(cfg).run(command))
+        out[name] = (fast, Plant.from_config(cfg.with_simulation(analysis="dynamic")).run(command))
     return out
 
 
@@ -154,7 +154,7 @@ def test_assumption_checks_warn_and_fall_back(monkeypatch):
         kept = FlexiblePlant.from_config(cfg, fallback=False).run(command)
     assert kept.info["flexible"]["problems"]
     with pytest.warns(RuntimeWarning, match="falling back to the full model"):
-        full = FlexiblePlant.from_config(cfg).run(command)
+        full = Plant.from_config(cfg).run(command)              # analysis auto: linearised, then the fallback
     assert full.info["method"] == cfg.simulation.method           # Plant's result
     assert full.info["assumption"].startswith("full model (fallback)")
 
