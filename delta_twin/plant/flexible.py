@@ -71,7 +71,6 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
-import scipy.linalg
 from scipy.interpolate import BPoly, CubicSpline
 
 from delta_twin.core.errors import KinematicsError, SimulationError

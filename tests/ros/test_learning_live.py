@@ -20,7 +20,6 @@ ROS_DOMAIN_ID 63.
 from __future__ import annotations
 
 import json
-import time
 from types import SimpleNamespace
 
 import numpy as np

@@ -44,7 +44,7 @@ from delta_twin.core.trajectory import QuinticTrajectory  # noqa: E402
 from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, stamp_ns  # noqa: E402
-from ros_harness import RosHarness, stop_process  # noqa: E402
+from ros_harness import stop_process  # noqa: E402
 
 NS = 1_000_000_000
 #: the requirement (issue 8): first sample within 50 ms of the command, every tick within 50 ms of its due time
