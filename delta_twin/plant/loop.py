@@ -483,14 +483,24 @@ class Plant:
         self.n_evaluations = 0
         for i in range(0, len(t_out), KINEMATIC_CHUNK):
             t = t_out[i:i + KINEMATIC_CHUNK]
-            out = self._solve_kinematic(command, t)
+            yield from self.rows_at(t, *_command_samples(command, t))
             if progress is not None:
                 progress(float(t[-1]), t_end)
-            for j, tj in enumerate(t):
-                row = {key: out[key][j] for key in _ROW_KEYS + ("balls", "sockets")}
-                row["closure_error"] = 0.0
-                yield float(tj), row
         self.last_stream_info = {"n_steps": 0, "n_evaluations": int(self.n_evaluations)}
+
+    def rows_at(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> list[tuple[float, dict]]:
+        """(t, outputs) at the stamps t [s] for the motor motion q, dq, ddq (N, 3) given there, as ``stream``
+        yields them: the kinematic analysis solves each stamp on its own (no state), so a caller may feed
+        the motion as it arrives (``twin.follow``: the twin following measured angles)."""
+        if self.kinematic is None:
+            raise SimulationError(f"{self.name}: outputs at given stamps need the kinematic analysis (this plant "
+                                  f"is solved by its {self.analysis} analysis)")
+        out = self.kinematic.solve(np.asarray(t, dtype=float), q, dq, ddq)
+        self.n_evaluations += len(t)
+        if not all(np.all(np.isfinite(out[k])) for k in ("tau", "p", "joint_forces")):
+            raise SimulationError(f"{self.name}: the kinematic analysis gave a non-finite value (a singular pose?)")
+        keys = _ROW_KEYS + ("balls", "sockets")
+        return [(float(tj), {**{key: out[key][j] for key in keys}, "closure_error": 0.0}) for j, tj in enumerate(t)]
 
     def _output(self, t: float, y: np.ndarray, command) -> dict:
         row = self._evaluate(t, y, command, full=True)[1]

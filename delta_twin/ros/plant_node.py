@@ -32,6 +32,13 @@ the command arrived; 0 = as fast as possible, publish_rate_hz then applies), ``t
 ``publish_clock``, ``wait_for_subscribers`` (before publishing, wait until that many subscribers
 on /joint_states matched, plus ``settle_s``; give up after ``wait_timeout_s``).
 
+Following measured angles (no recorded command): ``angles_topic`` (default '': off; e.g.
+``/measured/joint_states``) makes the twin take each measured motor-angle sample as its command as it
+arrives (delta_twin.twin.follow: rates and accelerations from a local fit within 20 ms either side,
+so the twin runs 20 ms behind), solved at once by the kinematic analysis (a rigid model) and
+published on the measured sample's own stamp. A motion ends after ``follow_quiet_s`` without a
+sample (its last 20 ms are then solved), or where the stamps jump back (a replay starts over).
+
 Learning live, from the next motion on (a run already going keeps its model):
 
 - ``overlay_files`` (string array, settable at run time: ``ros2 param set /plant overlay_files
@@ -72,12 +79,14 @@ from trajectory_msgs.msg import JointTrajectory
 from delta_twin.io.config import load_config
 from delta_twin.core.errors import DeltaTwinError
 from delta_twin.plant.loop import Plant
+from delta_twin.twin.follow import AngleFollower
 from delta_twin.core import contract
 from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
 from delta_twin.core.kinematics import DeltaKinematics
 from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, declare, run_node,
                wait_for_readers)
-from delta_twin.ros.msgconv import (BASE_FRAME, MessageError, joint_state, marker_array, point_stamped, stamp_ns,
+from delta_twin.ros.msgconv import (BASE_FRAME, MessageError, joint_state, joint_state_fields, marker_array,
+                                    point_stamped, stamp_ns,
                                     time_msg_ns, to_ns, trajectory_to_command, vector3_stamped,
                                     visualization_msgs_available)
 
@@ -122,6 +131,10 @@ class PlantNode(Node):
                                        "second of sim time [Hz]; 0 = none", minimum=0.0)
         self.deformation_scale = declare(self, "deformation_scale", DEFAULT_DEFORMATION_SCALE, "rod bending "
                                          "and clearance offsets drawn this many times their size", minimum=0.0)
+        angles = declare(self, "angles_topic", "", "follow the measured motor angles on this JointState topic "
+                         "as they arrive (no recorded command); '' = off")
+        self.follow_quiet_s = declare(self, "follow_quiet_s", 0.2, "a followed motion ends after this long "
+                                      "without a sample [s] (wall clock)", minimum=1e-3)
 
         self.prefix = prefix
         self._cfg_lock = threading.Lock()
@@ -158,6 +171,18 @@ class PlantNode(Node):
         self.first_sample_lag_s = float("nan")
         self._worker = Worker("plant-run", self._run, self.get_logger())
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
+        self._follower = None               # twin.follow.AngleFollower of the motion being followed
+        self._never = threading.Event()     # the followed ticks' publisher is never stopped mid-motion
+        self._follow_lock = threading.Lock()
+        self._follow_queue: list = []       # (stamp [ns], motor angles) received, not yet taken
+        self._follow_last_wall = time.monotonic()
+        self._follow_wake, self._follow_stop = threading.Event(), threading.Event()
+        self._angles = contract.relative(angles) if angles else ""
+        self._follow_thread = None
+        if angles:
+            self.create_subscription(JointState, self._angles, self._on_angles, STREAM_QOS)
+            self._follow_thread = threading.Thread(target=self._follow_loop, name="plant-follow", daemon=True)
+            self._follow_thread.start()
         # what the node took, dropped and why, for an operator (and for a node that keeps running)
         self.diag_pub = self.create_publisher(DiagnosticArray, contract.relative(contract.DIAGNOSTICS), 10)
         self.create_subscription(DiagnosticArray, contract.relative(contract.DIAGNOSTICS), self._on_diagnostics, 10)
@@ -263,6 +288,83 @@ class PlantNode(Node):
         if not self._worker.submit((command, stamp_ns(msg.header.stamp), time.monotonic())):
             self.get_logger().warning("a newer command replaced one still waiting")
 
+    # -- following measured angles -----------------------------------------------------------------
+    def _on_angles(self, msg: JointState) -> None:
+        """Queue the sample: the follow thread solves whatever has queued at once (it keeps up at any rate)."""
+        try:
+            _t, fields = joint_state_fields(msg, required=("position",), where="angles_topic JointState")
+        except MessageError as exc:
+            self.rejected += 1
+            self._error(f"rejected measured angles: {exc}")
+            return
+        with self._follow_lock:
+            self._follow_queue.append((stamp_ns(msg.header.stamp), fields["position"]))
+            self._follow_last_wall = time.monotonic()
+        self._follow_wake.set()
+
+    def _follow_loop(self) -> None:
+        while not self._follow_stop.is_set():
+            self._follow_wake.wait(0.05)
+            self._follow_wake.clear()
+            with self._follow_lock:
+                queued, self._follow_queue = self._follow_queue, []
+                quiet = time.monotonic() - self._follow_last_wall > self.follow_quiet_s
+            try:
+                self._follow(queued, quiet)
+            except Exception as exc:  # noqa: BLE001 - a failed motion is reported, the node lives on
+                self._failed(exc)
+                self._follower = None
+
+    def _follow(self, queued, quiet: bool) -> None:
+        f = self._follower
+        for ns, q in queued:
+            if f is not None and ns <= f.last_ns:           # the stamps jump back: a replay starts over
+                self._finish_follow()
+                f = None
+            if f is None:
+                with self._cfg_lock:
+                    cfg = self.cfg
+                f = AngleFollower(Plant.from_config(cfg))
+                f.first_ns, f.samples = ns, []
+                self._follower = f
+                self.received += 1
+                self.get_logger().info(f"following the measured angles on {self.resolve_topic_name(self._angles)}")
+            f.last_ns = ns
+            f.add((ns - f.first_ns) * 1e-9, q)
+        if f is not None:
+            self._publish_followed(f, f.ready())
+            if quiet and not queued:
+                self._finish_follow()
+
+    def _finish_follow(self) -> None:
+        f, self._follower = self._follower, None
+        self._publish_followed(f, f.finish())
+        if f.samples:
+            self.last_result = f.plant.result(f.samples)
+            self.runs_published += 1
+        self.get_logger().info(f"followed {len(f.samples)} measured samples")
+
+    def _publish_followed(self, f, rows) -> None:
+        ticks = TickPublisher(0.0, self._never, self.context.ok)
+        for t, row in rows:
+            self._publish_row(ticks, t, f.first_ns + to_ns(t), row)
+            f.samples.append((t, row))
+        if rows:
+            f.plant.last_stream_info = {"n_steps": 0, "n_evaluations": f.plant.n_evaluations}
+
+    def _publish_row(self, ticks, t: float, stamp_int: int, row: dict) -> None:
+        """One tick: /clock, /joint_states, /delta/ee_* stamped stamp_int [ns]."""
+        stamp = time_msg_ns(stamp_int)
+        msgs = (joint_state(t, row["q"], row["dq"], row["tau"]),
+                point_stamped(t, row["p"], self.frame_id), vector3_stamped(t, row["v"], self.frame_id),
+                vector3_stamped(t, row["a"], self.frame_id))
+        if self.clock_pub is not None:
+            ticks.publish(self.clock_pub, Clock(clock=stamp))
+        for pub, msg in zip((self.joint_pub, self.pos_pub, self.vel_pub, self.acc_pub), msgs):
+            msg.header.stamp = stamp
+            ticks.publish(pub, msg)
+        self.ticks_published += 1
+
     def _run(self, job, stop) -> None:
         command, start_ns, received = job
         log = self.get_logger()
@@ -303,20 +405,11 @@ class PlantNode(Node):
                 if not ticks.tick():
                     return
                 stamp_int = start_ns + to_ns(t)
-                stamp = time_msg_ns(stamp_int)
-                msgs = (joint_state(t, row["q"], row["dq"], row["tau"]),
-                        point_stamped(t, row["p"], frame), vector3_stamped(t, row["v"], frame),
-                        vector3_stamped(t, row["a"], frame))
-                if self.clock_pub is not None:
-                    ticks.publish(self.clock_pub, Clock(clock=stamp))
-                for pub, msg in zip((self.joint_pub, self.pos_pub, self.vel_pub, self.acc_pub), msgs):
-                    msg.header.stamp = stamp
-                    ticks.publish(pub, msg)
+                self._publish_row(ticks, t, stamp_int, row)
                 now = time.monotonic()
                 if not samples:
                     self.first_sample_lag_s = now - received
                 lags.append(now - (received if due is None else due))
-                self.ticks_published += 1
                 samples.append((t, row))
                 if marker_period is not None and (next_marker is None or t >= next_marker - 1e-9):
                     next_marker = (t if next_marker is None else next_marker) + marker_period
@@ -342,6 +435,10 @@ class PlantNode(Node):
 
     def destroy_node(self):
         self._worker.stop()
+        if self._follow_thread is not None:
+            self._follow_stop.set()
+            self._follow_wake.set()
+            self._follow_thread.join(timeout=5.0)
         if self._overlay_dir is not None:          # the overlays auto_apply wrote: the node's own files
             for f in Path(self._overlay_dir).glob("diagnosis_*.yaml"):
                 f.unlink(missing_ok=True)

@@ -206,3 +206,44 @@ def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, pr
                     if s.name == "delta_twin/plant"}
         assert not any(msg.startswith("2 commands run") for msg in messages), (cell, messages)   # not the other's
     assert col.count(contract.JOINT_STATES) == 0 and col.count(contract.DEVIATION) == 0
+
+
+def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, tmp_path):
+    """No recorded command: the plant (``angles_topic``) follows the measured motor angles a player
+    publishes at 1x, and publishes the twin's sample for each measured stamp within 50 ms of the
+    measured sample (wall clock), through the whole motion; away from the motion's start and stop
+    (where no local fit follows the command's jerk step: twin.follow) its torques agree with the
+    measured ones to about the drive's torque noise."""
+    from delta_twin.testing.synthetic import config_with, make_measurement, write_bag
+
+    m = make_measurement(config_with(), joint_rate_hz=1000.0, tracker_rate_hz=250.0, seed=5)
+    bag = write_bag(tmp_path / "no_reference_bag", m, with_reference=False)
+    domain = 67
+    h = harness_factory(domain)
+    measured = contract.MEASURED_PREFIX + contract.JOINT_STATES
+    col = h.add(Arrivals("follow_collector", {measured: JointState, contract.JOINT_STATES: JointState}, **h.kw()))
+    processes("plant", "plant", domain, "-p", f"angles_topic:={measured}", "-p", "markers_rate_hz:=0.0")
+    h.wait_for(lambda: col.count_publishers(contract.JOINT_STATES) >= 1, what="the plant", on_fail=processes.logs)
+    processes("player", "player", domain, "-p", f"bag_path:={bag}", "-p", f"topic_prefix:={contract.MEASURED_PREFIX}",
+              "-p", f"clock_topic:={contract.MEASURED_PREFIX}{contract.CLOCK}", "-p", "rate:=1.0",
+              "-p", "wait_for_subscribers:=2", "-p", f"wait_topic:={contract.JOINT_STATES}")
+    n = len(m.t_joints)
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) >= n, timeout=60.0, what="a twin sample per measured one",
+               on_fail=processes.logs)
+    arrivals = {topic: {stamp_ns(msg.header.stamp): (a, msg) for a, msg in col.got[topic]}
+                for topic in (measured, contract.JOINT_STATES)}
+    assert set(arrivals[contract.JOINT_STATES]) == set(arrivals[measured])        # the measured stamps, each once
+    stamps = sorted(arrivals[measured])
+    lag = np.array([arrivals[contract.JOINT_STATES][s][0] - arrivals[measured][s][0] for s in stamps])
+    print(f"following measured angles at 1x: twin sample {1e3 * np.median(lag):.1f} ms (median), "
+          f"{1e3 * lag.max():.1f} ms (max) after the measured one")
+    # the motion's last 20 ms wait for the end of the recording (a quiet gap): judged up to there
+    moving = np.array(stamps) <= stamps[-1] - int(0.05 * NS)
+    assert lag[moving].max() <= MAX_LAG_S, f"{1e3 * lag[moving].max():.1f} ms behind the measured sample"
+    twin = np.array([arrivals[contract.JOINT_STATES][s][1].effort for s in stamps])
+    meas = np.array([arrivals[measured][s][1].effort for s in stamps])
+    t = (np.array(stamps) - stamps[0]) / NS
+    away = (t > 0.025) & (np.abs(t - 0.2) > 0.025)          # 25 ms from the motion's start and stop
+    rms = np.sqrt(np.mean((twin - meas)[away] ** 2, axis=0))
+    noise = m.noise.torque_N_m
+    assert np.all(rms < 3 * noise), f"torque residual RMS {rms} N m, the drive's noise {noise} N m"

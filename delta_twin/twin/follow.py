@@ -1,0 +1,115 @@
+"""The twin following measured motor angles as they arrive: the live form of a command rebuilt from angles.
+
+Without a recorded command (a robot that publishes only its joint states, a CSV played back) the
+twin takes the measured motor angles as its command, as ``compare`` does offline. Live, each
+sample's rate and acceleration are estimated as the samples come: a local polynomial of degree
+``DEGREE`` fitted by least squares to the angles within ``half_window_s`` on either side, on the
+samples' own stamps (jitter and gaps are fine). A sample is solved once a sample ``half_window_s``
+after it has arrived, so the twin runs that far behind the robot; at the start of a motion, and
+when it ends (``finish``), the window is one-sided.
+
+What it costs: the angles' noise reaches the estimated acceleration, and no polynomial follows the
+jump of a rest-to-rest command's jerk where the motion starts and stops. With a 19-bit encoder
+(1.2e-5 rad steps) at 1 kHz on the paper's motion, the twin's torques minus the measured ones
+(with the drive's 0.2 N m torque noise) come to about 0.3 N m RMS more than 25 ms from the
+motion's start and stop, but up to about 100 N m on T_A within 20 ms of its stop. A recorded command has neither
+(``compare`` offline fits the whole rest-to-rest quintic instead: io/measurement.py).
+
+The rigid models need no state (``Plant``'s kinematic analysis solves each stamp on its own), so
+each sample is solved and handed back at once. A model that must be integrated (elastic rods,
+clearance) is refused: it would need the whole command before its first step.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from delta_twin.core.errors import SimulationError
+
+#: CHOSEN: a quartic follows a quintic rest-to-rest command within the window (noise-free, the paper's
+#: motion at 1 kHz: under 0.02 N m on the torques away from the motion's ends) and stays well conditioned
+DEGREE = 4
+#: CHOSEN: 20 ms on either side: the twin runs 20 ms behind the robot (40 % of the live twin's 50 ms
+#: budget); a shorter window lets more of the encoder's quantisation into the accelerations
+HALF_WINDOW_S = 0.02
+
+
+def _fit(t: np.ndarray, q: np.ndarray, t_i: float, lo: int, hi: int, degree: int):
+    """(q, dq, ddq at t_i, residual variance per degree of freedom) of a polynomial fit to samples lo..hi-1."""
+    tau = t[lo:hi] - t_i
+    deg = min(degree, hi - lo - 1)
+    scale = max(float(np.max(np.abs(tau))), 1e-12)        # conditioning: fit in tau / scale
+    V = np.vander(tau / scale, deg + 1, increasing=True)
+    coef, res, *_ = np.linalg.lstsq(V, q[lo:hi], rcond=None)   # (deg + 1, 3)
+    dof = hi - lo - deg - 1
+    variance = float(np.sum(res)) / dof if dof > 0 and len(res) else np.inf
+    zero = np.zeros(3)
+    dq = coef[1] / scale if deg >= 1 else zero
+    ddq = 2.0 * coef[2] / scale**2 if deg >= 2 else zero
+    return coef[0], dq, ddq, variance
+
+
+def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, half_window_s: float, degree: int = DEGREE):
+    """q, dq/dt, d2q/dt2 (3,) at sample i from a polynomial fitted to the samples within +-half_window_s."""
+    tau = t - t[i]
+    inside = np.abs(tau) <= half_window_s + 1e-12
+    tau = tau[inside]
+    deg = min(degree, len(tau) - 1)
+    scale = max(float(np.max(np.abs(tau))), 1e-12)        # conditioning: fit in tau / scale
+    coef = np.linalg.lstsq(np.vander(tau / scale, deg + 1, increasing=True), q[inside], rcond=None)[0]
+    zero = np.zeros(3)
+    dq = coef[1] / scale if deg >= 1 else zero
+    ddq = 2.0 * coef[2] / scale**2 if deg >= 2 else zero
+    return coef[0], dq, ddq
+
+
+class AngleFollower:
+    """Feeds a plant measured motor angles sample by sample; hands back the twin's outputs as they are solved."""
+
+    def __init__(self, plant, half_window_s: float = HALF_WINDOW_S):
+        if plant.kinematic is None:
+            raise SimulationError(f"{plant.name}: following measured angles needs the kinematic analysis (a rigid "
+                                  f"model; this one is solved by its {plant.analysis} analysis, which needs the "
+                                  "whole command first): record the command, or follow with a rigid model")
+        self.plant = plant
+        self.half_window_s = float(half_window_s)
+        self.t: list[float] = []
+        self.q: list[np.ndarray] = []
+        self.solved = 0                     # samples handed back so far
+
+    def push(self, t_s: float, q_rad) -> list[tuple[float, dict]]:
+        """Take one measured sample (stamp [s], motor angles [rad]); the twin's (t, outputs) now solvable."""
+        self.add(t_s, q_rad)
+        return self.ready()
+
+    def add(self, t_s: float, q_rad) -> None:
+        """Take one measured sample without solving (``ready`` then solves every sample due at once)."""
+        if self.t and t_s <= self.t[-1]:
+            raise SimulationError(f"measured angles out of order: stamp {t_s:.6f} s after {self.t[-1]:.6f} s")
+        self.t.append(float(t_s))
+        self.q.append(np.asarray(q_rad, dtype=float))
+
+    def ready(self) -> list[tuple[float, dict]]:
+        """The twin's (t, outputs) of every sample whose window is complete (a sample half_window_s later has
+        arrived), solved at once."""
+        if not self.t:
+            return []
+        ready = int(np.searchsorted(np.asarray(self.t), self.t[-1] - self.half_window_s + 1e-12, side="right"))
+        return self._solve(ready)
+
+    def finish(self) -> list[tuple[float, dict]]:
+        """The samples still waiting for their window (the motion ended): solved with one-sided windows."""
+        return self._solve(len(self.t))
+
+    def _solve(self, upto: int) -> list[tuple[float, dict]]:
+        if upto <= self.solved:
+            return []
+        t, q = np.array(self.t), np.array(self.q)
+        est = [local_derivatives(t, q, i, self.half_window_s) for i in range(self.solved, upto)]
+        qs, dqs, ddqs = (np.array([e[k] for e in est]) for k in range(3))
+        rows = self.plant.rows_at(t[self.solved:upto], qs, dqs, ddqs)
+        # keep only what the next windows reach back to: a long recording costs the same per sample
+        keep = int(np.searchsorted(t, t[upto - 1] - self.half_window_s - 1e-12, side="left")) if upto < len(t) else upto
+        keep = min(keep, upto)
+        del self.t[:keep], self.q[:keep]
+        self.solved = upto - keep
+        return rows
