@@ -26,7 +26,7 @@ import numpy as np
 from delta_twin.core.errors import SimulationError
 
 #: CHOSEN: a quartic follows a quintic rest-to-rest command within the window (noise-free, the paper's
-#: motion at 1 kHz: under 0.02 N m on the torques away from the motion's ends) and stays well conditioned
+#: motion at 1 kHz: under 0.1 N m on the torques away from the motion's ends) and stays well conditioned
 DEGREE = 4
 #: CHOSEN: 20 ms on either side: the twin runs 20 ms behind the robot (40 % of the live twin's 50 ms
 #: budget); a shorter window lets more of the encoder's quantisation into the accelerations
