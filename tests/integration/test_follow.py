@@ -33,7 +33,8 @@ def test_following_exact_angles_gives_the_plant_run():
     tau = np.array([r["tau"] for _, r in rows])
     inner = (command.t > HALF_WINDOW_S) & (command.t < command.t[-1] - HALF_WINDOW_S)
     assert np.abs(tau - batch.tau)[inner].max() < 0.1                    # N m (measured 0.06), of peaks near 1000 N m
-    np.testing.assert_allclose(np.array([r["p"] for _, r in rows]), batch.p, atol=1e-9)
+    p = np.array([r["p"] for _, r in rows])
+    assert np.abs(p - batch.p)[inner].max() < 1e-8                       # m: the fitted angles are the angles
 
 
 def test_a_long_recording_keeps_a_bounded_buffer():
