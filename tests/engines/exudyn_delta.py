@@ -1,0 +1,420 @@
+"""An independent engine for the tests: the Delta robot in Exudyn (a multibody code with a C++ core).
+
+Not a runtime dependency of delta_twin: the diagnosis tests use it to make recordings the twin
+was not built from (issue 9). It shares the robot's numbers (``RobotParams`` from
+config/robot.yaml) and the measurement writers (``delta_twin.testing.synthetic.write_bag`` /
+``write_csv``, the form of shared/measurement-format.md) with the project, nothing of its
+dynamics: no Pinocchio, no delta_twin.plant, no delta_twin.core.kinematics, no effect module.
+
+Model (Exudyn's redundant absolute coordinates, index-3 DAE, generalized-alpha):
+
+* ten rigid bodies, each with its node at its centre of mass (Euler parameters): three cranks
+  (solid cylinders 0.5 m x 62 mm, 1.58 kg), six rods (solid cylinders 1.106 m x 20 mm, 2.677 kg),
+  the platform (2 kg, a disc of radius r: inertia diag(1/4, 1/4, 1/2) m r^2) carrying the payload
+  (a 5 kg cylinder hanging under it, centre 40 mm below P) as one body;
+* each crank on the ground by an ``ObjectJointGeneric`` locking all six relative motions with an
+  offset user function that turns it about the motor axis by the commanded angle q_k(t) (a
+  quintic rest-to-rest profile, written out here, not core/trajectory's): the motion is
+  prescribed exactly and the motor torque is that joint's reaction torque about the motor axis;
+* twelve ``ObjectJointSpherical`` ball joints (crank side and platform side: a rod spins freely
+  about its own axis, where our plant locks that spin with a universal joint).
+
+Hidden effects, each in another form than delta_twin.effects' (``Effects``):
+
+* joint friction in the 12 balls: torque -mu(w) |F| r w / sqrt(w^2 + eps^2) on the rod (its
+  opposite on the crank or platform), mu(w) = mu_k + (mu_s - mu_k) / (1 + (w / w_s)^2) (a
+  Lorentzian Stribeck curve and an algebraic regularisation, where ours has a Gaussian and tanh);
+  |F| is the joint's reaction force (Exudyn's Lagrange multiplier) at that Newton iterate;
+* payload mass error: an extra mass m_e as a second cylinder (radius 30 mm, 20 mm high) screwed
+  under the payload (its centre 90 mm below P, where our effect puts m_e at the payload's centre);
+* motor viscous friction: a load torque -b dq_k on each crank (the motor supplies it);
+* encoder offset: a constant added to motor k's recorded angle (measurement only).
+
+Sensors: the same noise model as the project's synthetic recordings (19-bit encoder
+quantisation, 2e-3 rad/s rate noise, 0.2 N m torque noise, 10 um tracker noise, 5e-4 m/s, 0.05
+m/s^2), drawn from ``numpy.random.default_rng(seed)``, joints at 1 kHz, tracker at 250 Hz, stamps
+from an absolute start.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import exudyn as exu
+from exudyn.itemInterface import (LoadTorqueVector, MarkerBodyPosition, MarkerBodyRigid, ObjectGround,
+                                  ObjectJointGeneric, ObjectJointSpherical, SensorBody, SensorObject)
+from exudyn.rigidBodyUtilities import RigidBodyInertia
+
+from delta_twin.core.robot import RobotParams
+
+#: Exudyn's solver step [s]. CHOSEN: 0.1 ms, ten per joint sample; halving it changes the torques
+#: by far less than their 0.2 N m noise (tests/integration/test_independent_engine.py checks the agreement)
+STEP_S = 1e-4
+#: CHOSEN: generalized-alpha's spectral radius at infinity. The index-3 multipliers (the motor torques)
+#: ring for a few steps after the command's jerk jumps (start and end of the motion); 0.2 damps that
+#: within one step: 0.009 N m from our plant at the 1 kHz joint stamps, where 0.9 leaves 16 N m
+SPECTRAL_RADIUS = 0.2
+#: CHOSEN: the command's rest time after the motion [s], as the project's synthetic recordings hold it
+REST_AFTER_S = 0.02
+
+
+@dataclass(frozen=True)
+class Effects:
+    """The hidden effects (zero: absent). Units SI; see the module docstring for their form."""
+
+    friction_r_m: float = 0.0              # ball radius r [m] (the lever of mu |F|)
+    mu_static: float = 0.11
+    mu_dynamic: float = 0.084
+    stribeck_rad_s: float = 0.05
+    regularisation_rad_s: float = 0.02
+    payload_error_kg: float = 0.0
+    viscous_N_m_s: float = 0.0
+    encoder_offset_rad: tuple = (0.0, 0.0, 0.0)
+
+    @property
+    def mu_r_m(self) -> float:
+        """mu_k r [m]: the friction lever at speed (what diagnose's fit identifies)."""
+        return self.mu_dynamic * self.friction_r_m
+
+
+@dataclass(frozen=True)
+class Motion:
+    """A quintic rest-to-rest profile per motor: q0 + d (10 s^3 - 15 s^4 + 6 s^5), s = (t - t_start) / T."""
+
+    start_rad: tuple = (0.0, 0.0, 0.0)
+    displacement_rad: tuple = tuple(np.radians([70.0, 41.0, -36.0]))
+    duration_s: float = 0.2
+    t_start_s: float = 0.0
+    t_end_s: float = 0.22
+
+    def at(self, t):
+        t = np.asarray(t, dtype=float)
+        s = np.clip((t - self.t_start_s) / self.duration_s, 0.0, 1.0)[..., None]
+        inside = ((t >= self.t_start_s) & (t <= self.t_start_s + self.duration_s))[..., None]
+        d = np.asarray(self.displacement_rad)
+        T = self.duration_s
+        q = np.asarray(self.start_rad) + d * s**3 * (10 - 15 * s + 6 * s**2)
+        dq = d * 30 * s**2 * (1 - s) ** 2 / T * inside
+        ddq = d * 60 * s * (1 - s) * (1 - 2 * s) / T**2 * inside
+        return q, dq, ddq
+
+
+@dataclass
+class EngineRun:
+    """Exudyn's outputs at its solver steps: t (N,), q, dq, tau (N, 3), p, v, a (N, 3) of P."""
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def _cyl(mass, length, radius):
+    """Inertia at the centre of mass of a solid cylinder along local x."""
+    return np.diag([0.5 * mass * radius**2] + [mass * (3 * radius**2 + length**2) / 12.0] * 2)
+
+
+def _rot_about(axis, angle):
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def _frame_x(x, hint):
+    x = x / np.linalg.norm(x)
+    y = hint - (hint @ x) * x
+    y /= np.linalg.norm(y)
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
+class DeltaGeometry:
+    """The robot's points at given motor angles, solved here by Newton on the six rod lengths."""
+
+    def __init__(self, robot: RobotParams):
+        self.robot = robot
+        psi = np.radians([0.0, 120.0, 240.0])
+        self.u = np.column_stack([np.cos(psi), np.sin(psi), np.zeros(3)])       # towards each motor
+        self.a = np.cross([0.0, 0.0, 1.0], self.u)                                # motor axes (q > 0: tip down)
+
+    def crank_axis(self, k, q):
+        """Unit vector from motor k's axis to its crank tip at angle q [rad]."""
+        return math.cos(q) * self.u[k] - math.sin(q) * np.array([0.0, 0.0, 1.0])
+
+    def tips(self, q):
+        R, l1 = self.robot.base_radius_m, self.robot.crank_length_m
+        return np.array([R * self.u[k] + l1 * self.crank_axis(k, q[k]) for k in range(3)])
+
+    def platform_centre(self, q, guess=None):
+        r, L = self.robot.platform_radius_m, self.robot.rod_length_m
+        tips = self.tips(q)
+        p = np.array([0.0, 0.0, -1.0]) if guess is None else np.array(guess, dtype=float)
+        for _ in range(50):
+            d = p[None, :] + r * self.u - tips                   # (3, 3) rod vectors (both rods of an arm alike)
+            f = np.sum(d * d, axis=1) - L**2
+            if np.max(np.abs(f)) < 1e-15:
+                return p
+            p -= np.linalg.solve(2 * d, f)
+        raise RuntimeError(f"Exudyn engine: cannot assemble the robot at q = {q}")
+
+
+def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effects = Effects(), *,
+                  step_s: float = STEP_S, solver: dict | None = None) -> EngineRun:
+    """Build the Exudyn model of the robot, drive it along the motion, return its outputs at every step."""
+    g = robot.gravity_m_s2
+    grav = [0.0, 0.0, -g]
+    geo = DeltaGeometry(robot)
+    R, r, l1, L, s = (robot.base_radius_m, robot.platform_radius_m, robot.crank_length_m, robot.rod_length_m,
+                      robot.rod_spacing_m)
+    q0 = np.asarray(motion.start_rad, dtype=float)
+    p0 = geo.platform_centre(q0)
+    tips = geo.tips(q0)
+
+    SC = exu.SystemContainer()
+    mbs = SC.AddSystem()
+    ground = mbs.AddObject(ObjectGround())
+
+    cranks, crank_joints, rods, balls = [], [], [], []      # balls: (rod body, other body, joint, rod end)
+    motion_offsets = []
+    for k in range(3):
+        x = geo.crank_axis(k, q0[k])
+        Rc = np.column_stack([x, np.cross(geo.a[k], x), geo.a[k]])               # crank frame: x along, z = axis
+        com = R * geo.u[k] + 0.5 * l1 * x
+        inertia = RigidBodyInertia(robot.crank_mass_kg, _cyl(robot.crank_mass_kg, l1, robot.crank_diameter_m / 2),
+                                   inertiaTensorAtCOM=True)
+        b = mbs.CreateRigidBody(inertia=inertia, referencePosition=list(com), referenceRotationMatrix=Rc,
+                                gravity=grav, show=False)
+        cranks.append(b)
+        m_ground = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=list(R * geo.u[k])))
+        m_crank = mbs.AddMarker(MarkerBodyRigid(bodyNumber=b, localPosition=[-0.5 * l1, 0.0, 0.0]))
+
+        def offset(mbs_, t, item, params, k=k):
+            qk, _, _ = motion.at(t)
+            return [0.0, 0.0, 0.0, 0.0, 0.0, float(qk[k] - q0[k])]
+
+        def offset_t(mbs_, t, item, params, k=k):
+            _, dqk, _ = motion.at(t)
+            return [0.0, 0.0, 0.0, 0.0, 0.0, float(dqk[k])]
+
+        motion_offsets.append((offset, offset_t))
+        # marker 0 at the ground with the crank's start frame, marker 1 on the crank (its own frame)
+        j = mbs.AddObject(ObjectJointGeneric(markerNumbers=[m_ground, m_crank], constrainedAxes=[1] * 6,
+                                             rotationMarker0=Rc, rotationMarker1=np.eye(3),
+                                             offsetUserFunction=offset, offsetUserFunction_t=offset_t))
+        crank_joints.append(j)
+
+    # platform + payload (+ the extra mass) as one rigid body, node at its centre of mass
+    mp, mpl = robot.platform_mass_kg, robot.payload_mass_kg
+    pr, ph = robot.payload_radius_m, robot.payload_height_m
+    parts = [(mp, np.zeros(3), np.diag([0.25, 0.25, 0.5]) * mp * r**2),
+             (mpl, np.array([0, 0, -ph / 2]), np.diag([mpl * (3 * pr**2 + ph**2) / 12] * 2 + [0.5 * mpl * pr**2]))]
+    me = effects.payload_error_kg
+    if me:
+        er, eh = 0.03, 0.02
+        parts.append((me, np.array([0, 0, -ph - eh / 2]), np.diag([me * (3 * er**2 + eh**2) / 12] * 2 + [0.5 * me * er**2])))
+    mtot = sum(m for m, _, _ in parts)
+    c = sum(m * x for m, x, _ in parts) / mtot
+    J = sum(I + m * ((x - c) @ (x - c) * np.eye(3) - np.outer(x - c, x - c)) for m, x, I in parts)
+    tool = np.array([0.0, 0.0, -robot.tool_point_offset_m])
+    plat = mbs.CreateRigidBody(inertia=RigidBodyInertia(mtot, J, inertiaTensorAtCOM=True),
+                               referencePosition=list(p0 + c), referenceRotationMatrix=np.eye(3), gravity=grav,
+                               show=False)
+    P_local = tool - c                                        # P (platform centre + tool offset) from the node
+
+    for k in range(3):
+        for side in (+1.0, -1.0):
+            ball = tips[k] + side * s / 2 * geo.a[k]
+            socket = p0 + r * geo.u[k] + side * s / 2 * geo.a[k]
+            d = socket - ball
+            assert abs(np.linalg.norm(d) - L) < 1e-9
+            Rr = _frame_x(d, geo.a[k])
+            inertia = RigidBodyInertia(robot.rod_mass_kg, _cyl(robot.rod_mass_kg, L, robot.rod_diameter_m / 2),
+                                       inertiaTensorAtCOM=True)
+            rb = mbs.CreateRigidBody(inertia=inertia, referencePosition=list(0.5 * (ball + socket)),
+                                     referenceRotationMatrix=Rr, gravity=grav, show=False)
+            rods.append(rb)
+            x_crank = geo.crank_axis(k, q0[k])
+            Rc = np.column_stack([x_crank, np.cross(geo.a[k], x_crank), geo.a[k]])
+            local_crank = Rc.T @ (ball - (R * geo.u[k] + 0.5 * l1 * x_crank))
+            m1 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
+            m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
+            balls.append((rb, cranks[k], mbs.AddObject(ObjectJointSpherical(markerNumbers=[m2, m1]))))
+            m3 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[L / 2, 0.0, 0.0]))
+            m4 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=plat, localPosition=list(socket - (p0 + c))))
+            balls.append((rb, plat, mbs.AddObject(ObjectJointSpherical(markerNumbers=[m3, m4]))))
+
+    # -- friction in the balls: one load per body, the torques of that body's joints (Exudyn takes the
+    #    loads' Jacobian numerically, computeLoadsJacobian = 2: a rod's spin has a tiny inertia, and the
+    #    regularised friction at a standstill is stiff; without it Newton fails where the joints stop)
+    cur = exu.ConfigurationType.Current
+    AV, FORCE = exu.OutputVariableType.AngularVelocity, exu.OutputVariableType.Force
+    ef = effects
+    zero = [0.0, 0.0, 0.0]
+
+    def ball_torque(mbs_, rb, other, joint):
+        """Friction torque on the rod at one ball [N m], frame `base` (its opposite acts on `other`)."""
+        w = np.asarray(mbs_.GetObjectOutputBody(rb, AV, zero, cur)) - np.asarray(mbs_.GetObjectOutputBody(other, AV, zero, cur))
+        speed = math.sqrt(float(w @ w))
+        force = float(np.linalg.norm(mbs_.GetObjectOutput(joint, FORCE, cur)))
+        mu = ef.mu_dynamic + (ef.mu_static - ef.mu_dynamic) / (1.0 + (speed / ef.stribeck_rad_s) ** 2)
+        return -mu * force * ef.friction_r_m / math.sqrt(speed**2 + ef.regularisation_rad_s**2) * w
+
+    if effects.friction_r_m:
+        for body in rods + cranks + [plat]:
+            mine = [(rb, other, joint, 1.0 if body == rb else -1.0) for rb, other, joint in balls if body in (rb, other)]
+            marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=[0.0, 0.0, 0.0]))
+
+            def load(mbs_, t, vec, mine=mine):
+                total = np.zeros(3)
+                for rb, other, joint, sign in mine:
+                    total += sign * ball_torque(mbs_, rb, other, joint)
+                return list(total)
+
+            mbs.AddLoad(LoadTorqueVector(markerNumber=marker, loadVectorUserFunction=load, bodyFixed=False))
+    if effects.viscous_N_m_s:
+        for k, body in enumerate(cranks):
+            marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=[0.0, 0.0, 0.0]))
+
+            def viscous(mbs_, t, vec, body=body, k=k):
+                w = np.asarray(mbs_.GetObjectOutputBody(body, exu.OutputVariableType.AngularVelocity, [0.0, 0.0, 0.0],
+                                                        exu.ConfigurationType.Current))
+                return list(-effects.viscous_N_m_s * (w @ geo.a[k]) * geo.a[k])
+
+            mbs.AddLoad(LoadTorqueVector(markerNumber=marker, loadVectorUserFunction=viscous, bodyFixed=False))
+
+    # -- sensors, stored in memory at every step
+    sens = {"rot": [], "omega": [], "torque": []}
+    for k in range(3):
+        sens["rot"].append(mbs.AddSensor(SensorBody(bodyNumber=cranks[k], outputVariableType=exu.OutputVariableType.RotationMatrix,
+                                                    storeInternal=True, writeToFile=False)))
+        sens["omega"].append(mbs.AddSensor(SensorBody(bodyNumber=cranks[k], outputVariableType=exu.OutputVariableType.AngularVelocity,
+                                                      storeInternal=True, writeToFile=False)))
+        sens["torque"].append(mbs.AddSensor(SensorObject(objectNumber=crank_joints[k],
+                                                         outputVariableType=exu.OutputVariableType.TorqueLocal,
+                                                         storeInternal=True, writeToFile=False)))
+    for name, ovt in (("p", exu.OutputVariableType.Position), ("v", exu.OutputVariableType.Velocity),
+                      ("a", exu.OutputVariableType.Acceleration)):
+        sens[name] = mbs.AddSensor(SensorBody(bodyNumber=plat, localPosition=list(P_local), outputVariableType=ovt,
+                                              storeInternal=True, writeToFile=False))
+    mbs.Assemble()
+
+    settings = exu.SimulationSettings()
+    n_steps = int(round((motion.t_end_s - 0.0) / step_s))
+    settings.timeIntegration.numberOfSteps = n_steps
+    settings.timeIntegration.startTime = 0.0
+    settings.timeIntegration.endTime = n_steps * step_s
+    settings.timeIntegration.verboseMode = 0
+    settings.timeIntegration.newton.relativeTolerance = 1e-10
+    settings.timeIntegration.newton.absoluteTolerance = 1e-12
+    settings.timeIntegration.generalizedAlpha.spectralRadius = SPECTRAL_RADIUS
+    settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = True
+    settings.timeIntegration.computeLoadsJacobian = 2 if effects.friction_r_m else 0
+    for key, value in (solver or {}).items():
+        obj = settings
+        *path, last = key.split(".")
+        for p in path:
+            obj = getattr(obj, p)
+        setattr(obj, last, value)
+    settings.solutionSettings.writeSolutionToFile = False
+    settings.solutionSettings.sensorsWritePeriod = step_s
+    settings.displayComputationTime = False
+    settings.displayStatistics = False
+    ok = mbs.SolveDynamic(settings, solverType=exu.DynamicSolverType.GeneralizedAlpha)
+    if not ok:
+        raise RuntimeError("Exudyn: the dynamic solver did not converge")
+
+    def data(sensor):
+        return np.asarray(mbs.GetSensorStoredData(sensor))
+
+    t = data(sens["p"])[:, 0]
+    q = np.zeros((len(t), 3))
+    dq = np.zeros((len(t), 3))
+    tau = np.zeros((len(t), 3))
+    for k in range(3):
+        rot = data(sens["rot"][k])[:, 1:].reshape(-1, 3, 3)
+        x = rot[:, :, 0]                                     # crank axis in `base`
+        q[:, k] = np.arctan2(-x[:, 2], x @ geo.u[k])
+        dq[:, k] = data(sens["omega"][k])[:, 1:] @ geo.a[k]
+        # the joint's torque on marker 1's body (the crank) is minus the generic joint's local torque
+        # about its z axis (the motor axis); the motor supplies its opposite: calibrated in the tests
+        tau[:, k] = TORQUE_SIGN * data(sens["torque"][k])[:, 3]
+    return EngineRun(t, q, dq, tau, data(sens["p"])[:, 1:], data(sens["v"])[:, 1:], data(sens["a"])[:, 1:],
+                     {"n_steps": n_steps, "step_s": step_s, "engine": f"exudyn {exu.__version__}"})
+
+
+TORQUE_SIGN = 1.0
+
+
+# -- recordings ---------------------------------------------------------------------------------
+#: sensor noise (standard deviations; the encoder quantises): the values of delta_twin.testing.synthetic.Noise,
+#: so that the twin's noise floors mean the same on both engines' recordings
+ENCODER_BITS = 19
+RATE_NOISE_RAD_S = 2e-3
+TORQUE_NOISE_N_M = 0.2
+TRACKER_NOISE_M = 10e-6
+VELOCITY_NOISE_M_S = 5e-4
+ACCELERATION_NOISE_M_S2 = 0.05
+
+
+def _stamps(rate_hz, t_end, jitter, rng, grid_s):
+    """Samples at rate_hz over [0, t_end], each moved by up to +-jitter periods, then put on the solver's grid."""
+    n = int(math.floor(t_end * rate_hz + 1e-9)) + 1
+    t = np.arange(n) / rate_hz
+    if jitter:
+        t = t + rng.uniform(-jitter, jitter, n) / rate_hz
+    t = np.unique(np.clip(np.round(t / grid_s) * grid_s, 0.0, t_end))
+    return t
+
+
+def record(run: EngineRun, motion: Motion, effects: Effects = Effects(), *, seed: int = 0, t0_abs_s: float = 1.75e9,
+           joint_rate_hz: float = 1000.0, tracker_rate_hz: float = 250.0, jitter: float = 0.0,
+           command_rate_hz: float = 1000.0):
+    """What a robot's sensors record of an engine run: a ``delta_twin.testing.synthetic.SyntheticMeasurement``
+    (its writers give the bag and the CSV), noise drawn from ``default_rng(seed)``, encoder offsets added."""
+    from delta_twin.core.trajectory import JointCommand
+    from delta_twin.testing.synthetic import Noise, SyntheticMeasurement
+
+    rng = np.random.default_rng(seed)
+    step = float(run.info["step_s"])
+    t_end = float(run.t[-1])
+    t_j = _stamps(joint_rate_hz, t_end, jitter, rng, step)
+    t_e = _stamps(tracker_rate_hz, t_end, jitter, rng, step)
+    ij = np.clip(np.searchsorted(run.t, t_j - 0.5 * step), 0, len(run.t) - 1)
+    ie = np.clip(np.searchsorted(run.t, t_e - 0.5 * step), 0, len(run.t) - 1)
+    quantum = 2 * math.pi / 2**ENCODER_BITS
+    q = np.round((run.q[ij] + np.asarray(effects.encoder_offset_rad)) / quantum) * quantum
+    dq = run.dq[ij] + rng.normal(0.0, RATE_NOISE_RAD_S, (len(ij), 3))
+    tau = run.tau[ij] + rng.normal(0.0, TORQUE_NOISE_N_M, (len(ij), 3))
+    ee = {"r_P": (t_e, run.p[ie] + rng.normal(0.0, TRACKER_NOISE_M, (len(ie), 3))),
+          "v_P": (t_e, run.v[ie] + rng.normal(0.0, VELOCITY_NOISE_M_S, (len(ie), 3))),
+          "a_P": (t_e, run.a[ie] + rng.normal(0.0, ACCELERATION_NOISE_M_S2, (len(ie), 3)))}
+    n_cmd = int(round(t_end * command_rate_hz)) + 1
+    t_c = np.linspace(0.0, t_end, n_cmd)
+    command = JointCommand(t_c, *motion.at(t_c))
+    noise = Noise(encoder_rev_bits=ENCODER_BITS, rate_rad_s=RATE_NOISE_RAD_S, torque_N_m=TORQUE_NOISE_N_M,
+                  tracker_m=TRACKER_NOISE_M, velocity_m_s=VELOCITY_NOISE_M_S, acceleration_m_s2=ACCELERATION_NOISE_M_S2)
+    truth = {"q": run.q[ij], "dq": run.dq[ij], "tau": run.tau[ij], "r_P": run.p[ie], "v_P": run.v[ie], "a_P": run.a[ie]}
+    return SyntheticMeasurement(command, t_j, q, dq, tau, ee, t0_abs_s, noise, truth,
+                                {"engine": run.info["engine"], "seed": seed, "jitter": jitter,
+                                 "effects": effects.__dict__.copy()})
+
+
+def make_recording(folder, name: str, robot: RobotParams, effects: Effects = Effects(), motion: Motion = Motion(),
+                   *, seed: int = 0, forms=("bag", "csv"), **kwargs) -> dict:
+    """Run the engine and write the recording as folder/name (bag) and folder/name.csv; returns their paths."""
+    from delta_twin.testing.synthetic import write_bag, write_csv
+
+    run = build_and_run(robot, motion, effects)
+    m = record(run, motion, effects, seed=seed, **kwargs)
+    out = {}
+    if "bag" in forms:
+        out["bag"] = write_bag(Path(folder) / name, m, overwrite=True)
+    if "csv" in forms:
+        out["csv"] = write_csv(Path(folder) / f"{name}.csv", m)
+    return out
