@@ -361,6 +361,115 @@ def noise_std(y: np.ndarray, t: np.ndarray | None = None, order: int = 4) -> flo
 
 
 def command_from_angles(qs, where: str = "") -> tuple[JointCommand, str]:
+    """JointCommand from measured motor angles (three Channels): the rest-to-rest quintic it is, where
+    it fits (``quintic_from_angles``), else the smoothing spline (``spline_from_angles``)."""
+    fitted, why = quintic_from_angles(qs, where=where)
+    if fitted is not None:
+        return fitted, why
+    command, info = spline_from_angles(qs, where=where)
+    return command, f"{info}; not a rest-to-rest quintic ({why})"
+
+
+def _quintic_shape(s):
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+#: where the quintic's shape 10 s^3 - 15 s^4 + 6 s^5 crosses 5 % (and, by symmetry, 95 % at 1 - s)
+_S05 = 0.1541
+#: CHOSEN: the quintic fits when each motor's residual RMS is within 1.5 x its angle noise (white noise
+#: leaves 1.0 x, a motion of another shape far more: 0.1 % of a 70 degree stroke is 100 x the encoder's)
+QUINTIC_FIT_RATIO = 1.5
+#: CHOSEN: a motor moving less than this [rad] (10 encoder steps) fits any start and duration: it does not steer them
+QUINTIC_MIN_STROKE_RAD = 1.2e-4
+
+
+def quintic_from_angles(qs, where: str = "") -> tuple[JointCommand | None, str]:
+    """The command as the rest-to-rest quintic the motor angles follow, or (None, why not).
+
+    q_k(t) = q0_k + d_k shape((t - t_s) / T): per motor a start q0_k and a stroke d_k, one start time
+    t_s and duration T for all three (a coordinated move); fitted by least squares on every sample
+    (scipy ``least_squares``; q0 and d are linear given t_s and T, so they are solved exactly inside),
+    then per motor with its own t_s, T where the shared timing does not fit. The fit is accepted when
+    every motor's residual RMS is within QUINTIC_FIT_RATIO x its angle noise (``noise_std``). The
+    command is the fitted profile and its exact derivatives at the motor-angle stamps: consistent
+    rates and accelerations, no smoothing bias at the start and end of the motion.
+    """
+    from scipy.optimize import least_squares
+
+    t_start = max(float(c.t[0]) for c in qs)
+    t_end = min(float(c.t[-1]) for c in qs)
+    t = np.unique(np.concatenate([c.t for c in qs]))
+    t = t[(t >= t_start) & (t <= t_end)]
+    if len(t) < 12:
+        return None, f"too few samples ({len(t)})"
+    sigmas = [max(noise_std(c.values, c.t), 1e-12) for c in qs]
+    strokes = [float(np.max(c.values) - np.min(c.values)) for c in qs]
+    if max(strokes) < QUINTIC_MIN_STROKE_RAD:
+        return None, "the motors do not move"
+
+    def linear(ts, T, k):
+        """Best (q0, d) of motor k at timing ts, T, and its residual in units of its angle noise."""
+        ch = qs[k]
+        A = np.column_stack([np.ones(len(ch.t)), _quintic_shape((ch.t - ts) / T)])
+        coef, *_ = np.linalg.lstsq(A, ch.values, rcond=None)
+        return coef, (ch.values - A @ coef) / sigmas[k]
+
+    def guess(motors):
+        ch = qs[max(motors, key=lambda k: strokes[k])]
+        y = (ch.values - ch.values[0]) / (ch.values[-1] - ch.values[0] or 1.0)
+        i05 = int(np.argmax(y >= 0.05)) if np.any(y >= 0.05) else 0
+        i95 = int(np.argmax(y >= 0.95)) if np.any(y >= 0.95) else len(y) - 1
+        T = max((ch.t[i95] - ch.t[i05]) / (1.0 - 2.0 * _S05), 10.0 * float(np.median(np.diff(ch.t))))
+        return np.array([ch.t[i05] - _S05 * T, T])
+
+    def fit(motors):
+        span = float(t_end - t_start)
+
+        def res(x):
+            return np.concatenate([linear(x[0], x[1], k)[1] for k in motors])
+        x0 = guess(motors)
+        dt = float(np.median(np.diff(t)))
+        sol = least_squares(res, x0, x_scale=[0.01 * span, 0.01 * span],
+                            bounds=([t_start - span, 2.0 * dt], [t_end, 4.0 * span]))
+        return sol.x, [linear(sol.x[0], sol.x[1], k) for k in motors]
+
+    def accepted(fits):
+        ratios = [float(np.sqrt(np.mean(r**2))) for _, r in fits]
+        return all(x <= QUINTIC_FIT_RATIO for x in ratios), ratios
+
+    timing, fits = fit([0, 1, 2])
+    ok, ratios = accepted(fits)
+    timings = [timing] * 3
+    if not ok:                          # each motor its own timing (a motor at rest keeps the shared one)
+        fits, timings = list(fits), list(timings)
+        for k in range(3):
+            if strokes[k] >= QUINTIC_MIN_STROKE_RAD and ratios[k] > QUINTIC_FIT_RATIO:
+                timings[k], (fits[k],) = fit([k])
+        ok, ratios = accepted(fits)
+    if not ok:
+        return None, ("residual of the best quintic " + ", ".join(f"{x:.2g}" for x in ratios)
+                      + f" x the angle noise (accepted up to {QUINTIC_FIT_RATIO})")
+    q, dq, ddq = (np.zeros((len(t), 3)) for _ in range(3))
+    for k, (((q0, d), _), (ts, T)) in enumerate(zip(fits, timings)):
+        s = (t - ts) / T
+        inside = (s >= 0.0) & (s <= 1.0)
+        sc = np.clip(s, 0.0, 1.0)
+        q[:, k] = q0 + d * _quintic_shape(s)
+        dq[:, k] = d * 30.0 * sc**2 * (1.0 - sc) ** 2 / T * inside
+        ddq[:, k] = d * 60.0 * sc * (1.0 - sc) * (1.0 - 2.0 * sc) / T**2 * inside
+    shared = all(np.array_equal(x, timings[0]) for x in timings)
+    when = (f"start {timings[0][0]:.6f} s, duration {timings[0][1]:.6f} s" if shared else
+            "; ".join(f"{MOTOR_NAMES[k]} start {ts:.6f} s, duration {T:.6f} s" for k, (ts, T) in enumerate(timings)))
+    info = (f"rest-to-rest quintic fitted to the motor angles by least squares ({when}; strokes "
+            + ", ".join(f"{d:.6f}" for ((_, d), _) in fits) + " rad; residual "
+            + ", ".join(f"{x:.2f}" for x in ratios) + " x the angle noise); rates and accelerations its derivatives")
+    if min(ts for ts, _ in timings) < t[0] - 0.5 * float(np.median(np.diff(t))):
+        info += "; the recording starts in motion: the plant starts at rest, expect a start transient"
+    return JointCommand(t, q, dq, ddq), info
+
+
+def spline_from_angles(qs, where: str = "") -> tuple[JointCommand, str]:
     """JointCommand from measured motor angles (three Channels), smoothed as the module docstring says.
 
     A recording that starts (ends) at rest is padded before (after) its span with PAD_SAMPLES

@@ -68,15 +68,15 @@ def test_csv_takes_the_command_from_the_motor_angles(tmp_path, synth, quiet):
     assert m.t0_abs_s == pytest.approx(1234.5)
     assert m.missing == ["v_P", "a_P"]                                 # the CSV form has no such columns
     np.testing.assert_allclose(m.channels["q_c"].t, synth.t_joints, atol=1e-9)
-    # the smoothed command: accelerations within a few percent of the true peak
-    true = synth.command
-    for k in range(3):
-        ddq = np.interp(true.t, m.command.t, m.command.ddq[:, k])
-        assert np.max(np.abs(ddq - true.ddq[:, k])) < 0.05 * np.max(np.abs(true.ddq[:, k]))
-        dq = np.interp(true.t, m.command.t, m.command.dq[:, k])
-        assert np.max(np.abs(dq - true.dq[:, k])) < 0.01 * np.max(np.abs(true.dq[:, k]))
-    assert abs(m.command.dq[0]).max() < 1e-3                            # padded: starts at rest
-    assert any("smoothing spline" in n for n in m.notes)
+    # the command rebuilt as the rest-to-rest quintic it is (issue 9): rates and accelerations within
+    # 0.1 % of their peaks (the smoothing spline it replaces is off by a few % where the motion starts)
+    from delta_twin.core.trajectory import QuinticTrajectory
+
+    _, dq, ddq = QuinticTrajectory.from_config(config_with()).evaluate(m.command.t)    # the truth at its stamps
+    assert np.max(np.abs(m.command.ddq - ddq)) < 1e-3 * np.max(np.abs(ddq))
+    assert np.max(np.abs(m.command.dq - dq)) < 1e-3 * np.max(np.abs(dq))
+    assert abs(m.command.dq[0]).max() < 1e-3                            # starts at rest
+    assert any("rest-to-rest quintic" in n for n in m.notes)
 
 
 def test_missing_channels_are_reported_and_warned(tmp_path, synth):
@@ -90,7 +90,7 @@ def test_missing_channels_are_reported_and_warned(tmp_path, synth):
 def test_bag_without_reference_uses_the_motor_angles(tmp_path, synth):
     m = load_measurement(write_bag(tmp_path / "rec", synth, with_reference=False))
     assert m.command_source == "motor_angles"
-    assert m.command.t[0] < 0.0 <= m.channels["q_a"].t[0] + 1e-12   # aligned on the first joint state, padded
+    assert m.command.t[0] <= 0.0 <= m.channels["q_a"].t[0] + 1e-12  # aligned on the first joint state
     with pytest.raises(MeasurementError, match=f"no {JOINT_REFERENCE}"):
         load_measurement(tmp_path / "rec", command_source="joint_reference")
 
@@ -120,6 +120,57 @@ def test_command_from_angles_needs_three_motors(tmp_path):
     with pytest.raises(MeasurementError, match="no command.*q_b, q_c"):
         load_measurement(path)
     assert callable(command_from_angles)
+
+
+def _angles(t, q):
+    """The three motor-angle Channels of samples q (N, 3) at stamps t, quantised to 2^-19 rev."""
+    from delta_twin.io.measurement import Channel
+
+    step = 2 * math.pi / 2**19
+    return [Channel(f"q_{j}", t, np.round(q[:, k] / step) * step, "rad", f"q_{j}") for k, j in enumerate("abc")]
+
+
+def _quintic(t, q0, d, ts, T):
+    s = np.clip((t[:, None] - ts) / T, 0, 1)
+    return q0 + d * s**3 * (10 - 15 * s + 6 * s * s)
+
+
+@pytest.mark.parametrize("ts, T, jitter", [(0.0, 0.2, 0.0), (0.0137, 0.31, 0.3), (-0.004, 0.15, 0.0)])
+def test_command_from_angles_fits_the_rest_to_rest_quintic(ts, T, jitter):
+    """Issue 9 item 4: the command rebuilt as the quintic it is (start, stroke, start time, duration by least
+    squares), derivatives its exact ones; a recording that starts in motion says so."""
+    from delta_twin.io.measurement import quintic_from_angles
+
+    rng = np.random.default_rng(5)
+    t = np.arange(0, ts + T + 0.03, 1e-3)
+    t = np.unique(t + rng.uniform(-jitter, jitter, len(t)) * 1e-3)
+    q0, d = np.array([0.1, -0.2, 0.05]), np.radians([55.0, -30.0, 12.0])
+    cmd, info = command_from_angles(_angles(t, _quintic(t, q0, d, ts, T)))
+    import re
+
+    assert "rest-to-rest quintic" in info
+    assert float(re.search(r"duration ([0-9.]+) s", info).group(1)) == pytest.approx(T, rel=1e-4)
+    assert float(re.search(r"start (-?[0-9.]+) s", info).group(1)) == pytest.approx(ts, abs=2e-5)
+    assert ("starts in motion" in info) == (ts < 0)
+    s = np.clip((cmd.t[:, None] - ts) / T, 0, 1)
+    ddq = d * 60 * s * (1 - s) * (1 - 2 * s) / T**2
+    np.testing.assert_allclose(cmd.q, _quintic(cmd.t, q0, d, ts, T), atol=1e-5)
+    np.testing.assert_allclose(cmd.ddq, ddq, atol=1e-4 * np.abs(ddq).max())
+    np.testing.assert_allclose(cmd.dq[1:-1, 0], np.gradient(cmd.q[:, 0], cmd.t)[1:-1], atol=2e-3 * np.abs(cmd.dq).max())
+    # each motor its own timing: fitted per motor once the shared one does not fit
+    q = np.column_stack([_quintic(t, q0, d, ts, T)[:, :2], _quintic(t, q0, d, ts + 0.01, 0.8 * T)[:, 2]])
+    cmd2, info2 = quintic_from_angles(_angles(t, q))
+    assert cmd2 is not None and "motor_c start" in info2
+    np.testing.assert_allclose(cmd2.q, q, atol=2e-5)
+
+
+def test_command_from_angles_falls_back_to_the_spline_when_the_motion_is_no_quintic():
+    t = np.arange(0, 0.3, 1e-3)
+    s = np.clip(t / 0.25, 0, 1)
+    q = np.column_stack([0.8 * (s - np.sin(2 * np.pi * s) / (2 * np.pi))] * 3)   # a cycloid: rest to rest, not quintic
+    cmd, info = command_from_angles(_angles(t, q))
+    assert "smoothing spline" in info and "not a rest-to-rest quintic" in info
+    assert np.max(np.abs(cmd.q[-len(t):] - q)) < 1e-4 or np.max(np.abs(np.interp(t, cmd.t, cmd.q[:, 0]) - q[:, 0])) < 1e-4
 
 
 # -- bad input: CSV --------------------------------------------------------------------------------
