@@ -252,6 +252,12 @@ class Effect(abc.ABC):
         ((N,) or (N, 3), the channel's unit). Default: the truth (an effect on the dynamics only)."""
         return values
 
+    def true_motion(self, command):
+        """The motion that the sensors read as ``command`` (a ``JointCommand`` rebuilt from the measured motor
+        angles, when no command was recorded): ``measured`` undone on the motor angles. Default: the command
+        itself (an effect that leaves the motor angles as they are)."""
+        return command
+
     def report(self) -> dict:
         return {"parameters": dict(self.params), **self.stats}
 

@@ -11,7 +11,9 @@ residual engine, :mod:`delta_twin.twin.residuals` (its docstring has the rules),
 ``monitor`` uses too. Motor angles compare against the plant's, which follows the command
 exactly, as the model's sensors read them (an effect on the measurement, an encoder offset, adds
 to them: :func:`as_measured`): that is the measured tracking error (or, with a command
-reconstructed from the motor angles, what the smoothing removed).
+reconstructed from the motor angles, what the smoothing removed). A command reconstructed from
+the motor angles carries what the encoders add: the plant then runs the motion that reads as it
+(``Effect.true_motion``: the angles less an encoder offset), so an offset shows at the tool point.
 
 Here: the model at the measured stamps (:func:`evaluate_model`), the :class:`Comparison` and its
 table, report, plot and files, and ``run_compare`` (``delta-twin compare``).
@@ -63,7 +65,13 @@ def evaluate_model(cfg: Mapping, measurement: Measurement, progress: Callable | 
     """One plant run of cfg on the measured command; the outputs picked at each channel's stamps."""
     index, t_all = compared_stamps(measurement)
     plant = Plant.from_config(cfg)                 # starts where the measured command starts
-    result = plant.run(measurement.command, t_out=t_all, progress=progress)
+    command = measurement.command
+    if measurement.command_source != "joint_reference":
+        # rebuilt from the measured angles: what the robot did is the command as its encoders would not read it
+        for effect in plant.effects:
+            if effect.acts_on_measurement:
+                command = effect.true_motion(command)
+    result = plant.run(command, t_out=t_all, progress=progress)
     values = {}
     for name, idx in index.items():
         rows = np.searchsorted(t_all, measurement.channels[name].t[idx])

@@ -3,7 +3,8 @@
 Each run replays the measured command through the plant (``compare.evaluate_model``) and
 outputs only at the measured stamps. An effect on the measurement (``Effect.acts_on_measurement``,
 an encoder offset) does not change the motion: the run without it is reused (cached) and the
-effect applied to its samples, so such a candidate costs no plant run. The cache key holds a
+effect applied to its samples, so such a candidate costs no plant run (when the command was recorded;
+rebuilt from the measured angles, the command carries the effect and the run is made on its true motion). The cache key holds a
 fingerprint of the command, the stamps and the model config, so a cache shared between diagnoses (``run_cache``) only ever
 returns a run of the same model on the same command and stamps.
 """
@@ -57,7 +58,9 @@ class Runner:
         """
         library = self.library
         sensing = {n: p for n, p in effects.items() if n in library and library[n].acts_on_measurement}
-        if sensing:
+        # with a command rebuilt from the measured angles, an effect on them changes the motion too
+        # (Effect.true_motion): then it takes a plant run like any other
+        if sensing and self.measurement.command_source == "joint_reference":
             dynamic = {n: p for n, p in effects.items() if n not in sensing}
             model, dt = self.run(dynamic, simulation, label)
             built = [library[n]({**self.cfg.effect_parameters(n), **p}) for n, p in sensing.items()]

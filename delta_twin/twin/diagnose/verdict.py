@@ -3,7 +3,7 @@
 Stop rule: an effect is kept if it lowers the criterion by more than ``MIN_BIC_DROP`` (10,
 "very strong" evidence) and removes at least ``MIN_EXCESS_FRACTION`` (10 %) of the residual
 power above the noise; the notes say whether the residual was then within ``NOISE_STOP`` (1.25)
-times its noise floor on every fitted channel (or 1 + 4 / sqrt(n) for a channel of n samples,
+times its noise floor on every fitted channel (or 1 + 5 / sqrt(n) for a channel of n samples,
 which noise alone reaches with an estimated floor).
 
 Verdict: "nominal" when nothing was selected and every fitted channel (motor angles included,
@@ -11,7 +11,7 @@ with a recorded command) is within ``NOISE_STOP`` of its noise floor (``noise_li
 nothing selected otherwise "unexplained", naming the channels that stand out and what their
 residual looks like (``describe``: offset, drift, oscillation at a frequency, its strongest
 window and the motion phase there). "explained" when effects were selected and on every fitted
-channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 4 / sqrt(n) for few samples)
+channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 5 / sqrt(n) for few samples: ``SPREAD``)
 the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to within that limit. With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
 position offset, slow levels), and on channels where impacts dominate, the level of the
@@ -29,13 +29,27 @@ import numpy as np
 from delta_twin.core.contract import PAPER_CHANNELS, UNITS, VECTOR_CHANNELS
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.diagnose.objective import Objective, block_key
-from delta_twin.twin.residuals import NOISE_STOP, dominant_frequency, find_windows, noise_limit, worst_window
+from delta_twin.twin.residuals import NOISE_STOP, dominant_frequency, find_windows, worst_window
 
 MIN_BIC_DROP = 10.0
 MIN_EXCESS_FRACTION = 0.10
 EXPLAINED_RATIO = 1.5
 EXPLAINED_FALL = 0.8
 LEVEL_FACTOR = 1.5
+#: CHOSEN: how far noise alone takes RMS / estimated floor on a block of n samples: 1 + SPREAD / sqrt(n).
+#: The residual engine's 4 (monitor, compare) leaves 0.35 % of pure-noise blocks of 56 samples (a 250 Hz
+#: tracker over the 0.22 s motion) above it (4000 draws, noise_std's estimate); a diagnosis judges 15 blocks,
+#: so 5 % of noise-only recordings had a block "standing out" (an independent engine's v_P.z, floor
+#: estimated 0.61 x the truth, made a correct diagnosis "unexplained"). With 5 its 99.9th percentile
+#: (1.65) stays below the limit (1.67); at 221 samples the limit is 1.34, beyond 400 the ratios rule.
+SPREAD = 5.0
+
+
+def noise_limit(ratio: float, n: int) -> float:
+    """A ratio limit no smaller than what noise alone reaches on n samples with an estimated floor (SPREAD)."""
+    return max(ratio, 1.0 + SPREAD / math.sqrt(max(n, 1)))
+
+
 #: the driving torques TA, TB, TC: one per arm A, B, C, in joint order
 TORQUE_CHANNELS = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)
 
