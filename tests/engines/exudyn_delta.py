@@ -17,7 +17,7 @@ Model (Exudyn's redundant absolute coordinates, index-3 DAE, generalized-alpha):
   quintic rest-to-rest profile, written out here, not core/trajectory's): the motion is
   prescribed exactly and the motor torque is that joint's reaction torque about the motor axis;
 * twelve ``ObjectJointSpherical`` ball joints (crank side and platform side: a rod spins freely
-  about its own axis, where our plant locks that spin with a universal joint).
+  about its own axis, where our plant locks that spin with a universal joint; ``LOCK_ROD_SPIN``).
 
 Hidden effects, each in another form than delta_twin.effects' (``Effects``):
 
@@ -57,6 +57,11 @@ STEP_S = 1e-4
 #: ring for a few steps after the command's jerk jumps (start and end of the motion); 0.2 damps that
 #: within one step: 0.009 N m from our plant at the 1 kHz joint stamps, where 0.9 leaves 16 N m
 SPECTRAL_RADIUS = 0.2
+#: CHOSEN: False, spherical joints at both ends of a rod (its spin about its own axis free, 1.3e-4 kg m^2),
+#: where our plant has a universal joint at the crank. True locks the spin at the crank (a generic joint).
+#: Limit: with the regularised ball friction, Newton fails where the joints stop for ball radii above about
+#: 2 mm (2.5 mm fails with either joint; 1, 1.5 and 2 mm run), unless regularisation_rad_s is raised to 0.05
+LOCK_ROD_SPIN = False
 #: CHOSEN: the command's rest time after the motion [s], as the project's synthetic recordings hold it
 REST_AFTER_S = 0.02
 
@@ -180,7 +185,7 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     mbs = SC.AddSystem()
     ground = mbs.AddObject(ObjectGround())
 
-    cranks, crank_joints, rods, balls = [], [], [], []      # balls: (rod body, other body, joint, rod end)
+    cranks, crank_joints, rods, balls, ball_generic = [], [], [], [], []      # balls: (rod body, other body, joint, rod end)
     motion_offsets = []
     for k in range(3):
         x = geo.crank_axis(k, q0[k])
@@ -242,18 +247,31 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
             x_crank = geo.crank_axis(k, q0[k])
             Rc = np.column_stack([x_crank, np.cross(geo.a[k], x_crank), geo.a[k]])
             local_crank = Rc.T @ (ball - (R * geo.u[k] + 0.5 * l1 * x_crank))
-            m1 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
-            m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
-            balls.append((rb, cranks[k], mbs.AddObject(ObjectJointSpherical(markerNumbers=[m2, m1]))))
+            if LOCK_ROD_SPIN:
+                # a universal joint at the crank: the ball's three translations and the rod's spin relative
+                # to the crank locked (rotation about the rod's axis x), the two bending rotations free
+                m1 = mbs.AddMarker(MarkerBodyRigid(bodyNumber=cranks[k], localPosition=list(local_crank)))
+                m2 = mbs.AddMarker(MarkerBodyRigid(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
+                joint = mbs.AddObject(ObjectJointGeneric(markerNumbers=[m2, m1], constrainedAxes=[1, 1, 1, 1, 0, 0],
+                                                         rotationMarker0=np.eye(3), rotationMarker1=Rc.T @ Rr))
+            else:
+                m1 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
+                m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
+                joint = mbs.AddObject(ObjectJointSpherical(markerNumbers=[m2, m1]))
+            balls.append((rb, cranks[k], joint))
+            ball_generic.append(LOCK_ROD_SPIN)
             m3 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[L / 2, 0.0, 0.0]))
             m4 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=plat, localPosition=list(socket - (p0 + c))))
             balls.append((rb, plat, mbs.AddObject(ObjectJointSpherical(markerNumbers=[m3, m4]))))
+            ball_generic.append(False)
 
     # -- friction in the balls: one load per body, the torques of that body's joints (Exudyn takes the
     #    loads' Jacobian numerically, computeLoadsJacobian = 2: a rod's spin has a tiny inertia, and the
     #    regularised friction at a standstill is stiff; without it Newton fails where the joints stop)
     cur = exu.ConfigurationType.Current
-    AV, FORCE = exu.OutputVariableType.AngularVelocity, exu.OutputVariableType.Force
+    AV = exu.OutputVariableType.AngularVelocity
+    force_output = {joint: exu.OutputVariableType.ForceLocal if generic else exu.OutputVariableType.Force
+                    for (_, _, joint), generic in zip(balls, ball_generic)}
     ef = effects
     zero = [0.0, 0.0, 0.0]
 
@@ -261,7 +279,7 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         """Friction torque on the rod at one ball [N m], frame `base` (its opposite acts on `other`)."""
         w = np.asarray(mbs_.GetObjectOutputBody(rb, AV, zero, cur)) - np.asarray(mbs_.GetObjectOutputBody(other, AV, zero, cur))
         speed = math.sqrt(float(w @ w))
-        force = float(np.linalg.norm(mbs_.GetObjectOutput(joint, FORCE, cur)))
+        force = float(np.linalg.norm(mbs_.GetObjectOutput(joint, force_output[joint], cur)))   # |F|: any frame
         mu = ef.mu_dynamic + (ef.mu_static - ef.mu_dynamic) / (1.0 + (speed / ef.stribeck_rad_s) ** 2)
         return -mu * force * ef.friction_r_m / math.sqrt(speed**2 + ef.regularisation_rad_s**2) * w
 
@@ -323,8 +341,6 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         setattr(obj, last, value)
     settings.solutionSettings.writeSolutionToFile = False
     settings.solutionSettings.sensorsWritePeriod = step_s
-    settings.displayComputationTime = False
-    settings.displayStatistics = False
     ok = mbs.SolveDynamic(settings, solverType=exu.DynamicSolverType.GeneralizedAlpha)
     if not ok:
         raise RuntimeError("Exudyn: the dynamic solver did not converge")
