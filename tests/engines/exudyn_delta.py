@@ -28,7 +28,9 @@ Hidden effects, each in another form than delta_twin.effects' (``Effects``):
 * payload mass error: an extra mass m_e as a second cylinder (radius 30 mm, 20 mm high) screwed
   under the payload (its centre 90 mm below P, where our effect puts m_e at the payload's centre);
 * motor viscous friction: a load torque -b dq_k on each crank (the motor supplies it);
-* encoder offset: a constant added to motor k's recorded angle (measurement only).
+* encoder offset: a constant added to motor k's recorded angle (measurement only);
+* torque gain (an effect in no library of ours, for the "unexplained" case): drive k reports
+  gain_k x its true torque (a torque constant off its data sheet; measurement only).
 
 Sensors: the same noise model as the project's synthetic recordings (19-bit encoder
 quantisation, 2e-3 rad/s rate noise, 0.2 N m torque noise, 10 um tracker noise, 5e-4 m/s, 0.05
@@ -59,8 +61,6 @@ STEP_S = 1e-4
 SPECTRAL_RADIUS = 0.2
 #: CHOSEN: False, spherical joints at both ends of a rod (its spin about its own axis free, 1.3e-4 kg m^2),
 #: where our plant has a universal joint at the crank. True locks the spin at the crank (a generic joint).
-#: Limit: with the regularised ball friction, Newton fails where the joints stop for ball radii above about
-#: 2 mm (2.5 mm fails with either joint; 1, 1.5 and 2 mm run), unless regularisation_rad_s is raised to 0.05
 LOCK_ROD_SPIN = False
 #: CHOSEN: the command's rest time after the motion [s], as the project's synthetic recordings hold it
 REST_AFTER_S = 0.02
@@ -78,6 +78,7 @@ class Effects:
     payload_error_kg: float = 0.0
     viscous_N_m_s: float = 0.0
     encoder_offset_rad: tuple = (0.0, 0.0, 0.0)
+    torque_gain: tuple = (1.0, 1.0, 1.0)   # measured / true driving torque per drive (in no library of ours)
 
     @property
     def mu_r_m(self) -> float:
@@ -328,8 +329,10 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     settings.timeIntegration.startTime = 0.0
     settings.timeIntegration.endTime = n_steps * step_s
     settings.timeIntegration.verboseMode = 0
-    settings.timeIntegration.newton.relativeTolerance = 1e-10
-    settings.timeIntegration.newton.absoluteTolerance = 1e-12
+    # CHOSEN: Exudyn's default relative tolerance 1e-8: at 1e-10 Newton stalls near 5e-8 where the
+    # friction's joints stop (ball radius 2.5 mm) and the step is halved to nothing; 1e-8 changes the
+    # torques by 0.0016 N m (r = 2 mm, against 1e-10) and runs up to r = 5 mm
+    settings.timeIntegration.newton.relativeTolerance = 1e-8
     settings.timeIntegration.generalizedAlpha.spectralRadius = SPECTRAL_RADIUS
     settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = True
     settings.timeIntegration.computeLoadsJacobian = 2 if effects.friction_r_m else 0
@@ -406,7 +409,7 @@ def record(run: EngineRun, motion: Motion, effects: Effects = Effects(), *, seed
     quantum = 2 * math.pi / 2**ENCODER_BITS
     q = np.round((run.q[ij] + np.asarray(effects.encoder_offset_rad)) / quantum) * quantum
     dq = run.dq[ij] + rng.normal(0.0, RATE_NOISE_RAD_S, (len(ij), 3))
-    tau = run.tau[ij] + rng.normal(0.0, TORQUE_NOISE_N_M, (len(ij), 3))
+    tau = run.tau[ij] * np.asarray(effects.torque_gain) + rng.normal(0.0, TORQUE_NOISE_N_M, (len(ij), 3))
     ee = {"r_P": (t_e, run.p[ie] + rng.normal(0.0, TRACKER_NOISE_M, (len(ie), 3))),
           "v_P": (t_e, run.v[ie] + rng.normal(0.0, VELOCITY_NOISE_M_S, (len(ie), 3))),
           "a_P": (t_e, run.a[ie] + rng.normal(0.0, ACCELERATION_NOISE_M_S2, (len(ie), 3)))}

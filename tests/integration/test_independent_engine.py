@@ -35,7 +35,7 @@ OTHER_MOTION = Motion(start_rad=tuple(np.radians([5.0, -3.0, 2.0])), displacemen
 # name: (hidden effects, motion, seed, jitter, expected selection); magnitudes and pairs varied on purpose
 CASES = {
     "nominal": (Effects(), Motion(), 101, 0.0, set()),
-    "friction": (Effects(friction_r_m=2.0e-3), Motion(), 102, 0.0, {"friction"}),
+    "friction": (Effects(friction_r_m=3.0e-3), Motion(), 102, 0.0, {"friction"}),
     "payload_heavy": (Effects(payload_error_kg=0.35), OTHER_MOTION, 103, 0.0, {"payload_mass"}),
     "payload_light": (Effects(payload_error_kg=-0.12), Motion(), 104, 0.3, {"payload_mass"}),
     "viscous": (Effects(viscous_N_m_s=0.15), Motion(), 105, 0.0, {"motor_viscous_friction"}),
@@ -46,6 +46,8 @@ CASES = {
                         {"motor_viscous_friction", "payload_mass"}),
     "encoder+viscous": (Effects(encoder_offset_rad=(1e-3, 0.0, 0.0), viscous_N_m_s=0.1), Motion(), 109, 0.0,
                         {"encoder_offset", "motor_viscous_friction"}),
+    # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
+    "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
 }
 
 
@@ -110,7 +112,7 @@ def test_the_engines_effects_agree_with_ours_in_size_not_in_form(cfg, engine):
     nominal = engine(Effects(), Motion())
     i = np.clip(np.searchsorted(nominal.t, t - 5e-5), 0, len(nominal.t) - 1)
     for effects, ours in ((Effects(viscous_N_m_s=0.15), {"motor_viscous_friction": {"viscous_N_m_s": 0.15}}),
-                          (Effects(friction_r_m=2.0e-3), {"friction": {"ball_radius_m": 2.0e-3}})):
+                          (Effects(friction_r_m=3.0e-3), {"friction": {"ball_radius_m": 3.0e-3}})):
         theirs = engine(effects, Motion()).tau[i] - nominal.tau[i]
         mine = _our_plant(cfg, ours, t).tau - _our_plant(cfg, {}, t).tau
         peak = np.max(np.abs(mine))
@@ -161,7 +163,7 @@ def test_nominal_robot_from_a_bag_gives_nominal_with_nothing_selected(cfg, recor
 
 @pytest.mark.slow
 @pytest.mark.parametrize("form", ["bag", "csv"])
-@pytest.mark.parametrize("name", [n for n in CASES if n != "nominal"] + ["nominal"])
+@pytest.mark.parametrize("name", [n for n in CASES if n != "nominal" and CASES[n][4] is not None] + ["nominal"])
 def test_diagnose_names_the_hidden_effects_of_the_independent_engine(cfg, recordings, name, form):
     if name == "nominal" and form == "bag":
         pytest.skip("the fast test above")
@@ -169,6 +171,17 @@ def test_diagnose_names_the_hidden_effects_of_the_independent_engine(cfg, record
     if CASES[name][4] and CASES[name][4] <= {"friction", "payload_mass", "motor_viscous_friction"}:
         for ch in TORQUES:                       # where these effects act (the motion is prescribed)
             assert _fallen(d, ch), (name, form, ch)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("form", ["bag", "csv"])
+def test_an_effect_in_no_library_is_unexplained_naming_its_channel(cfg, recordings, form):
+    """A torque-constant error on drive B: nothing of the library explains it; the verdict names TB."""
+    d = diagnose(load_measurement(recordings("torque_gain_B")[form]), cfg, candidates=CANDIDATES, run_cache=RUNS)
+    assert d.verdict == "unexplained"
+    unexplained = [k for k, v in d.standing_out.items() if not v["explained"]]
+    assert unexplained == ["TB"], d.standing_out
+    assert d.standing_out["TB"]["ratio_before"] > 3
 
 
 @pytest.mark.slow
