@@ -127,12 +127,6 @@ def _cyl(mass, length, radius):
     return np.diag([0.5 * mass * radius**2] + [mass * (3 * radius**2 + length**2) / 12.0] * 2)
 
 
-def _rot_about(axis, angle):
-    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-
-
 def _frame_x(x, hint):
     x = x / np.linalg.norm(x)
     y = hint - (hint @ x) * x
@@ -360,14 +354,13 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         x = rot[:, :, 0]                                     # crank axis in `base`
         q[:, k] = np.arctan2(-x[:, 2], x @ geo.u[k])
         dq[:, k] = data(sens["omega"][k])[:, 1:] @ geo.a[k]
-        # the joint's torque on marker 1's body (the crank) is minus the generic joint's local torque
-        # about its z axis (the motor axis); the motor supplies its opposite: calibrated in the tests
-        tau[:, k] = TORQUE_SIGN * data(sens["torque"][k])[:, 3]
+        # the drive's torque: the generic joint's reaction torque about its local z (the motor axis a_k, the
+        # joint frame of marker 0, fixed to the ground), positive along +q: holding still at q = 0 gives
+        # negative torques, as shared/measurement-format.md says (the test checks it against our plant)
+        tau[:, k] = data(sens["torque"][k])[:, 3]
     return EngineRun(t, q, dq, tau, data(sens["p"])[:, 1:], data(sens["v"])[:, 1:], data(sens["a"])[:, 1:],
                      {"n_steps": n_steps, "step_s": step_s, "engine": f"exudyn {exu.__version__}"})
 
-
-TORQUE_SIGN = 1.0
 
 
 # -- recordings ---------------------------------------------------------------------------------
