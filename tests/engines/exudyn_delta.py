@@ -180,7 +180,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     mbs = SC.AddSystem()
     ground = mbs.AddObject(ObjectGround())
 
-    cranks, crank_joints, rods, balls, ball_generic = [], [], [], [], []      # balls: (rod body, other body, joint, rod end)
+    cranks, crank_joints, rods = [], [], []
+    balls, ball_generic = [], []            # balls: (rod body, crank or platform body, joint); generic joint?
     motion_offsets = []
     for k in range(3):
         x = geo.crank_axis(k, q0[k])
@@ -191,7 +192,9 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         b = mbs.CreateRigidBody(inertia=inertia, referencePosition=list(com), referenceRotationMatrix=Rc,
                                 gravity=grav, show=False)
         cranks.append(b)
-        m_ground = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=list(R * geo.u[k])))
+        # marker 0 at the motor axis on the ground, in the crank's start frame (z: the motor axis)
+        m_ground = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground,
+                                                 localHT=exu.HT(rotation=Rc, translation=R * geo.u[k])))
         m_crank = mbs.AddMarker(MarkerBodyRigid(bodyNumber=b, localPosition=[-0.5 * l1, 0.0, 0.0]))
 
         def offset(mbs_, t, item, params, k=k):
@@ -203,9 +206,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
             return [0.0, 0.0, 0.0, 0.0, 0.0, float(dqk[k])]
 
         motion_offsets.append((offset, offset_t))
-        # marker 0 at the ground with the crank's start frame, marker 1 on the crank (its own frame)
+        # marker 1 on the crank in its own frame: the joint turns it about z by q_k(t) - q_k(0)
         j = mbs.AddObject(ObjectJointGeneric(markerNumbers=[m_ground, m_crank], constrainedAxes=[1] * 6,
-                                             rotationMarker0=Rc, rotationMarker1=np.eye(3),
                                              offsetUserFunction=offset, offsetUserFunction_t=offset_t))
         crank_joints.append(j)
 
@@ -217,7 +219,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     me = effects.payload_error_kg
     if me:
         er, eh = 0.03, 0.02
-        parts.append((me, np.array([0, 0, -ph - eh / 2]), np.diag([me * (3 * er**2 + eh**2) / 12] * 2 + [0.5 * me * er**2])))
+        parts.append((me, np.array([0, 0, -ph - eh / 2]),
+                      np.diag([me * (3 * er**2 + eh**2) / 12] * 2 + [0.5 * me * er**2])))
     mtot = sum(m for m, _, _ in parts)
     c = sum(m * x for m, x, _ in parts) / mtot
     J = sum(I + m * ((x - c) @ (x - c) * np.eye(3) - np.outer(x - c, x - c)) for m, x, I in parts)
@@ -245,10 +248,10 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
             if LOCK_ROD_SPIN:
                 # a universal joint at the crank: the ball's three translations and the rod's spin relative
                 # to the crank locked (rotation about the rod's axis x), the two bending rotations free
-                m1 = mbs.AddMarker(MarkerBodyRigid(bodyNumber=cranks[k], localPosition=list(local_crank)))
+                m1 = mbs.AddMarker(MarkerBodyRigid(bodyNumber=cranks[k],
+                                                   localHT=exu.HT(rotation=Rc.T @ Rr, translation=local_crank)))
                 m2 = mbs.AddMarker(MarkerBodyRigid(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
-                joint = mbs.AddObject(ObjectJointGeneric(markerNumbers=[m2, m1], constrainedAxes=[1, 1, 1, 1, 0, 0],
-                                                         rotationMarker0=np.eye(3), rotationMarker1=Rc.T @ Rr))
+                joint = mbs.AddObject(ObjectJointGeneric(markerNumbers=[m2, m1], constrainedAxes=[1, 1, 1, 1, 0, 0]))
             else:
                 m1 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
                 m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
@@ -272,7 +275,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
 
     def ball_torque(mbs_, rb, other, joint):
         """Friction torque on the rod at one ball [N m], frame `base` (its opposite acts on `other`)."""
-        w = np.asarray(mbs_.GetObjectOutputBody(rb, AV, zero, cur)) - np.asarray(mbs_.GetObjectOutputBody(other, AV, zero, cur))
+        w = (np.asarray(mbs_.GetObjectOutputBody(rb, AV, zero, cur))
+             - np.asarray(mbs_.GetObjectOutputBody(other, AV, zero, cur)))
         speed = math.sqrt(float(w @ w))
         force = float(np.linalg.norm(mbs_.GetObjectOutput(joint, force_output[joint], cur)))   # |F|: any frame
         mu = ef.mu_dynamic + (ef.mu_static - ef.mu_dynamic) / (1.0 + (speed / ef.stribeck_rad_s) ** 2)
@@ -280,7 +284,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
 
     if effects.friction_r_m:
         for body in rods + cranks + [plat]:
-            mine = [(rb, other, joint, 1.0 if body == rb else -1.0) for rb, other, joint in balls if body in (rb, other)]
+            mine = [(rb, other, joint, 1.0 if body == rb else -1.0)
+                    for rb, other, joint in balls if body in (rb, other)]
             marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=[0.0, 0.0, 0.0]))
 
             def load(mbs_, t, vec, mine=mine):
@@ -304,10 +309,10 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     # -- sensors, stored in memory at every step
     sens = {"rot": [], "omega": [], "torque": []}
     for k in range(3):
-        sens["rot"].append(mbs.AddSensor(SensorBody(bodyNumber=cranks[k], outputVariableType=exu.OutputVariableType.RotationMatrix,
-                                                    storeInternal=True, writeToFile=False)))
-        sens["omega"].append(mbs.AddSensor(SensorBody(bodyNumber=cranks[k], outputVariableType=exu.OutputVariableType.AngularVelocity,
-                                                      storeInternal=True, writeToFile=False)))
+        for name, ovt in (("rot", exu.OutputVariableType.RotationMatrix),
+                          ("omega", exu.OutputVariableType.AngularVelocity)):
+            sens[name].append(mbs.AddSensor(SensorBody(bodyNumber=cranks[k], outputVariableType=ovt,
+                                                       storeInternal=True, writeToFile=False)))
         sens["torque"].append(mbs.AddSensor(SensorObject(objectNumber=crank_joints[k],
                                                          outputVariableType=exu.OutputVariableType.TorqueLocal,
                                                          storeInternal=True, writeToFile=False)))
@@ -336,8 +341,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         for p in path:
             obj = getattr(obj, p)
         setattr(obj, last, value)
-    settings.solutionSettings.writeSolutionToFile = False
-    settings.solutionSettings.sensorsWritePeriod = step_s
+    settings.solution.file.write = False
+    settings.solution.sensors.writePeriod = step_s
     ok = mbs.SolveDynamic(settings, solverType=exu.DynamicSolverType.GeneralizedAlpha)
     if not ok:
         raise RuntimeError("Exudyn: the dynamic solver did not converge")

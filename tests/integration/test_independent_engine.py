@@ -29,7 +29,8 @@ CANDIDATES = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulo
 TORQUES = ("TA", "TB", "TC")
 MU_DYNAMIC = 0.084            # config/effects.yaml friction.mu_dynamic: diagnose fits the lever r at this mu
 RUNS: dict = {}               # the twin's plant runs, shared by the diagnoses (same command and stamps)
-OTHER_MOTION = Motion(start_rad=tuple(np.radians([5.0, -3.0, 2.0])), displacement_rad=tuple(np.radians([50.0, -25.0, 30.0])),
+OTHER_MOTION = Motion(start_rad=tuple(np.radians([5.0, -3.0, 2.0])),
+                      displacement_rad=tuple(np.radians([50.0, -25.0, 30.0])),
                       duration_s=0.25, t_start_s=0.015, t_end_s=0.285)
 
 # name: (hidden effects, motion, seed, jitter, expected selection); magnitudes and pairs varied on purpose

@@ -170,7 +170,7 @@ def test_command_from_angles_falls_back_to_the_spline_when_the_motion_is_no_quin
     q = np.column_stack([0.8 * (s - np.sin(2 * np.pi * s) / (2 * np.pi))] * 3)   # a cycloid: rest to rest, not quintic
     cmd, info = command_from_angles(_angles(t, q))
     assert "smoothing spline" in info and "not a rest-to-rest quintic" in info
-    assert np.max(np.abs(cmd.q[-len(t):] - q)) < 1e-4 or np.max(np.abs(np.interp(t, cmd.t, cmd.q[:, 0]) - q[:, 0])) < 1e-4
+    assert np.max(np.abs(np.interp(t, cmd.t, cmd.q[:, 0]) - q[:, 0])) < 1e-4       # the spline follows it
 
 
 # -- bad input: CSV --------------------------------------------------------------------------------
