@@ -11,9 +11,9 @@ with a recorded command) is within ``NOISE_STOP`` of its noise floor (``noise_li
 nothing selected otherwise "unexplained", naming the channels that stand out and what their
 residual looks like (``describe``: offset, drift, oscillation at a frequency, its strongest
 window and the motion phase there). "explained" when effects were selected and on every fitted
-channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 5 / sqrt(n) for
-few samples: ``SPREAD``)
-the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to within that limit. With a
+channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 5 / sqrt(n)
+for few samples: ``SPREAD``) the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to
+within that limit. With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
 position offset, slow levels), and on channels where impacts dominate, the level of the
 deviation from the nominal model is: the model's RMS deviation within a factor
