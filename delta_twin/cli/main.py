@@ -22,6 +22,10 @@ examples:
   delta-twin compare robot_bag/ --out cmp/        where the model fails, per channel and phase of the motion
   delta-twin diagnose robot_bag/ --out diag/ --apply fitted.yaml
                                                   which effect is missing, its parameters, an overlay to add it
+  delta-twin diagnose recordings/ --out fleet/    every robot's recording in a folder: fleet.csv, report.md
+  delta-twin sweep config/sweeps/tolerances.yaml --out sweep/
+                                                  many runs, parameters drawn from a SPEC: table, report.md
+  delta-twin sweep SPEC.yaml --out sweep/ --cluster tcp://HOST:8786   ... on a Dask cluster
 
 Config files stack: the built-in robot (config/robot.yaml) and effect defaults
 (config/effects.yaml) first, then every --model file in order, then the scenario.
@@ -43,6 +47,14 @@ def cmd_study(args) -> int:
 
     run_study(Path(args.out), args.model, progress=not args.quiet, print_fn=print,
               scenarios=args.scenarios.split(",") if args.scenarios else None, jobs=args.jobs)
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from delta_twin.study.sweep import run_sweep
+
+    run_sweep(args.spec, Path(args.out), cluster=args.cluster, workers=args.workers, progress=not args.quiet,
+              print_fn=print)
     return 0
 
 
@@ -76,7 +88,21 @@ def build_parser() -> argparse.ArgumentParser:
     p_study.add_argument("--jobs", type=int, default=None, metavar="N",
                          help="scenarios run in N worker processes (default: 2 or the number of CPUs if fewer)")
     p_study.set_defaults(func=cmd_study)
-    from delta_twin.cli.twin import add_compare_parser, add_diagnose_parser
+    from delta_twin.cli.twin import add_cluster_arguments, add_compare_parser, add_diagnose_parser
+
+    p_sweep = sub.add_parser(
+        "sweep", help="many runs with parameters drawn from a SPEC: table, histograms, sensitivity, report.md",
+        description="Run the SPEC's base model once per sample of its parameters (distributions or a Latin "
+        "hypercube / Sobol design), locally on every core or on a cluster; store each run as it finishes "
+        "(DIR/runs/), then write DIR/sweep.parquet, DIR/sweep.csv and DIR/report.md. Run again on the same DIR "
+        "to finish an interrupted sweep: only the missing runs run. SPEC format: config/sweeps/tolerances.yaml.")
+    p_sweep.add_argument("spec", metavar="SPEC.yaml", help="the sweep: base model, parameters, design, n, seed, "
+                         "outputs")
+    p_sweep.add_argument("--out", required=True, metavar="DIR", help="output folder (new, or this sweep's earlier "
+                         "folder to finish it)")
+    add_cluster_arguments(p_sweep)
+    p_sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_sweep.set_defaults(func=cmd_sweep)
 
     add_compare_parser(sub)
     add_diagnose_parser(sub)

@@ -45,8 +45,15 @@ are added greedily while they explain a significant part of what is left and the
 matters physically (each effect states the smallest size worth reporting). DIR is replaced
 as a whole once the diagnosis is complete; a failure leaves an earlier DIR as it was.
 
+Several measurements (or a folder holding bags and CSVs) make a fleet: one diagnosis per measurement in
+DIR/<name>/ (the outputs above, and DIR/<name>/fitted.yaml where an effect was selected), DIR/fleet.csv and
+DIR/fleet.parquet (robot, effect, parameter, value, uncertainty, verdict) and DIR/report.md; run on every
+core, or on a cluster with --cluster tcp://HOST:PORT.
+
 examples:
   delta-twin diagnose recording/ --out diag --apply fitted.yaml
+  delta-twin diagnose robot1/ robot2/ robot3.csv --out fleet
+  delta-twin diagnose last_night/ --out fleet --cluster tcp://10.0.0.5:8786
   delta-twin diagnose recording/ --model my_robot.yaml --model my_plugins.yaml --out diag
   delta-twin diagnose run.csv --effects friction,payload_mass --out diag
 """
@@ -66,9 +73,22 @@ def _at_least_one(text: str) -> int:
     return value
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("measured", metavar="MEASURED",
-                   help="rosbag2 bag directory or .csv file (shared/measurement-format.md)")
+def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
+    """--cluster and --workers: where many runs go (delta_twin.study.engines)."""
+    p.add_argument("--cluster", metavar="ADDRESS", help="run on a cluster: tcp://HOST:PORT (a Dask scheduler) or "
+                   "ray://HOST:PORT (a Ray cluster; needs the ray package); default: this machine, every core")
+    p.add_argument("--workers", type=_at_least_one, metavar="N", help="local worker processes (default: one per "
+                   "core; ignored with --cluster)")
+
+
+def _common(p: argparse.ArgumentParser, many: bool = False) -> None:
+    if many:
+        p.add_argument("measured", metavar="MEASURED", nargs="+",
+                       help="rosbag2 bag directory or .csv file (shared/measurement-format.md); several, or a folder "
+                            "of them, for a fleet")
+    else:
+        p.add_argument("measured", metavar="MEASURED",
+                       help="rosbag2 bag directory or .csv file (shared/measurement-format.md)")
     p.add_argument("--model", action="append", default=[], metavar="CONFIG",
                    help="robot config or overlay YAML; repeat to stack (built-in robot first, then each file in order)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if needed)")
@@ -101,7 +121,8 @@ def add_diagnose_parser(subparsers) -> argparse.ArgumentParser:
                     "whether the residual is explained. With --apply, write a config overlay of the selected "
                     "effects and fitted parameters (your config files are never touched)."),
         epilog=DIAGNOSE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    _common(p)
+    _common(p, many=True)
+    add_cluster_arguments(p)
     p.add_argument("--apply", metavar="OVERLAY.yaml",
                    help="write the selected effects with their fitted parameters as a config overlay here "
                         "(stack it after your --model files)")
@@ -142,6 +163,17 @@ def cmd_diagnose(args) -> int:
     from delta_twin.twin.diagnose import run_diagnose
 
     candidates = [c.strip() for c in args.effects.split(",") if c.strip()] if args.effects else None
+    from delta_twin.study.fleet import fleet_measurements
+
+    fleet = fleet_measurements(args.measured)
+    if fleet is not None:                   # several measurements, or a folder of them: one diagnosis each
+        from delta_twin.study.fleet import run_fleet
+
+        run_fleet(fleet, args.model, Path(args.out), apply=args.apply, candidates=candidates,
+                  max_effects=args.max_effects, command_source=args.command_source, cluster=args.cluster,
+                  workers=args.workers, progress=not args.quiet, print_fn=print)
+        return 0
+    args.measured = args.measured[0]
     bar = _RunBar(disable=args.quiet)
     try:
         run_diagnose(args.measured, args.model, Path(args.out), apply=args.apply, candidates=candidates,

@@ -16,6 +16,7 @@ import copy
 import math
 import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -23,7 +24,8 @@ import yaml
 
 from delta_twin.core.errors import ConfigError
 from delta_twin.core.robot import RobotParams
-from delta_twin.core.settings import Config, EffectSettings, SimulationSettings, TrajectorySettings, frozen_mapping
+from delta_twin.core.settings import (Config, EffectSettings, SimulationSettings, TrajectorySettings, frozen_mapping,
+                                      thaw)
 from delta_twin.effects.base import effect_class, load_plugin
 
 _REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
@@ -41,6 +43,18 @@ _Loader.add_implicit_resolver(
                 |[-+]?\.(?:inf|Inf|INF)
                 |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."))
+
+
+@dataclass(frozen=True)
+class ConfigOverlay:
+    """An overlay held in memory (what a YAML overlay file would hold); ``source`` names it in errors.
+
+    ``load_config`` stacks it like a file, with the same checks (a sweep's sampled values, an
+    overlay read on one machine and loaded on another).
+    """
+
+    source: str
+    data: Mapping
 
 
 def config_dir() -> Path:
@@ -187,7 +201,7 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
     raise ConfigError(f"unknown scenario '{name_or_path}' (built in: {names}; or give a .yaml file)")
 
 
-def load_config(overlays: Iterable[str | Path] = ()) -> Config:
+def load_config(overlays: Iterable[str | Path | ConfigOverlay] = ()) -> Config:
     """Built-in robot and effect defaults, then each overlay in order: the typed, frozen Config.
 
     Every value is checked here, once (unknown keys, missing values, ranges, every stated effect's
@@ -202,8 +216,13 @@ def load_config(overlays: Iterable[str | Path] = ()) -> Config:
     sources = [str(base_dir / "robot.yaml")]
     stated: dict[str, str] = {}             # effect name -> the last file that set its parameters
     for overlay in overlays:
-        path = Path(overlay)
-        data = load_yaml(path)
+        if isinstance(overlay, ConfigOverlay):
+            path, data = overlay.source, thaw(overlay.data)       # a fresh copy: nothing below changes the caller's
+            if not isinstance(data, dict):
+                raise ConfigError(f"{path}: expected a mapping at the top, got {type(data).__name__}")
+        else:
+            path = Path(overlay)
+            data = load_yaml(path)
         if not isinstance(data.get("effects", {}), Mapping):
             raise ConfigError(f"{path}: 'effects' must be a mapping of effect name to parameters")
         for name, value in (data.get("effects") or {}).items():
