@@ -57,7 +57,9 @@ class DaskEngine:
         if address is None:
             n = workers or os.cpu_count() or 1
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                        host="127.0.0.1", silence_logs=logging.ERROR, env=_worker_env())
+                                        host="127.0.0.1", silence_logs=logging.ERROR, env=_worker_env(),
+                                        # no dashboard; its health endpoint on a free loopback port
+                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
             self.client = Client(self.cluster)
         else:
             try:
