@@ -46,7 +46,7 @@ def fleet_measurements(measured: Sequence[str]) -> list[Path] | None:
 
 
 def robot_name(path: Path) -> str:
-    return path.stem if path.is_file() else path.name
+    return path.stem if path.suffix.lower() == ".csv" else path.name
 
 
 @dataclass(frozen=True)
@@ -194,5 +194,5 @@ def run_fleet(measured: Sequence[Path], models: Sequence = (), out: Path | None 
         if status == "ok":
             print_fn(f"\n== {name} ({src})")
             print_fn(format_summary(value))
-    print_fn(f"\nwrote {Path(out) / 'fleet.csv'}, {Path(out) / 'report.md'} and one folder per robot")
+    print_fn(f"\nwrote {Path(out) / 'fleet.csv'}, {Path(out) / 'report.md'} and a folder per robot diagnosed")
     return rows
