@@ -35,7 +35,7 @@ test: venv
 	$(PY) -m pytest -q tests
 
 benchmark: venv
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m delta_twin.study.benchmark --diagnose --study
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m delta_twin.study.benchmark --diagnose --study --sweep
 
 clean:
 	rm -rf $(VENV) build *.egg-info

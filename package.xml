@@ -24,7 +24,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
-  <!-- rosbags (bag I/O) and tqdm (progress bars) come from pip: setup.py install_requires;
+  <!-- rosbags (bag I/O), tqdm (progress bars), dask[distributed] (the sweep and fleet engine) and pyarrow
+       (Parquet tables) come from pip: setup.py install_requires;
        foxglove-sdk (the Foxglove relay, where foxglove_bridge is not installed) from pip: requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>

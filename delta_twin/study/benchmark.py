@@ -8,10 +8,16 @@ study <= 60 s; a diagnosis over the whole library <= 30 s (a rigid-joint effect 
 <= 120 s (clearance hidden). Prints a table and writes the figures to benchmark.json (or --out).
 
     python -m delta_twin.study.benchmark [--scenarios reference,S1,...] [--out FILE] [--diagnose] [--study]
-    (make benchmark runs every row, --diagnose and --study)
+    (make benchmark runs every row, --diagnose, --study and --sweep)
 
 A row is a scenario name, NAME@RATE (another output rate: reference@1kHz) or reference+EFFECT (the
 ideal robot with one effect at its config/effects.yaml values, e.g. reference+payload_mass).
+
+Sweeps (issue 12, --sweep): throughput [runs/s] of a rigid-joint sweep (S1 at 1 kHz, friction and payload
+varied) on 1 and on 2 local workers and their ratio (target >= 1.8), and a --sweep-runs (default 1000)
+run sweep's wall time on every core (target <= 60 s), with the per-run overhead (config and outputs).
+
+    python -m delta_twin.study.benchmark --sweep [--sweep-runs N] [--throughput-runs N] [--only-sweep]
 """
 from __future__ import annotations
 
@@ -140,6 +146,83 @@ def _row_text(row: dict) -> str:
             f"{row['target_real_time_factor']:>6g}  {'yes' if row['met'] else 'NO':<4} {row['analysis']}")
 
 
+#: CHOSEN: the issue's rigid-joint sweep: S1 (spherical-joint friction) at 1 kHz, mu_dynamic over the issue's
+#: 0.05-0.12 and the payload +- 10 %, a Latin hypercube (any design costs the same per run)
+SWEEP_SPEC = """\
+name: benchmark_rigid
+model:
+  scenario: S1
+  overlay: {{simulation: {{output_rate_hz: 1000.0}}}}
+parameters:
+  effects.friction.mu_dynamic: {{distribution: uniform, low: 0.05, high: 0.12}}
+  robot.payload.mass_kg: {{distribution: uniform, low: 4.5, high: 5.5}}
+design: latin_hypercube
+n: {n}
+seed: 12
+outputs: [max_abs_deviation, max_abs_vector_deviation, torque_max]
+"""
+
+
+def time_sweep(n: int, workers: int | None, folder: Path) -> dict:
+    """One sweep of SWEEP_SPEC with n runs on a local cluster of ``workers`` processes (None: every core)."""
+    from delta_twin.study.sweep import run_sweep
+
+    folder.mkdir(parents=True, exist_ok=True)
+    spec = folder / f"spec_{n}_{workers}.yaml"
+    spec.write_text(SWEEP_SPEC.format(n=n))
+    t0 = time.perf_counter()
+    state = run_sweep(spec, folder / f"out_{n}_{workers}", workers=workers, progress=False, print_fn=lambda *_: None,
+                      report=False)
+    wall = time.perf_counter() - t0
+    return {"runs": n, "workers": workers or os.cpu_count(), "wall_time_s": wall,
+            "engine_start_s": state["engine_start_s"], "runs_wall_time_s": state["runs_wall_time_s"],
+            "runs_per_s": state["runs_per_s"], "failed": state["failed"]}
+
+
+def per_run_overhead() -> dict:
+    """What a sweep adds to one plant run [s]: building its config from the overlays, reducing it to its outputs."""
+    from delta_twin.io.config import ConfigOverlay, load_config
+    from delta_twin.study.scenarios import simulate_scenario
+    from delta_twin.study.sweep import run_outputs
+    from delta_twin.study.sweep_spec import overlay_of
+
+    base = (scenario_config("S1").sources[-1],)
+    tail = ConfigOverlay("benchmark", {"simulation": {"output_rate_hz": 1000.0}})
+    ref, _ = simulate_scenario(load_config((*base, tail)))
+    t0 = time.perf_counter()
+    k = 20
+    for i in range(k):
+        cfg = load_config((*base, tail, ConfigOverlay("benchmark", overlay_of({"robot.payload.mass_kg": 5.0 + i / k}))))
+    t_cfg = (time.perf_counter() - t0) / k
+    t0 = time.perf_counter()
+    for _ in range(k):
+        run_outputs(ref, ref)
+    t_out = (time.perf_counter() - t0) / k
+    t0 = time.perf_counter()
+    simulate_scenario(cfg)
+    return {"config_s": t_cfg, "outputs_s": t_out, "plant_run_s": time.perf_counter() - t0}
+
+
+def benchmark_sweeps(throughput_runs: int, sweep_runs: int) -> dict:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        one = time_sweep(throughput_runs, 1, Path(tmp) / "one")
+        print(f"sweep, 1 worker    {one['runs_per_s']:9.2f} runs/s  ({throughput_runs} runs)", flush=True)
+        two = time_sweep(throughput_runs, 2, Path(tmp) / "two")
+        ratio = two["runs_per_s"] / one["runs_per_s"]
+        print(f"sweep, 2 workers   {two['runs_per_s']:9.2f} runs/s  ratio {ratio:.2f} (target >= 1.8)", flush=True)
+        big = time_sweep(sweep_runs, None, Path(tmp) / "big")
+        print(f"sweep, {sweep_runs} runs {big['wall_time_s']:9.2f} s on {big['workers']} workers "
+              f"({big['runs_per_s']:.2f} runs/s; target: 1000 runs <= 60 s)", flush=True)
+    overhead = per_run_overhead()
+    print(f"per run: config {1e3 * overhead['config_s']:.1f} ms, outputs {1e3 * overhead['outputs_s']:.1f} ms, "
+          f"plant {1e3 * overhead['plant_run_s']:.0f} ms", flush=True)
+    return {"one_worker": one, "two_workers": two, "ratio_two_over_one": ratio, "large_sweep": big,
+            "per_run_overhead": overhead,
+            "targets": {"ratio_two_over_one": 1.8, "sweep_1000_runs_wall_time_s": 60}}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenarios", help="comma-separated subset (default: reference, reference@1kHz, the "
@@ -148,10 +231,18 @@ def main() -> int:
     parser.add_argument("--diagnose", action="store_true",
                         help="also time one diagnosis over the whole library: friction hidden, and clearance hidden")
     parser.add_argument("--study", action="store_true", help="also time the whole study (both cores, bags, report)")
+    parser.add_argument("--sweep", action="store_true", help="also time sweeps: throughput on 1 and 2 workers, and a "
+                        "--sweep-runs run sweep")
+    parser.add_argument("--sweep-runs", type=int, default=1000, metavar="N", help="runs of the large sweep (default 1000)")
+    parser.add_argument("--throughput-runs", type=int, default=16, metavar="N",
+                        help="runs of each throughput sweep (default 16)")
+    parser.add_argument("--only-sweep", action="store_true", help="time the sweeps only (no scenario table)")
     args = parser.parse_args()
     names = (args.scenarios.split(",") if args.scenarios else
              ["reference", "reference@1kHz", *RIGID_EFFECT_ROWS] + [c.name for c in CASES])
     rows = []
+    if args.only_sweep:
+        names, args.sweep = [], True
     print(f"{'row':<33} {'before: wall [s]  x':>19}   {'now: wall [s]  x':>18}   {'target':>6}  met  analysis")
     for name in names:
         row = time_scenario(name)
@@ -176,6 +267,8 @@ def main() -> int:
         study = time_study()
         print(f"whole study: {study['study_wall_time_s']:.1f} s (before {PREVIOUS_STUDY_S:.0f} s, target 60 s)")
         out["study"] = study
+    if args.sweep:
+        out["sweep"] = benchmark_sweeps(args.throughput_runs, args.sweep_runs)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"figures written to {args.out}")
     return 0

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
@@ -56,16 +58,28 @@ class DaskEngine:
         self.address = address
         if address is None:
             n = workers or os.cpu_count() or 1
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                        host="127.0.0.1", silence_logs=logging.ERROR, env=_worker_env(),
-                                        # no dashboard; its health endpoint on a free loopback port
-                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+            # the workers ignore Ctrl-C (it reaches the whole terminal's process group): the driver stores what
+            # finished and stops them itself, with no worker dying half-way and printing its traceback
+            ignore = threading.current_thread() is threading.main_thread()
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if ignore else None
+            try:
+                self.cluster = self._local_cluster(LocalCluster, n)
+            finally:
+                if ignore:
+                    signal.signal(signal.SIGINT, previous)
             self.client = Client(self.cluster)
         else:
             try:
                 self.client = Client(address, timeout=CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError) as exc:
                 raise DeltaTwinError(f"--cluster {address}: no Dask scheduler answers there ({exc})") from None
+
+    @staticmethod
+    def _local_cluster(LocalCluster, n: int):  # noqa: N803 - the class, imported lazily
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                            host="127.0.0.1", silence_logs=logging.ERROR, env=_worker_env(),
+                            # no dashboard; its health endpoint on a free loopback port
+                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
     @property
     def workers(self) -> int:

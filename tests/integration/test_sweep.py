@@ -97,9 +97,9 @@ def _wait_for_runs(folder, k, proc=None, timeout=120.0):
 
 
 def _sweep_process(args, log):
-    """delta-twin sweep as its own process, SIGINT as Ctrl-C gives it (not inherited as ignored)."""
+    """delta-twin sweep as its own process group (as a terminal starts it), SIGINT not inherited as ignored."""
     return subprocess.Popen([sys.executable, "-m", "delta_twin", "sweep", *args], cwd=ROOT, env=worker_env(),
-                            stdout=log, stderr=subprocess.STDOUT,
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
@@ -129,14 +129,14 @@ def test_a_worker_killed_mid_sweep_every_run_stored_once(spec, local_table, tmp_
 def test_interrupted_local_sweep_resumes_running_only_the_missing(spec, local_table, tmp_path, capsys):
     out = tmp_path / "interrupted"
     with open(tmp_path / "sweep.log", "w") as log:
-        proc = _sweep_process([str(spec), "--out", str(out), "--workers", "1", "--quiet"], log)
+        proc = _sweep_process([str(spec), "--out", str(out), "--workers", "2", "--quiet"], log)
         try:
             _wait_for_runs(out / "runs", 2, proc)
-            os.kill(proc.pid, signal.SIGINT)
+            os.killpg(proc.pid, signal.SIGINT)          # Ctrl-C: the driver and its local workers all get it
             assert proc.wait(timeout=120) == 130
         finally:
             if proc.poll() is None:
-                proc.kill()
+                os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
     text = (tmp_path / "sweep.log").read_text()
     assert "sweep interrupted:" in text and "Traceback" not in text

@@ -158,3 +158,18 @@ def test_sobol_indices_of_an_additive_and_an_interacting_model():
     y = 2 * x[:, 0] + x[:, 1]
     y[3] = np.nan
     assert sobol_indices(y, n, d)[2] == n - 1
+
+
+def test_engines_by_address():
+    from delta_twin.core.errors import DeltaTwinError
+    from delta_twin.study.engines import open_engine
+
+    with pytest.raises(ConfigError, match="tcp://HOST:PORT"):
+        with open_engine("http://127.0.0.1:8786"):
+            pass
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        with pytest.raises(DeltaTwinError, match="needs the 'ray' package"):
+            with open_engine("ray://127.0.0.1:10001"):
+                pass
