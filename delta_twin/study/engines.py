@@ -73,6 +73,11 @@ class DaskEngine:
                 self.client = Client(address, timeout=CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError) as exc:
                 raise DeltaTwinError(f"--cluster {address}: no Dask scheduler answers there ({exc})") from None
+        # a scheduler that goes away is reported once, by run() (each unfinished task lost), not by the
+        # client's reconnection tracebacks
+        self._client_log = logging.getLogger("distributed.client")
+        self._client_level = self._client_log.level
+        self._client_log.setLevel(logging.CRITICAL)
 
     @staticmethod
     def _local_cluster(LocalCluster, n: int):  # noqa: N803 - the class, imported lazily
@@ -120,6 +125,7 @@ class DaskEngine:
         finally:
             if self.cluster is not None:
                 self.cluster.close()
+            self._client_log.setLevel(self._client_level)
 
 
 class RayEngine:

@@ -149,6 +149,35 @@ def test_interrupted_local_sweep_resumes_running_only_the_missing(spec, local_ta
     assert pq.read_table(out / "sweep.parquet").equals(local_table[1])
 
 
+@pytest.mark.slow
+def test_the_scheduler_gone_the_sweep_says_so_and_a_new_cluster_finishes_it(spec, local_table, tmp_path):
+    out = tmp_path / "gone"
+    cluster = DaskProcesses(2, log_dir=tmp_path)
+    try:
+        with open(tmp_path / "sweep.log", "w") as log:
+            proc = _sweep_process([str(spec), "--out", str(out), "--cluster", cluster.address, "--quiet"], log)
+            try:
+                _wait_for_runs(out / "runs", 2, proc)
+                os.kill(cluster.scheduler.pid, signal.SIGKILL)
+                assert proc.wait(timeout=120) == 1
+            finally:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+    finally:
+        cluster.close()
+    text = (tmp_path / "sweep.log").read_text()
+    assert "ERROR:" in text and "lost by the engine" in text and "run the same command again" in text
+    stored = len(list((out / "runs").glob("run-*.parquet")))
+    assert 2 <= stored < N
+    cluster = DaskProcesses(2, log_dir=tmp_path)
+    try:
+        assert main(["sweep", str(spec), "--out", str(out), "--cluster", cluster.address, "--quiet"]) == 0
+    finally:
+        cluster.close()
+    assert pq.read_table(out / "sweep.parquet").equals(local_table[1])
+
+
 def test_another_spec_in_the_same_folder_is_refused(spec, local_table, tmp_path, capsys):
     out, _ = local_table
     other = tmp_path / "other.yaml"

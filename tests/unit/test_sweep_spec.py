@@ -173,3 +173,39 @@ def test_engines_by_address():
         with pytest.raises(DeltaTwinError, match="needs the 'ray' package"):
             with open_engine("ray://127.0.0.1:10001"):
                 pass
+
+
+def test_report_of_a_sobol_sweep_ranks_the_parameter_that_matters(write, tmp_path):
+    """write_report on a table made up from a known function (no plant): SRC, Sobol table, failed runs, figures."""
+    import pyarrow as pa
+
+    from delta_twin.study.sweep import schema
+    from delta_twin.study.sweep_report import write_report
+
+    spec = load_spec(write(with_(design="sobol", n=64, outputs=["torque_max.TA", "max_abs_deviation.TA"])))
+    rows = []
+    for i in range(spec.n):
+        v = spec.values(i)
+        mu, m = v["effects.friction.mu_dynamic"], v["robot.payload.mass_kg"]
+        row = {"index": i, "status": "ok", "error": None, **v,
+               "torque_max.TA": 100.0 * m + 10.0 * mu, "max_abs_deviation.TA": 1000.0 * (mu - 0.085)}
+        if i == 5:
+            row.update({"status": "failed", "error": "SimulationError: diverged", "torque_max.TA": None,
+                        "max_abs_deviation.TA": None})
+        rows.append(row)
+    table = pa.Table.from_pylist(rows, schema=schema(spec.names, spec.outputs))
+    out = tmp_path / "sweep"
+    out.mkdir()
+    write_report(out, spec, table, {"engine": "test", "runs_this_time": 64, "runs_wall_time_s": 1.0,
+                                    "runs_per_s": 64.0})
+    report = (out / "report.md").read_text()
+    torque = next(line for line in report.splitlines() if line.startswith("| torque_max.TA |") and "SRC" not in line)
+    assert torque.endswith("`robot.payload.mass_kg` > `effects.friction.mu_dynamic` |")
+    sobol = report.split("### Sobol indices")[1].split("##")[0]
+    line = next(line for line in sobol.splitlines() if line.startswith("| torque_max.TA |"))
+    first = [float(cell.split(" / ")[0]) for cell in line.split("|")[2:4]]
+    assert line.endswith("| 15 |")                                      # base sample 5 (its A run) left out
+    assert first[1] > 0.9 and abs(first[0]) < 0.1                     # (10 x 0.02)^2 vs (100 x 0.1)^2 of the variance
+    assert "## Failed runs" in report and "SimulationError: diverged" in report
+    assert (out / "figures" / "histograms.png").is_file()
+    assert (out / "figures" / "scatter_max_abs_deviation_TA.png").is_file()
