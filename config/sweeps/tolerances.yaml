@@ -10,10 +10,10 @@ model:
       output_rate_hz: 1000.0         # CHOSEN: 1 ms samples; rigid runs have no feature shorter than the motion's 5 Hz
 reference: base                      # deviations against S1 with every parameter at its nominal value
 parameters:
-  effects.friction.mu_dynamic:       # the issue's "friction anywhere in 0.05-0.12" (nominal 0.084, paper S1)
-    distribution: uniform
-    low: 0.05
-    high: 0.12
+  effects.friction.mu_dynamic:       # "friction anywhere in 0.05-0.12" (issue 12; nominal 0.084, paper S1), CHOSEN:
+    distribution: uniform            # up to 0.11 only, the static coefficient (paper S1): the friction effect refuses
+    low: 0.05                        # mu_dynamic > mu_static, so above 0.11 every run would be a failed run
+    high: 0.11
   robot.payload.mass_kg:             # CHOSEN: 5 kg +- 2 % (1 sigma), a payload weighed on a shop scale
     distribution: normal
     mean: 5.0

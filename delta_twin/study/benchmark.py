@@ -147,14 +147,15 @@ def _row_text(row: dict) -> str:
 
 
 #: CHOSEN: the issue's rigid-joint sweep: S1 (spherical-joint friction) at 1 kHz, mu_dynamic over the issue's
-#: 0.05-0.12 and the payload +- 10 %, a Latin hypercube (any design costs the same per run)
+#: 0.05-0.12 up to S1's mu_static 0.11 (above it the friction effect refuses the sample: a failed run costs
+#: nothing and would flatter the throughput) and the payload +- 10 %, a Latin hypercube (any design costs the same)
 SWEEP_SPEC = """\
 name: benchmark_rigid
 model:
   scenario: S1
   overlay: {{simulation: {{output_rate_hz: 1000.0}}}}
 parameters:
-  effects.friction.mu_dynamic: {{distribution: uniform, low: 0.05, high: 0.12}}
+  effects.friction.mu_dynamic: {{distribution: uniform, low: 0.05, high: 0.11}}
   robot.payload.mass_kg: {{distribution: uniform, low: 4.5, high: 5.5}}
 design: latin_hypercube
 n: {n}

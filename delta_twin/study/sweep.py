@@ -23,8 +23,12 @@ DIR holds (each written complete or not at all):
 * ``sweep.parquet`` and ``sweep.csv``: every run, by index (pandas and polars read both);
 * ``report.md`` and ``figures/``: ``sweep_report``.
 
-Started again on the same DIR, a sweep runs only the indices not stored; runs the engine lost (a
-worker killed too often, the scheduler gone) are not stored, and the command says to run it again.
+Started again on the same DIR, a sweep runs only the indices not stored. A failed run is stored
+with its error (it is deterministic: it would fail again); runs the engine lost (a worker killed
+too often, the scheduler gone) are not stored, and the command says to run it again.
+
+Workers get the base model's files' contents (read here), not their paths: a remote worker needs
+only delta_twin at the same version (and any effect plugin the config names, importable there).
 """
 from __future__ import annotations
 
@@ -66,7 +70,7 @@ def run_one(ctx: SweepContext, index: int, values: dict) -> dict:
     try:
         overlay = ConfigOverlay(f"{ctx.source}: run {index} ("
                                 + ", ".join(f"{k} = {values[k]:.6g}" for k in ctx.parameters) + ")",
-                                _nested(values))
+                                overlay_of(values))
         cfg = load_config((*ctx.overlays, overlay))
         result, _ = simulate_scenario(cfg)
         out = run_outputs(result, ctx.reference)
@@ -77,10 +81,6 @@ def run_one(ctx: SweepContext, index: int, values: dict) -> dict:
             "".join(traceback.format_exception_only(type(exc), exc)).strip()
         row.update({name: None for name in ctx.outputs})
     return row
-
-
-def _nested(values: dict) -> dict:
-    return overlay_of(values)
 
 
 # -- storage -------------------------------------------------------------------------------------------

@@ -191,10 +191,6 @@ class SweepSpec:
         object.__setattr__(self, "_design_cache", u)
         return u
 
-    def run_overlay(self, index: int, values: Mapping[str, float]) -> ConfigOverlay:
-        return ConfigOverlay(f"{self.source}: run {index} ({', '.join(f'{k}={v:.6g}' for k, v in values.items())})",
-                             overlay_of(values))
-
 
 def _err(source, key, text) -> ConfigError:
     return ConfigError(f"{source}: {key}: {text}")
