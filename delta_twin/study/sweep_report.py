@@ -6,10 +6,18 @@ Sensitivity (over the runs that finished):
   the standardised parameters, y_s = sum_j b_j x_s,j; for a model near linear (R^2 near 1) b_j^2 is
   the share of the output's variance that parameter j explains. R^2 is given beside them: where it
   is low the output is not linear in the parameters and the SRC say little.
+* the first-order share from the data, any design: the correlation ratio eta_j^2 = Var(E[y | x_j]) / Var(y),
+  E[y | x_j] estimated as the mean of y in B equal-count bins of x_j (B = sqrt(n), 2..20, CHOSEN:
+  about sqrt(n) runs per bin balances the noise of each bin mean against the resolution along x_j);
+  model-free (a V-shaped output, such as a maximum |deviation| around the nominal value, gets its
+  share where its SRC is near 0), biased up by about (B - 1) / n where a parameter does nothing.
+  The ranking uses SRC^2 where R^2 >= LINEAR_R2, eta^2 otherwise;
 * with design ``sobol`` (Saltelli's layout, ``sweep_spec``): first-order and total Sobol indices
   from the A, B and A_B^(j) blocks, S_j = mean(f(B) (f(A_B^j) - f(A))) / V (Saltelli et al. 2010,
   Comput. Phys. Commun. 181, eq. (b) of table 2) and S_Tj = mean((f(A) - f(A_B^j))^2) / (2 V)
-  (Jansen 1999), V the variance over A and B; base samples with a failed run are left out.
+  (Jansen 1999), V the variance over A and B, f centred on its mean over A and B first (which leaves
+  the estimators' expectations as they are and takes the mean's noise out); base samples with a
+  failed run are left out.
 """
 from __future__ import annotations
 
@@ -22,6 +30,25 @@ from delta_twin.io.files import write_text
 
 #: CHOSEN: rows of the table shown in report.md (the whole table is sweep.parquet / sweep.csv)
 REPORT_ROWS = 200
+#: CHOSEN: a linear fit explaining at least half the variance makes the SRC a ranking; below, eta^2 ranks
+LINEAR_R2 = 0.5
+
+
+def correlation_ratio(x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """eta_j^2 of y (n,) for each column of x (n, d), from equal-count bins (module docstring); None if too few."""
+    n, d = x.shape
+    if n < 8 or np.var(y) == 0:
+        return None
+    bins = int(min(20, max(2, round(np.sqrt(n)))))
+    total = np.sum((y - y.mean()) ** 2)
+    out = np.full(d, np.nan)
+    for j in range(d):
+        if np.ptp(x[:, j]) == 0:
+            continue
+        order = np.argsort(x[:, j], kind="stable")
+        parts = np.array_split(y[order], bins)
+        out[j] = sum(len(b) * (b.mean() - y.mean()) ** 2 for b in parts if len(b)) / total
+    return out
 
 
 def src(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -50,6 +77,10 @@ def sobol_indices(y: np.ndarray, base: int, d: int) -> tuple[np.ndarray, np.ndar
     if ok.sum() < 4:
         return None
     fa, fb, fab = blocks[0, ok], blocks[1, ok], blocks[2:, ok]
+    # centred first: the first-order estimator's noise grows with the output's mean (a torque of 900 N m
+    # varying by 5 N m), its expectation does not change
+    mean = float(np.mean(np.concatenate([fa, fb])))
+    fa, fb, fab = fa - mean, fb - mean, fab - mean
     var = float(np.var(np.concatenate([fa, fb])))
     if var == 0:
         return None
@@ -143,21 +174,29 @@ def write_report(out: Path, spec, table, state: dict) -> Path:
 
     # -- sensitivity --------------------------------------------------------------------------------
     lines += ["", "## Sensitivity ranking", "",
-              "Standardised regression coefficients (SRC) of each output on the parameters, over the runs that "
-              "finished; the ranking orders the parameters by |SRC| (b^2 is the share of the variance a parameter "
-              "explains where R^2 is near 1).", "",
-              "| output | " + " | ".join(f"SRC `{p}`" for p in params) + " | R^2 | ranking |",
-              "|---|" + "---|" * (len(params) + 2)]
+              "Over the runs that finished: the standardised regression coefficients (SRC) of each output on the "
+              "parameters and the fit's R^2 (SRC^2 is the share of the variance a parameter explains where R^2 is "
+              "near 1), and eta^2, the share of the variance explained by each parameter alone, from the data "
+              f"(binned; no model assumed). The ranking orders the parameters by SRC^2 where R^2 >= {LINEAR_R2}, "
+              "otherwise by eta^2 (the output is not linear in the parameters: see the scatter plots).", "",
+              "| output | " + " | ".join(f"SRC `{p}`" for p in params) + " | R^2 | "
+              + " | ".join(f"eta^2 `{p}`" for p in params) + " | ranking |",
+              "|---|" + "---|" * (2 * len(params) + 2)]
     x = np.column_stack([columns[p] for p in params])[ok] if n_ok else np.zeros((0, len(params)))
     for o in outputs:
         res = src(x, columns[o][ok]) if n_ok else None
+        eta = correlation_ratio(x, columns[o][ok]) if n_ok else None
         if res is None:
-            lines.append(f"| {o} | " + " | ".join("-" for _ in params) + " | - | too few runs or a constant output |")
+            lines.append(f"| {o} | " + " | ".join("-" for _ in params) + " | - | " + " | ".join("-" for _ in params)
+                         + " | too few runs or a constant output |")
             continue
         coef, r2 = res
-        order = [params[i] for i in np.argsort(-np.nan_to_num(np.abs(coef), nan=-1.0))]
-        lines.append(f"| {o} | " + " | ".join(_fmt(c, 3) for c in coef) + f" | {_fmt(r2, 3)} | "
-                     + " > ".join(f"`{p}`" for p in order) + " |")
+        linear = r2 >= LINEAR_R2 or eta is None
+        key = coef ** 2 if linear else eta
+        order = [params[i] for i in np.argsort(-np.nan_to_num(key, nan=-1.0), kind="stable")]
+        etas = " | ".join(_fmt(e, 3) for e in eta) if eta is not None else " | ".join("-" for _ in params)
+        lines.append(f"| {o} | " + " | ".join(_fmt(c, 3) for c in coef) + f" | {_fmt(r2, 3)} | {etas} | "
+                     + " > ".join(f"`{p}`" for p in order) + (" (SRC^2)" if linear else " (eta^2)") + " |")
     if spec.design == "sobol":
         base, d = spec.sobol_base, len(params)
         lines += ["", "### Sobol indices", "",

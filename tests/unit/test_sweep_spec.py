@@ -182,7 +182,7 @@ def test_report_of_a_sobol_sweep_ranks_the_parameter_that_matters(write, tmp_pat
     from delta_twin.study.sweep import schema
     from delta_twin.study.sweep_report import write_report
 
-    spec = load_spec(write(with_(design="sobol", n=64, outputs=["torque_max.TA", "max_abs_deviation.TA"])))
+    spec = load_spec(write(with_(design="sobol", n=1024, outputs=["torque_max.TA", "max_abs_deviation.TA"])))
     rows = []
     for i in range(spec.n):
         v = spec.values(i)
@@ -196,16 +196,28 @@ def test_report_of_a_sobol_sweep_ranks_the_parameter_that_matters(write, tmp_pat
     table = pa.Table.from_pylist(rows, schema=schema(spec.names, spec.outputs))
     out = tmp_path / "sweep"
     out.mkdir()
-    write_report(out, spec, table, {"engine": "test", "runs_this_time": 64, "runs_wall_time_s": 1.0,
-                                    "runs_per_s": 64.0})
+    write_report(out, spec, table, {"engine": "test", "runs_this_time": 1024, "runs_wall_time_s": 1.0,
+                                    "runs_per_s": 1024.0})
     report = (out / "report.md").read_text()
-    torque = next(line for line in report.splitlines() if line.startswith("| torque_max.TA |") and "SRC" not in line)
-    assert torque.endswith("`robot.payload.mass_kg` > `effects.friction.mu_dynamic` |")
+    torque = next(line for line in report.splitlines() if line.startswith("| torque_max.TA |"))
+    assert torque.endswith("`robot.payload.mass_kg` > `effects.friction.mu_dynamic` (SRC^2) |")
     sobol = report.split("### Sobol indices")[1].split("##")[0]
     line = next(line for line in sobol.splitlines() if line.startswith("| torque_max.TA |"))
     first = [float(cell.split(" / ")[0]) for cell in line.split("|")[2:4]]
-    assert line.endswith("| 15 |")                                      # base sample 5 (its A run) left out
-    assert first[1] > 0.9 and abs(first[0]) < 0.1                     # (10 x 0.02)^2 vs (100 x 0.1)^2 of the variance
+    assert line.endswith("| 255 |")                                     # base sample 5 (its A run) left out
+    assert 0.9 < first[1] < 1.1 and abs(first[0]) < 0.1              # (10 x 0.02)^2 vs (100 x 0.1)^2 of the variance
     assert "## Failed runs" in report and "SimulationError: diverged" in report
     assert (out / "figures" / "histograms.png").is_file()
     assert (out / "figures" / "scatter_max_abs_deviation_TA.png").is_file()
+
+
+def test_correlation_ratio_sees_a_v_shape_that_the_src_miss():
+    from delta_twin.study.sweep_report import correlation_ratio
+
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-1, 1, (400, 2))
+    y = np.abs(x[:, 1]) + 0.01 * x[:, 0]          # V-shaped in x2: a maximum |deviation| around the nominal
+    coef, r2 = src(x, y)
+    eta = correlation_ratio(x, y)
+    assert r2 < 0.1 and abs(coef[1]) < 0.15
+    assert eta[1] > 0.95 and eta[0] < 0.1
