@@ -94,6 +94,24 @@ def load_yaml(path: str | Path) -> dict:
     return data
 
 
+_BUILT_IN: dict[Path, tuple[tuple[int, int], dict]] = {}
+
+
+def _built_in_yaml(path: Path) -> dict:
+    """load_yaml of a built-in file, parsed once per process while unchanged (its mtime and size).
+
+    YAML parsing is nearly all of load_config's time (about 8 ms); a sweep loads a config per run.
+    Each caller gets its own copy.
+    """
+    st = path.stat()
+    key = (st.st_mtime_ns, st.st_size)
+    hit = _BUILT_IN.get(path)
+    if hit is None or hit[0] != key:
+        hit = (key, load_yaml(path))
+        _BUILT_IN[path] = hit
+    return copy.deepcopy(hit[1])
+
+
 def _merge(base: dict, overlay: Mapping, source: str, path: str = "", open_keys: bool = False) -> dict:
     out = copy.deepcopy(base)
     for key, value in overlay.items():
@@ -208,11 +226,11 @@ def load_config(overlays: Iterable[str | Path | ConfigOverlay] = ()) -> Config:
     parameters), and errors name the file and the key.
     """
     base_dir = config_dir()
-    merged = load_yaml(base_dir / "robot.yaml")
+    merged = _built_in_yaml(base_dir / "robot.yaml")
     merged.setdefault("scenario", {"name": "reference", "description": "ideal rigid model"})
     merged.setdefault("effects", {})
     merged.setdefault("monitor", {})
-    defaults = load_yaml(base_dir / "effects.yaml").get("effects", {})
+    defaults = _built_in_yaml(base_dir / "effects.yaml").get("effects", {})
     sources = [str(base_dir / "robot.yaml")]
     stated: dict[str, str] = {}             # effect name -> the last file that set its parameters
     for overlay in overlays:

@@ -258,9 +258,9 @@ def run_sweep(spec_path, out, *, cluster: str | None = None, workers: int | None
         write_report(out, spec, table, state)
     state["wall_time_s"] = time.perf_counter() - t_start
     write_json(out / "sweep.json", state)
-    rate_text = f", {rate:.2f} runs/s" if rate else ""
-    print_fn(f"sweep {spec.name}: {spec.n} runs, {failed} failed; {timing['runs_this_time']} run now in "
-             f"{timing['runs_s']:.1f} s{rate_text}; table {out / 'sweep.parquet'}"
+    now = (f"{timing['runs_this_time']} run now in {timing['runs_s']:.1f} s"
+           + (f", {rate:.2f} runs/s" if rate else "")) if timing["runs_this_time"] else "every run was stored already"
+    print_fn(f"sweep {spec.name}: {spec.n} runs, {failed} failed; {now}; table {out / 'sweep.parquet'}"
              + (f", report {out / 'report.md'}" if report else ""))
     return state
 
