@@ -1,6 +1,6 @@
 """Where many independent runs execute: all cores of this machine, or a cluster by address.
 
-One interface, ``Engine.run(fn, shared, tasks)``: ``fn(shared, *args)`` for every ``key: args`` of
+One interface, ``Engine.warm(fn)`` (fn() once on every worker: the imports) and ``Engine.run(fn, shared, tasks)``: ``fn(shared, *args)`` for every ``key: args`` of
 ``tasks``, yielding ``(key, result)`` in the order they finish; a task the engine could not finish (its
 worker killed too often, the cluster gone) yields ``(key, exception)`` instead, so the caller keeps
 everything that did finish. ``shared`` (the base model's reference run, the settings) is sent to
@@ -96,6 +96,10 @@ class DaskEngine:
         where = "local Dask cluster" if self.cluster is not None else f"Dask scheduler {self.address}"
         return f"{where}, {self.workers} worker thread(s)"
 
+    def warm(self, fn: Callable) -> None:
+        """Run fn() once on every worker now (imports), so that the first tasks do not pay for it."""
+        self.client.run(fn)
+
     def run(self, fn: Callable, shared: Any, tasks: Mapping[Any, tuple]) -> Iterator[tuple[Any, Any]]:
         from distributed import as_completed
 
@@ -150,6 +154,9 @@ class RayEngine:
 
     def describe(self) -> str:
         return f"Ray cluster {self.address}, {self.workers} CPU(s)"
+
+    def warm(self, fn: Callable) -> None:  # noqa: ARG002 - Ray's workers start on demand
+        return None
 
     def run(self, fn: Callable, shared: Any, tasks: Mapping[Any, tuple]) -> Iterator[tuple[Any, Any]]:
         ray = self.ray

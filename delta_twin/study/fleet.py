@@ -71,6 +71,11 @@ def diagnose_one(settings: FleetSettings, name: str, measurement) -> tuple[str, 
         return "failed", f"{type(exc).__name__}: {exc}"
 
 
+def warm_worker() -> None:
+    """What a diagnosis imports, once per worker before the first."""
+    import delta_twin.twin.diagnose  # noqa: F401
+
+
 def fleet_rows(name: str, source: str, status: str, value) -> list[dict]:
     """The fleet table's rows of one robot (module docstring)."""
     if status != "ok":
@@ -165,6 +170,7 @@ def run_fleet(measured: Sequence[Path], models: Sequence = (), out: Path | None 
     with replaced_folder(out, "delta-twin diagnose (fleet) " + " ".join(map(str, measured))) as work:
         if loaded:
             with open_engine(cluster, workers) as engine:
+                engine.warm(warm_worker)
                 engine_text = engine.describe()
                 print_fn(f"fleet: {len(measured)} measurements on {engine_text}")
                 bar = tqdm(total=len(loaded), desc="fleet", unit=" robot", disable=not progress, file=sys.stderr)

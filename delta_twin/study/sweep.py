@@ -17,8 +17,9 @@ Outputs (``OUTPUT_GROUPS``; a group name selects all its members; units in ``out
 
 DIR holds (each written complete or not at all):
 
-* ``runs/run-NNNNNN.parquet``: one row per finished run, written as it completes (on the machine that
-  drives the sweep: workers only compute); a failed run's row has status ``failed`` and its error;
+* ``runs/run-FIRST-COUNT.parquet``: one row per finished run, written as each engine task (a few runs,
+  ``TASK_S``) completes, on the machine that drives the sweep (workers only compute); a failed run's
+  row has status ``failed`` and its error;
 * ``sweep.json``: the spec, its digest (a resumed sweep must have the same), counts and times;
 * ``sweep.parquet`` and ``sweep.csv``: every run, by index (pandas and polars read both);
 * ``report.md`` and ``figures/``: ``sweep_report``.
@@ -33,6 +34,7 @@ only delta_twin at the same version (and any effect plugin the config names, imp
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 import traceback
@@ -49,6 +51,11 @@ from delta_twin.study.sweep_outputs import (ALL_OUTPUTS, DEFAULT_OUTPUTS, OUTPUT
                                             run_outputs)
 
 RUNS = "runs"
+#: CHOSEN: seconds of work per engine task. A Dask task costs a few ms of scheduling and messages (about
+#: 20 ms a run measured here on a loaded 2-core machine with one run a task); Dask's advice is tasks of
+#: 100 ms or more. Runs are grouped so that a task takes about this long (the reference run's time tells
+#: how long a run takes); a lost task loses only this much work.
+TASK_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -83,6 +90,26 @@ def run_one(ctx: SweepContext, index: int, values: dict) -> dict:
     return row
 
 
+def run_chunk(ctx: SweepContext, items: list) -> list[dict]:
+    """Several runs in one task (``chunk_size``): their rows."""
+    return [run_one(ctx, index, values) for index, values in items]
+
+
+def chunk_size(todo: int, workers: int, run_s: float) -> int:
+    """Runs per engine task: about TASK_S of work each, and at least 4 tasks per worker to share the load."""
+    by_time = int(TASK_S / run_s) if run_s > 0 else 1
+    by_share = math.ceil(todo / (4 * max(workers, 1)))
+    return max(1, min(by_time, by_share))
+
+
+def warm_worker() -> None:
+    """What every run imports (the plant, Pinocchio, the summary), once per worker before the first run."""
+    import delta_twin.plant.loop  # noqa: F401
+    import delta_twin.study.scenarios  # noqa: F401
+    import delta_twin.study.summary  # noqa: F401
+    import delta_twin.twin.residuals  # noqa: F401
+
+
 # -- storage -------------------------------------------------------------------------------------------
 def schema(parameters: Sequence[str], outputs: Sequence[str]):
     import pyarrow as pa
@@ -91,18 +118,20 @@ def schema(parameters: Sequence[str], outputs: Sequence[str]):
                      + [(p, pa.float64()) for p in parameters] + [(o, pa.float64()) for o in outputs])
 
 
-def run_file(out: Path, index: int) -> Path:
-    return Path(out) / RUNS / f"run-{index:06d}.parquet"
+def runs_file(out: Path, rows: Sequence[dict]) -> Path:
+    """DIR/runs/run-FIRST-COUNT.parquet: the first run's index and how many runs (an index is stored once)."""
+    return Path(out) / RUNS / f"run-{rows[0]['index']:06d}-{len(rows)}.parquet"
 
 
-def store_run(out: Path, row: dict, table_schema) -> Path:
-    """One finished run, as its own Parquet file, in one rename (an interruption leaves it whole or absent)."""
+def store_runs(out: Path, rows: Sequence[dict], table_schema) -> Path:
+    """Finished runs (one engine task's), as one Parquet file, in one rename (an interruption leaves it whole
+    or absent)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    path = run_file(out, row["index"])
+    path = runs_file(out, rows)
     with atomic_path(path) as tmp:
-        pq.write_table(pa.Table.from_pylist([row], schema=table_schema), tmp)
+        pq.write_table(pa.Table.from_pylist(list(rows), schema=table_schema), tmp)
     return path
 
 
@@ -118,7 +147,10 @@ def stored_runs(out: Path) -> dict[int, str]:
     done = {}
     for f in sorted(folder.glob("run-*.parquet")):
         t = pq.read_table(f, columns=["index", "status"])
-        done[int(t["index"][0].as_py())] = t["status"][0].as_py()
+        for index, status in zip(t["index"].to_pylist(), t["status"].to_pylist()):
+            if index in done:
+                raise OutputError(f"{f}: run {index} is stored twice in {folder}; remove one of its files")
+            done[int(index)] = status
     return done
 
 
@@ -209,26 +241,33 @@ def run_sweep(spec_path, out, *, cluster: str | None = None, workers: int | None
     if todo:
         print_fn(f"sweep {spec.name}: {spec.n} runs ({spec.design}, seed {spec.seed}), {len(done)} stored already, "
                  f"{len(todo)} to run")
-        ctx = SweepContext(spec.source, spec.overlays, reference_run(spec), spec.outputs, tuple(spec.names))
-        tasks = {i: (i, spec.values(i)) for i in todo}
+        reference = reference_run(spec)
+        ctx = SweepContext(spec.source, spec.overlays, reference, spec.outputs, tuple(spec.names))
         failed_before = sum(1 for s in done.values() if s != "ok")
         t0 = time.perf_counter()
         with open_engine(cluster, workers) as engine:
+            engine.warm(warm_worker)
             timing["engine"] = engine.describe()
             timing["engine_start_s"] = time.perf_counter() - t0
-            print_fn(f"  on {timing['engine']}")
+            size = chunk_size(len(todo), engine.workers, float(reference.info.get("wall_time_s") or 0.0))
+            chunks = [todo[k:k + size] for k in range(0, len(todo), size)]
+            tasks = {tuple(c): ([(i, spec.values(i)) for i in c],) for c in chunks}
+            timing["runs_per_task"] = size
+            print_fn(f"  on {timing['engine']}, {size} run(s) a task")
             bar = _Bar(spec.n, len(done), failed_before, disable=not progress)
             t1 = time.perf_counter()
             try:
-                for index, row in engine.run(run_one, ctx, tasks):
-                    if isinstance(row, BaseException):
-                        lost[index] = f"{type(row).__name__}: {row}"
+                for indices, rows in engine.run(run_chunk, ctx, tasks):
+                    if isinstance(rows, BaseException):
+                        lost.update({i: f"{type(rows).__name__}: {rows}" for i in indices})
                         continue
-                    if not run_file(out, index).exists():        # a result delivered twice is stored once
-                        store_run(out, row, table_schema)
-                        done[index] = row["status"]
+                    rows = [r for r in rows if r["index"] not in done]     # a result delivered twice is stored once
+                    if rows:
+                        store_runs(out, rows, table_schema)
+                    for row in rows:
+                        done[row["index"]] = row["status"]
                         timing["runs_this_time"] += 1
-                    bar.update(row["status"] != "ok")
+                        bar.update(row["status"] != "ok")
             except BaseException:        # Ctrl-C, SIGTERM: what finished is stored; say how to go on
                 bar.close()
                 stored = len(stored_runs(out))
@@ -250,6 +289,7 @@ def run_sweep(spec_path, out, *, cluster: str | None = None, workers: int | None
     failed = int(sum(1 for s in table["status"].to_pylist() if s != "ok"))
     rate = timing["runs_this_time"] / timing["runs_s"] if timing["runs_s"] > 0 else None
     state.update({"runs": spec.n, "failed": failed, "engine": timing["engine"],
+                  "runs_per_task": timing.get("runs_per_task"),
                   "engine_start_s": timing["engine_start_s"], "runs_this_time": timing["runs_this_time"],
                   "runs_wall_time_s": timing["runs_s"], "runs_per_s": rate})
     if report:
@@ -276,4 +316,4 @@ def _write_table(out: Path, table) -> None:
 
 
 __all__ = ["ALL_OUTPUTS", "DEFAULT_OUTPUTS", "OUTPUT_GROUPS", "SweepContext", "combined_table", "expand_outputs",
-           "output_unit", "run_one", "run_outputs", "run_sweep", "stored_runs"]
+           "output_unit", "run_chunk", "run_one", "run_outputs", "run_sweep", "stored_runs"]

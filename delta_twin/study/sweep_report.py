@@ -242,7 +242,7 @@ def write_report(out: Path, spec, table, state: dict) -> Path:
                          + str(err).replace("|", "/").replace("\n", " ") + " |")
     lines += ["", "## The table", "",
               f"Every run: `sweep.parquet` and `sweep.csv` (one row per run, by index); each run as it was stored: "
-              f"`runs/run-NNNNNN.parquet`."
+              f"`runs/run-FIRST-COUNT.parquet`."
               + (f" The first {REPORT_ROWS} of {spec.n} rows:" if spec.n > REPORT_ROWS else ""), "",
               "| run | status | " + " | ".join(f"`{c}`" for c in params + outputs) + " |",
               "|---|---|" + "---|" * (len(params) + len(outputs))]

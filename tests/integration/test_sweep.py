@@ -2,7 +2,9 @@
 
 One small spec throughout: the rigid reference at 1 kHz with the payload and the platform mass on a
 grid, one payload value invalid (negative), so 3 of the 12 runs fail and must be recorded, not stop
-the sweep. Every sweep of it, wherever and however it ran, must give the same table.
+the sweep. Every sweep of it, wherever and however it ran, must give the same table. The runs use
+the dynamic analysis (integrated, about 0.5 s each here, where the kinematic one takes milliseconds) so
+that a sweep lasts long enough to be interrupted in the middle.
 """
 import os
 import signal
@@ -20,7 +22,7 @@ SPEC = """\
 name: tiny
 model:
   scenario: reference
-  overlay: {simulation: {output_rate_hz: 1000.0}}
+  overlay: {simulation: {output_rate_hz: 1000.0, analysis: dynamic}}
 parameters:
   robot.payload.mass_kg: {distribution: list, values: [4.8, 5.0, -1.0, 5.2]}
   robot.platform.mass_kg: {distribution: grid, values: [1.9, 2.0, 2.1]}
@@ -67,7 +69,7 @@ def test_local_sweep_table_and_report(local_table):
     # a heavier payload needs more torque
     by = {(r["robot.payload.mass_kg"], r["robot.platform.mass_kg"]): r["torque_max.TA"] for r in ok}
     assert by[(4.8, 2.0)] < by[(5.0, 2.0)] < by[(5.2, 2.0)]
-    assert sorted(f.name for f in (out / "runs").iterdir()) == [f"run-{i:06d}.parquet" for i in range(N)]
+    assert _stored_indices(out) == list(range(N))
     report = (out / "report.md").read_text()
     for part in ("## Sensitivity ranking", "SRC `robot.payload.mass_kg`", "## Distribution of each output",
                  "## Outputs against each parameter", "## Failed runs", "## The table"):
@@ -83,6 +85,13 @@ def test_cluster_sweep_gives_the_local_table(spec, local_table, cluster, tmp_pat
     out = tmp_path / "cluster"
     assert main(["sweep", str(spec), "--out", str(out), "--cluster", cluster.address, "--quiet"]) == 0
     assert pq.read_table(out / "sweep.parquet").equals(local_table[1])
+
+
+def _stored_indices(out):
+    """Every run index stored in DIR/runs/, in file order, repeats kept (the run-*.parquet files only: no leftovers)."""
+    names = [f.name for f in (out / "runs").iterdir()]
+    assert all(n.startswith("run-") and n.endswith(".parquet") for n in names), names
+    return sorted(i for n in names for i in pq.read_table(out / "runs" / n)["index"].to_pylist())
 
 
 def _wait_for_runs(folder, k, proc=None, timeout=120.0):
@@ -113,6 +122,7 @@ def test_a_worker_killed_mid_sweep_every_run_stored_once(spec, local_table, tmp_
             try:
                 _wait_for_runs(out / "runs", 2, proc)
                 cluster.kill_worker(0)
+                assert len(_stored_indices(out)) < N - 1          # killed in the middle: runs still to go
                 assert proc.wait(timeout=300) == 0, (tmp_path / "sweep.log").read_text()
             finally:
                 if proc.poll() is None:
@@ -120,8 +130,7 @@ def test_a_worker_killed_mid_sweep_every_run_stored_once(spec, local_table, tmp_
                     proc.wait()
     finally:
         cluster.close()
-    files = sorted(f.name for f in (out / "runs").iterdir())
-    assert files == [f"run-{i:06d}.parquet" for i in range(N)]          # each once, no leftovers
+    assert _stored_indices(out) == list(range(N))                       # each once, no leftovers
     assert pq.read_table(out / "sweep.parquet").equals(local_table[1])
 
 
@@ -141,11 +150,13 @@ def test_interrupted_local_sweep_resumes_running_only_the_missing(spec, local_ta
     text = (tmp_path / "sweep.log").read_text()
     assert "sweep interrupted:" in text and "Traceback" not in text
     stored = sorted(f.name for f in (out / "runs").iterdir())
-    assert 2 <= len(stored) < N and not (out / "sweep.parquet").exists()
+    k = len(_stored_indices(out))
+    assert 2 <= k < N and not (out / "sweep.parquet").exists()
     before = {f: (out / "runs" / f).stat().st_mtime_ns for f in stored}
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == 0
-    assert f"{len(stored)} stored already, {N - len(stored)} to run" in capsys.readouterr().out
+    assert f"{k} stored already, {N - k} to run" in capsys.readouterr().out
     assert {f: (out / "runs" / f).stat().st_mtime_ns for f in stored} == before      # nothing redone
+    assert _stored_indices(out) == list(range(N))
     assert pq.read_table(out / "sweep.parquet").equals(local_table[1])
 
 
@@ -168,7 +179,7 @@ def test_the_scheduler_gone_the_sweep_says_so_and_a_new_cluster_finishes_it(spec
         cluster.close()
     text = (tmp_path / "sweep.log").read_text()
     assert "ERROR:" in text and "lost by the engine" in text and "run the same command again" in text
-    stored = len(list((out / "runs").glob("run-*.parquet")))
+    stored = len(_stored_indices(out))
     assert 2 <= stored < N
     cluster = DaskProcesses(2, log_dir=tmp_path)
     try:
