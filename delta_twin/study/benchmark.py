@@ -171,11 +171,13 @@ def time_sweep(n: int, workers: int | None, folder: Path) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     spec = folder / f"spec_{n}_{workers}.yaml"
     spec.write_text(SWEEP_SPEC.format(n=n))
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     state = run_sweep(spec, folder / f"out_{n}_{workers}", workers=workers, progress=False, print_fn=lambda *_: None,
                       report=False)
     wall = time.perf_counter() - t0
+    # the driver's own CPU (with the local scheduler in its event loop): what it takes from the workers' cores
     return {"runs": n, "workers": workers or os.cpu_count(), "wall_time_s": wall,
+            "driver_cpu_s": time.process_time() - cpu0, "load_average_1min": os.getloadavg()[0],
             "engine_start_s": state["engine_start_s"], "runs_wall_time_s": state["runs_wall_time_s"],
             "runs_per_s": state["runs_per_s"], "failed": state["failed"]}
 
@@ -209,10 +211,13 @@ def benchmark_sweeps(throughput_runs: int, sweep_runs: int) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         one = time_sweep(throughput_runs, 1, Path(tmp) / "one")
-        print(f"sweep, 1 worker    {one['runs_per_s']:9.2f} runs/s  ({throughput_runs} runs)", flush=True)
+        print(f"sweep, 1 worker    {one['runs_per_s']:9.2f} runs/s  ({throughput_runs} runs; driver CPU "
+              f"{one['driver_cpu_s']:.1f} s, load average {one['load_average_1min']:.1f} on {os.cpu_count()} CPUs)",
+              flush=True)
         two = time_sweep(throughput_runs, 2, Path(tmp) / "two")
         ratio = two["runs_per_s"] / one["runs_per_s"]
-        print(f"sweep, 2 workers   {two['runs_per_s']:9.2f} runs/s  ratio {ratio:.2f} (target >= 1.8)", flush=True)
+        print(f"sweep, 2 workers   {two['runs_per_s']:9.2f} runs/s  ratio {ratio:.2f} (target >= 1.8; driver CPU "
+              f"{two['driver_cpu_s']:.1f} s, load average {two['load_average_1min']:.1f})", flush=True)
         big = time_sweep(sweep_runs, None, Path(tmp) / "big")
         print(f"sweep, {sweep_runs} runs {big['wall_time_s']:9.2f} s on {big['workers']} workers "
               f"({big['runs_per_s']:.2f} runs/s; target: 1000 runs <= 60 s)", flush=True)
