@@ -174,6 +174,9 @@ def cmd_diagnose(args) -> int:
                   workers=args.workers, progress=not args.quiet, print_fn=print)
         return 0
     args.measured = args.measured[0]
+    if args.cluster:
+        print(f"note: --cluster {args.cluster} is for fleets (several measurements); one measurement is diagnosed "
+              "here", file=sys.stderr)
     bar = _RunBar(disable=args.quiet)
     try:
         run_diagnose(args.measured, args.model, Path(args.out), apply=args.apply, candidates=candidates,
