@@ -141,8 +141,9 @@ class SweepSpec:
     @property
     def digest(self) -> str:
         """What identifies the sweep's runs: the spec and the contents of the model's files (a resume must match)."""
-        doc = {"spec": self.document, "overlays": [(o.source, o.data) for o in self.overlays],
-               "reference": [(o.source, o.data) for o in self.reference_overlays]}
+        # contents only, not where the files lie: the same sweep started from another folder resumes
+        doc = {"spec": self.document, "overlays": [o.data for o in self.overlays],
+               "reference": [o.data for o in self.reference_overlays]}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property

@@ -221,3 +221,10 @@ def test_correlation_ratio_sees_a_v_shape_that_the_src_miss():
     eta = correlation_ratio(x, y)
     assert r2 < 0.1 and abs(coef[1]) < 0.15
     assert eta[1] > 0.95 and eta[0] < 0.1
+
+
+def test_the_digest_is_the_sweeps_contents_not_where_it_was_started(write, tmp_path, monkeypatch):
+    path = write(with_())
+    monkeypatch.chdir(tmp_path)
+    assert load_spec(path.name).digest == load_spec(path.resolve()).digest
+    assert load_spec(write(with_(seed=4), "other.yaml")).digest != load_spec(path).digest
