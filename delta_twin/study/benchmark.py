@@ -240,8 +240,8 @@ def main() -> int:
     parser.add_argument("--sweep", action="store_true", help="also time sweeps: throughput on 1 and 2 workers, and a "
                         "--sweep-runs run sweep")
     parser.add_argument("--sweep-runs", type=int, default=1000, metavar="N", help="runs of the large sweep (default 1000)")
-    parser.add_argument("--throughput-runs", type=int, default=400, metavar="N",
-                        help="runs of each throughput sweep (default 400)")
+    parser.add_argument("--throughput-runs", type=int, default=1000, metavar="N",
+                        help="runs of each throughput sweep (default 1000)")
     parser.add_argument("--only-sweep", action="store_true", help="time the sweeps only (no scenario table)")
     args = parser.parse_args()
     names = (args.scenarios.split(",") if args.scenarios else

@@ -56,6 +56,9 @@ RUNS = "runs"
 #: 100 ms or more. Runs are grouped so that a task takes about this long (the reference run's time tells
 #: how long a run takes); a lost task loses only this much work.
 TASK_S = 0.2
+#: CHOSEN: tasks per worker at least, so that the last tasks (a worker slowed by something else) leave
+#: little tail: with 8, the slowest task is at most an eighth of a worker's share
+TASKS_PER_WORKER = 8
 
 
 @dataclass(frozen=True)
@@ -96,9 +99,9 @@ def run_chunk(ctx: SweepContext, items: list) -> list[dict]:
 
 
 def chunk_size(todo: int, workers: int, run_s: float) -> int:
-    """Runs per engine task: about TASK_S of work each, and at least 4 tasks per worker to share the load."""
+    """Runs per engine task: about TASK_S of work each, and at least TASKS_PER_WORKER tasks per worker."""
     by_time = int(TASK_S / run_s) if run_s > 0 else 1
-    by_share = math.ceil(todo / (4 * max(workers, 1)))
+    by_share = math.ceil(todo / (TASKS_PER_WORKER * max(workers, 1)))
     return max(1, min(by_time, by_share))
 
 
