@@ -16,6 +16,7 @@ import copy
 import math
 import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -23,7 +24,8 @@ import yaml
 
 from delta_twin.core.errors import ConfigError
 from delta_twin.core.robot import RobotParams
-from delta_twin.core.settings import Config, EffectSettings, SimulationSettings, TrajectorySettings, frozen_mapping
+from delta_twin.core.settings import (Config, EffectSettings, SimulationSettings, TrajectorySettings, frozen_mapping,
+                                      thaw)
 from delta_twin.effects.base import effect_class, load_plugin
 
 _REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
@@ -41,6 +43,18 @@ _Loader.add_implicit_resolver(
                 |[-+]?\.(?:inf|Inf|INF)
                 |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."))
+
+
+@dataclass(frozen=True)
+class ConfigOverlay:
+    """An overlay held in memory (what a YAML overlay file would hold); ``source`` names it in errors.
+
+    ``load_config`` stacks it like a file, with the same checks (a sweep's sampled values, an
+    overlay read on one machine and loaded on another).
+    """
+
+    source: str
+    data: Mapping
 
 
 def config_dir() -> Path:
@@ -78,6 +92,24 @@ def load_yaml(path: str | Path) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top, got {type(data).__name__}")
     return data
+
+
+_BUILT_IN: dict[Path, tuple[tuple[int, int], dict]] = {}
+
+
+def _built_in_yaml(path: Path) -> dict:
+    """load_yaml of a built-in file, parsed once per process while unchanged (its mtime and size).
+
+    YAML parsing is nearly all of load_config's time (about 8 ms); a sweep loads a config per run.
+    Each caller gets its own copy.
+    """
+    st = path.stat()
+    key = (st.st_mtime_ns, st.st_size)
+    hit = _BUILT_IN.get(path)
+    if hit is None or hit[0] != key:
+        hit = (key, load_yaml(path))
+        _BUILT_IN[path] = hit
+    return copy.deepcopy(hit[1])
 
 
 def _merge(base: dict, overlay: Mapping, source: str, path: str = "", open_keys: bool = False) -> dict:
@@ -187,23 +219,28 @@ def resolve_scenario(name_or_path: str | Path) -> Path:
     raise ConfigError(f"unknown scenario '{name_or_path}' (built in: {names}; or give a .yaml file)")
 
 
-def load_config(overlays: Iterable[str | Path] = ()) -> Config:
+def load_config(overlays: Iterable[str | Path | ConfigOverlay] = ()) -> Config:
     """Built-in robot and effect defaults, then each overlay in order: the typed, frozen Config.
 
     Every value is checked here, once (unknown keys, missing values, ranges, every stated effect's
     parameters), and errors name the file and the key.
     """
     base_dir = config_dir()
-    merged = load_yaml(base_dir / "robot.yaml")
+    merged = _built_in_yaml(base_dir / "robot.yaml")
     merged.setdefault("scenario", {"name": "reference", "description": "ideal rigid model"})
     merged.setdefault("effects", {})
     merged.setdefault("monitor", {})
-    defaults = load_yaml(base_dir / "effects.yaml").get("effects", {})
+    defaults = _built_in_yaml(base_dir / "effects.yaml").get("effects", {})
     sources = [str(base_dir / "robot.yaml")]
     stated: dict[str, str] = {}             # effect name -> the last file that set its parameters
     for overlay in overlays:
-        path = Path(overlay)
-        data = load_yaml(path)
+        if isinstance(overlay, ConfigOverlay):
+            path, data = overlay.source, thaw(overlay.data)       # a fresh copy: nothing below changes the caller's
+            if not isinstance(data, dict):
+                raise ConfigError(f"{path}: expected a mapping at the top, got {type(data).__name__}")
+        else:
+            path = Path(overlay)
+            data = load_yaml(path)
         if not isinstance(data.get("effects", {}), Mapping):
             raise ConfigError(f"{path}: 'effects' must be a mapping of effect name to parameters")
         for name, value in (data.get("effects") or {}).items():
