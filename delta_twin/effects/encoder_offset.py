@@ -42,18 +42,16 @@ class EncoderOffset(Effect):
             return values + self.params[OFFSET_PARAMETERS[channel]]
         return values
 
-<<<<<<< HEAD
     def rigid_loads(self, motion) -> None:
         """None: acts on the measurement only: no loads on the robot."""
         return None
-=======
+
     def true_motion(self, command):
         """A command rebuilt from offset encoders is offset too: the robot moved along q - offset (rates unchanged)."""
         from delta_twin.core.trajectory import JointCommand
 
         offsets = np.array([self.params[p] for p in OFFSET_PARAMETERS.values()])
         return JointCommand(command.t, command.q - offsets, command.dq, command.ddq)
->>>>>>> h-engine9
 
     def generalized_force(self, state) -> np.ndarray:
         return np.zeros(len(state.v))
