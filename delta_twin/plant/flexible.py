@@ -71,14 +71,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
-from scipy.interpolate import BPoly, CubicSpline
+from scipy.interpolate import CubicSpline
 
 from delta_twin.core.errors import KinematicsError, SimulationError
 from delta_twin.core.kinematics import PARALLEL_MARGIN, SERIAL_MARGIN, Z
 from delta_twin.core.results import PlantResult
 from delta_twin.core.robot import RobotParams
 from delta_twin.core.settings import Config, SimulationSettings
-from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
+from delta_twin.core.trajectory import JointCommand, QuinticTrajectory, SampledCommand
 from delta_twin.effects import build_effects
 from delta_twin.effects.base import Effect, ModelSpec
 from delta_twin.plant.model import DeltaModel
@@ -146,20 +146,8 @@ def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
 def _quintic_like(command):
     """A vectorised evaluate(t_array) -> (q, dq, ddq) for the command."""
     if isinstance(command, JointCommand):
-        y = np.stack([command.q, command.dq, command.ddq], axis=1)
-        polys = [BPoly.from_derivatives(command.t, y[:, :, k]) for k in range(3)]
-        t0, t1 = float(command.t[0]), float(command.t[-1])
-
-        def evaluate(t):
-            t = np.asarray(t, dtype=float)
-            tc = np.clip(t, t0, t1)
-            inside = ((t >= t0) & (t <= t1))[:, None]
-            q = np.stack([p(tc) for p in polys], axis=1)
-            dq = np.stack([p(tc, 1) for p in polys], axis=1) * inside
-            ddq = np.stack([p(tc, 2) for p in polys], axis=1) * inside
-            return q, dq, ddq
-
-        return evaluate, t0, t1
+        sampled = SampledCommand(command)
+        return sampled.evaluate_many, sampled.t0, sampled.t1
     if isinstance(command, QuinticTrajectory):
         return command.evaluate, 0.0, command.duration_s
     # any object with evaluate(t) -> (q, dq, ddq) for a scalar t

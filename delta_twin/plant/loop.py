@@ -37,7 +37,6 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau, cumulative_simpson
-from scipy.interpolate import BPoly
 
 from delta_twin.core.robot import RobotParams
 from delta_twin.effects import build_effects
@@ -49,7 +48,7 @@ from delta_twin.plant.flexible import FlexiblePlant, build_effects_like, flexibl
 from delta_twin.plant.kinematic import KinematicAnalysis
 from delta_twin.plant.model import DeltaModel
 from delta_twin.core.results import PlantResult
-from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
+from delta_twin.core.trajectory import JointCommand, QuinticTrajectory, SampledCommand
 
 LWA = pin.LOCAL_WORLD_ALIGNED
 #: the integrators of simulation.method (scipy's OdeSolver classes, as solve_ivp names them)
@@ -67,36 +66,6 @@ KINEMATIC_CHUNK = 64
 
 class MotorCommand(Protocol):
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
-
-
-class SampledCommand:
-    """A sampled command as a C2 piecewise quintic (Bernstein) through q, dq, ddq; held outside its span."""
-
-    def __init__(self, command: JointCommand):
-        self.command = command
-        # the quintic Hermite pieces' Bernstein control points in closed form (what BPoly.from_derivatives
-        # computes interval by interval, in Python: 120 ms for a 201-sample command, 0.1 ms here)
-        h = np.diff(command.t)[:, None]
-        q0, q1, d0, d1 = command.q[:-1], command.q[1:], command.dq[:-1], command.dq[1:]
-        a0, a1 = command.ddq[:-1], command.ddq[1:]
-        control = np.stack([q0, q0 + h * d0 / 5, q0 + 2 * h * d0 / 5 + h * h * a0 / 20,
-                            q1 - 2 * h * d1 / 5 + h * h * a1 / 20, q1 - h * d1 / 5, q1])   # (6, N - 1, 3)
-        self._poly = BPoly(control, command.t)
-        self.t0, self.t1 = float(command.t[0]), float(command.t[-1])
-
-    def evaluate_many(self, t: np.ndarray):
-        """q, dq, ddq (N, 3) at the stamps t at once."""
-        tc = np.clip(t, self.t0, self.t1)
-        inside = ((t >= self.t0) & (t <= self.t1))[:, None]
-        return self._poly(tc), self._poly(tc, 1) * inside, self._poly(tc, 2) * inside
-
-    def evaluate(self, t: float):
-        tc = min(max(t, self.t0), self.t1)
-        inside = self.t0 <= t <= self.t1
-        q = self._poly(tc)
-        dq = self._poly(tc, 1) if inside else np.zeros(3)
-        ddq = self._poly(tc, 2) if inside else np.zeros(3)
-        return q, dq, ddq
 
 
 class Plant:

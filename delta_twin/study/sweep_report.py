@@ -159,7 +159,7 @@ def write_report(out: Path, spec, table, state: dict) -> Path:
     lines = [f"# Sweep: {spec.name}", "",
              f"SPEC `{spec.source}` (digest {spec.digest}): base model `{spec.scenario}`, config stacked: "
              + ", ".join(f"`{o.source}`" for o in spec.overlays)
-             + f"; deviations e_X = X_run - X_ref against the "
+             + "; deviations e_X = X_run - X_ref against the "
              + ("base model with nothing varied" if spec.reference_overlays == spec.overlays
                 else f"reference `{spec.document.get('reference')}`") + ".",
              "",
@@ -241,8 +241,8 @@ def write_report(out: Path, spec, table, state: dict) -> Path:
             lines.append(f"| {i} | " + " | ".join(_fmt(columns[p][i], 6) for p in params) + " | "
                          + str(err).replace("|", "/").replace("\n", " ") + " |")
     lines += ["", "## The table", "",
-              f"Every run: `sweep.parquet` and `sweep.csv` (one row per run, by index); each run as it was stored: "
-              f"`runs/run-FIRST-COUNT.parquet`."
+              "Every run: `sweep.parquet` and `sweep.csv` (one row per run, by index); each run as it was stored: "
+              "`runs/run-FIRST-COUNT.parquet`."
               + (f" The first {REPORT_ROWS} of {spec.n} rows:" if spec.n > REPORT_ROWS else ""), "",
               "| run | status | " + " | ".join(f"`{c}`" for c in params + outputs) + " |",
               "|---|---|" + "---|" * (len(params) + len(outputs))]
