@@ -38,6 +38,9 @@ plant:
     auto_apply: false           # take the diagnosis on /diagnostics when its verdict is "explained"
     markers_rate_hz: 50.0       # [Hz of sim time] the robot in 3D on <prefix>/delta/robot_markers; 0 = none
     deformation_scale: 100.0    # rod bending and clearance offsets drawn this many times their size
+    angles_topic: ""            # follow the measured motor angles on this JointState topic as they arrive
+                                # (no recorded command), e.g. "/measured/joint_states"; "" = off
+    follow_quiet_s: 0.2         # [s] a followed motion ends after this long without a sample
 
 plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
   ros__parameters:
@@ -56,6 +59,8 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
     auto_apply: false
     markers_rate_hz: 50.0
     deformation_scale: 100.0
+    angles_topic: ""
+    follow_quiet_s: 0.2
 
 monitor:
   ros__parameters:

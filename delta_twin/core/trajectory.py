@@ -126,10 +126,16 @@ class SampledCommand:
         self.t0, self.t1 = float(command.t[0]), float(command.t[-1])
 
     def evaluate_many(self, t: np.ndarray):
-        """q, dq, ddq (N, 3) at the stamps t at once."""
+        """q, dq, ddq (N, 3) at the stamps t at once; at the command's own stamps, its own samples (the
+        polynomial's second derivative there carries the cancellation of its control points: 1e-9 relative)."""
         tc = np.clip(t, self.t0, self.t1)
         inside = ((t >= self.t0) & (t <= self.t1))[:, None]
-        return self._poly(tc), self._poly(tc, 1) * inside, self._poly(tc, 2) * inside
+        q, dq, ddq = self._poly(tc), self._poly(tc, 1) * inside, self._poly(tc, 2) * inside
+        knots = self.command.t
+        k = np.minimum(np.searchsorted(knots, t), len(knots) - 1)
+        at = knots[k] == t
+        q[at], dq[at], ddq[at] = self.command.q[k[at]], self.command.dq[k[at]], self.command.ddq[k[at]]
+        return q, dq, ddq
 
     def evaluate(self, t: float):
         tc = min(max(t, self.t0), self.t1)

@@ -20,7 +20,9 @@ TOL_M = 1e-9
 
 
 def test_flexible_rods_drawn_from_the_plant(tmp_path):
-    cfg = load_config(["config/scenarios/S2.yaml"])
+    # the integrated plant gives its rods' element joints (the linearised path does not yet: its
+    # rods are drawn straight, from the closed form)
+    cfg = load_config(["config/scenarios/S2.yaml"]).with_simulation(analysis="dynamic")
     command = QuinticTrajectory.from_config(cfg).sample(1000.0)
     result = Plant.from_config(cfg).run(command)
     assert result.info["rod_nodes_m"].shape[:2] == (len(result.t), 6)
