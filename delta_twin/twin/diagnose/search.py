@@ -90,7 +90,11 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
     best_pred = min(c.criterion for c in cands)
     for c in cands:
         worth = c.criterion < bic0 - MIN_BIC_DROP and c.criterion < best_pred + VERIFY_MARGIN
-        if worth:
+        # a fit below the effect's smallest size worth reporting is never selected: no plant run for it
+        # (a clearance fitted to 1e-13 m on a robot without any makes a contact too stiff to integrate)
+        if worth and negligible(c, c.theta):
+            c.note = "fitted below its smallest size worth reporting: not verified, not selectable"
+        elif worth:
             verify(c, runner, obj)
         else:
             c.note = "criterion and residual after from the linearisation (prediction not competitive)"
@@ -98,7 +102,7 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
     cands.sort(key=lambda c: c.criterion)
     best = cands[0].criterion
     for c in cands:
-        if c.criterion <= best + MIN_BIC_DROP:
+        if c.criterion <= best + MIN_BIC_DROP and not negligible(c, c.theta):
             if c.predicted:
                 verify(c, runner, obj)
             refine([c], runner, obj, refine_runs)
