@@ -376,14 +376,8 @@ class Plant:
         integrator's statistics.
         """
         if self.linearised is not None:      # solved whole, then yielded (a fraction of the motion's time)
-            result = self.run(command, t_out, progress)
-            self.last_stream_info = {k: result.info[k] for k in ("n_steps", "n_evaluations")}
-            for k, t in enumerate(result.t):
-                yield float(t), {"tau": result.tau[k], "p": result.p[k], "v": result.v[k], "a": result.a[k],
-                                 "q": result.q[k], "dq": result.dq[k], "ddq": result.ddq[k],
-                                 "energy": float(result.info["energy_J"][k]),
-                                 "joint_forces": result.info["joint_forces_N"][k],
-                                 "closure_error": result.info["max_closure_error_m"]}
+            yield from self.linearised.stream(command, t_out, progress)
+            self.last_stream_info = self.linearised.last_stream_info
             return
         command, t_out, t_start, t_end = self._prepare(command, t_out)
         self.check_reachable(command, t_start - self.settle_s, t_end)
