@@ -362,8 +362,10 @@ def test_live_twin_as_processes(live_case, harness_factory, processes):
                on_fail=processes.logs)
     player = processes.start("player", "player", domain, "-p", f"bag_path:={c.bag}", "-p", "rate:=1.0",
                              "-p", f"topic_prefix:={PREFIX}", "-p", f"clock_topic:={PREFIX}{CLOCK}",
-                             "-p", "wait_for_subscribers:=1", "-p", "settle_s:=0.3",
-                             "-p", "exit_when_done:=true")
+                             # the latched command must reach the plant and the monitor before the player
+                             # exits with it: wait for both on it (matching /joint_states is no proof)
+                             "-p", f"wait_topic:={JOINT_REFERENCE}", "-p", "wait_for_subscribers:=2",
+                             "-p", "settle_s:=0.3", "-p", "exit_when_done:=true")
     h.wait_for(lambda: col.count(DEVIATION) >= n and _fully_counted(col.last(DIAGNOSTICS), n),
                what="all deviation rows and their diagnostics",
                on_fail=lambda: f" ({col.count(DEVIATION)} rows)\n{processes.logs()}")
