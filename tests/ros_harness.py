@@ -5,10 +5,14 @@ that waits (instead of vanishing in the executor thread). Everything started is 
 """
 from __future__ import annotations
 
+import os
+import shutil
 import signal
 import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -24,6 +28,17 @@ from rclpy.parameter import Parameter  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 
 TIMEOUT_S = 30.0
+
+
+def node_executable(exe: str) -> str:
+    """Where `ros2 run delta_twin <exe>` finds it (<prefix>/lib/delta_twin), else <prefix>/bin."""
+    path = Path(sys.prefix) / "lib" / "delta_twin" / exe
+    if path.is_file() and os.access(path, os.X_OK):
+        return str(path)
+    found = shutil.which(exe, path=os.path.join(sys.prefix, "bin"))
+    if found is None:
+        pytest.fail(f"executable '{exe}' is not installed; run `pip install --no-deps .` first")
+    return found
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:

@@ -27,12 +27,8 @@ their installed executables (domain 62), with a collector in this process. DDS s
 """
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
-import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -58,7 +54,7 @@ from delta_twin.testing.synthetic import config_with, make_measurement, write_ba
 from delta_twin.twin import monitor as mn  # noqa: E402
 from delta_twin.twin.compare import run_compare  # noqa: E402
 from delta_twin.twin.residuals import worst_window  # noqa: E402
-from ros_harness import MessageCollector, RosHarness, stop_process  # noqa: E402
+from ros_harness import MessageCollector, RosHarness, node_executable, stop_process  # noqa: E402
 
 
 RATE_HZ = 1000.0
@@ -309,17 +305,6 @@ def test_live_monitor_agrees_with_compare(live_case, live_run):
 
 
 # -- the loop as separate processes ------------------------------------------------------------------
-def _executable(exe: str) -> str:
-    """Where `ros2 run delta_twin <exe>` finds it (<prefix>/lib/delta_twin), else <prefix>/bin."""
-    path = Path(sys.prefix) / "lib" / "delta_twin" / exe
-    if path.is_file() and os.access(path, os.X_OK):
-        return str(path)
-    found = shutil.which(exe, path=os.path.join(sys.prefix, "bin"))
-    if found is None:
-        pytest.fail(f"executable '{exe}' is not installed; run `pip install --no-deps .` first")
-    return found
-
-
 @pytest.fixture
 def processes(tmp_path):
     """Start node executables; every one is ended at the end (SIGINT, SIGTERM, SIGKILL), and waited for."""
@@ -330,7 +315,7 @@ def processes(tmp_path):
 
     def start(name, exe, domain_id, *ros_args):
         with open(tmp_path / f"{name}.log", "wb") as out:
-            proc = subprocess.Popen([_executable(exe), "--ros-args", "-r", f"__node:={name}", *ros_args],
+            proc = subprocess.Popen([node_executable(exe), "--ros-args", "-r", f"__node:={name}", *ros_args],
                                     env=node_env(domain_id), stdout=out, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL)
         started.append((name, proc))

@@ -17,13 +17,9 @@ message's wall-clock arrival. DDS on loopback.
 """
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,21 +40,11 @@ from delta_twin.core.trajectory import QuinticTrajectory  # noqa: E402
 from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, stamp_ns  # noqa: E402
-from ros_harness import stop_process  # noqa: E402
+from ros_harness import node_executable, stop_process  # noqa: E402
 
 NS = 1_000_000_000
 #: the requirement (issue 8): first sample within 50 ms of the command, every tick within 50 ms of its due time
 MAX_LAG_S = 0.050
-
-
-def _executable(exe: str) -> str:
-    path = Path(sys.prefix) / "lib" / "delta_twin" / exe
-    if path.is_file() and os.access(path, os.X_OK):
-        return str(path)
-    found = shutil.which(exe, path=os.path.join(sys.prefix, "bin"))
-    if found is None:
-        pytest.fail(f"executable '{exe}' is not installed; run `pip install --no-deps .` first")
-    return found
 
 
 @pytest.fixture
@@ -67,7 +53,7 @@ def processes(tmp_path):
 
     def start(name, exe, domain, *ros_args):
         with open(tmp_path / f"{name}.log", "wb") as out:
-            proc = subprocess.Popen([_executable(exe), "--ros-args", "-r", f"__node:={exe}", *ros_args],
+            proc = subprocess.Popen([node_executable(exe), "--ros-args", "-r", f"__node:={exe}", *ros_args],
                                     env=node_env(domain), stdout=out, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL)
         started.append((name, proc))
