@@ -218,7 +218,7 @@ def live_run(live_case):
         col = h.add(Collector([DEVIATION, DIAGNOSTICS, CLOCK, PREFIX + CLOCK], **h.kw()))
         # match_window_s: the twin comes only after the plant has simulated the whole command, so
         # the measured samples must be kept at least as long as the bag lasts in sim time
-        monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0, match_window_s=5.0,
+        monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0, match_window_s=5.0, diagnose=False,
                                            measured_prefix=PREFIX)))
         plant = h.add(PlantNode(**h.kw(reference_topic=PREFIX + JOINT_REFERENCE,
                                        wait_for_subscribers=1, settle_s=0.3)))
@@ -338,7 +338,7 @@ def test_live_twin_as_processes(live_case, harness_factory, processes):
     h = harness_factory(domain)
     col = h.add(Collector([DEVIATION, DIAGNOSTICS], **h.kw()))
     t_start = time.monotonic()
-    monitor = processes.start("monitor", "monitor", domain, "-p", "diagnostics_rate_hz:=20.0",
+    monitor = processes.start("monitor", "monitor", domain, "-p", "diagnostics_rate_hz:=20.0", "-p", "diagnose:=false",
                               "-p", "match_window_s:=5.0", "-p", f"measured_prefix:={PREFIX}")
     plant = processes.start("plant", "plant", domain, "-p", f"reference_topic:={PREFIX}{JOINT_REFERENCE}",
                             "-p", "wait_for_subscribers:=1", "-p", "settle_s:=0.3")

@@ -94,7 +94,7 @@ def test_pipeline_matches_core_and_twin_vs_itself_is_ok(harness_factory, referen
     topics = [contract.CLOCK, contract.JOINT_STATES, contract.EE_POSITION, contract.EE_VELOCITY,
               contract.EE_ACCELERATION, contract.MEASURED_PREFIX + contract.JOINT_STATES, contract.DEVIATION, contract.DIAGNOSTICS]
     col = h.add(Collector(topics, reference=True, **h.kw()))
-    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
+    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0, diagnose=False)))
     # the measurement is the twin itself: a second plant on /measured, same config
     twin = h.add(PlantNode(**h.kw(wait_for_subscribers=2, settle_s=0.3)))
     meas = h.add(PlantNode("plant_measured", **h.kw(topic_prefix="/measured", publish_clock=False,
@@ -230,7 +230,7 @@ def test_monitor_flags_a_different_robot_and_survives_malformed_input(harness_fa
     heavy.write_text("robot:\n  payload:\n    mass_kg: 6.0\n")
     h = harness_factory(44)
     col = h.add(Collector([DEVIATION, DIAGNOSTICS], **h.kw()))
-    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
+    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0, diagnose=False)))
     # malformed measurement first: wrong joint names, then no effort
     bad_node = h.add(rclpy.create_node("bad_measurement", context=h.context))
     bad = bad_node.create_publisher(JointState, contract.MEASURED_PREFIX + contract.JOINT_STATES, 10)
@@ -290,7 +290,7 @@ def test_recorder_writes_a_bag_and_player_replays_it(harness_factory, tmp_path):
     bag = tmp_path / "run_bag"
     h = harness_factory(45)
     recorder = h.add(RecorderNode(**h.kw(bag_path=str(bag))))
-    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0)))
+    monitor = h.add(MonitorNode(**h.kw(diagnostics_rate_hz=20.0, diagnose=False)))
     twin = h.add(PlantNode(**h.kw(wait_for_subscribers=2, settle_s=0.5)))
     meas = h.add(PlantNode("plant_measured", **h.kw(topic_prefix="/measured", publish_clock=False,
                                                     wait_for_subscribers=1, settle_s=0.5)))

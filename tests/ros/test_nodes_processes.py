@@ -137,6 +137,7 @@ plant_measured:
 monitor:
   ros__parameters:
     diagnostics_rate_hz: 10.0
+    diagnose: false             # a whole-library diagnosis in the background would take a core from the pipeline
 recorder:
   ros__parameters:
     bag_path: {bag}
