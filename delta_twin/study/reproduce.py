@@ -208,7 +208,10 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
 
     robot = ref_cfg.robot
     kin = DeltaKinematics(robot)
-    P, V, A = kin.motion(ref.q, ref.dq, ref.ddq)
+    # the integrated plant (Pinocchio, loops closed by constraints): the reference solution, which the
+    # closed form checks (the kinematic analysis is built on that closed form) and the faster analyses meet
+    ref_dynamic = simulate_scenario(ref_cfg.with_simulation(analysis="dynamic"), progress)[0]
+    P, V, A = kin.motion(ref_dynamic.q, ref_dynamic.dq, ref_dynamic.ddq)
     steel = dict(length_m=robot.rod_length_m, diameter_m=robot.rod_diameter_m,
                  mass_kg=robot.density_kg_m3 * np.pi * robot.rod_diameter_m**2 / 4 * robot.rod_length_m,
                  youngs_modulus_Pa=robot.youngs_modulus_Pa)
@@ -216,8 +219,9 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
     rfe = free_free_frequencies(segments=segments, n_modes=4, **steel)[::2]
     out = {
         "energy_balance_rel_error": energy_balance_rel_error(ref),
-        "closed_form_max_error": {"r_P_m": float(np.abs(ref.p - P).max()), "v_P_m_s": float(np.abs(ref.v - V).max()),
-                                  "a_P_m_s2": float(np.abs(ref.a - A).max())},
+        "closed_form_max_error": {"r_P_m": float(np.abs(ref_dynamic.p - P).max()),
+                                  "v_P_m_s": float(np.abs(ref_dynamic.v - V).max()),
+                                  "a_P_m_s2": float(np.abs(ref_dynamic.a - A).max())},
         "free_free_rod_Hz": {"rfe": [float(f) for f in rfe],
                              "euler_bernoulli": [float(f) for f in euler_bernoulli_free_free(n_modes=2, **steel)],
                              "paper_adams": [78.68, 216.4], "segments": segments},
@@ -226,7 +230,6 @@ def verification(ref: PlantResult, ref_cfg: dict, results: dict, configs: dict, 
     # the faster analyses (kinematic: rigid robot, ideal joints, no integration; linearised: elastic rods)
     # against the integrated plant, the reference solution: the ideal robot and, where run, S1 and S2
     # (their deviations from the ideal robot too)
-    ref_dynamic = simulate_scenario(ref_cfg.with_simulation(analysis="dynamic"), progress)[0]
     out["fast_vs_dynamic"] = {"reference": {"analysis": ref.info["analysis"], **_agreement(ref, ref_dynamic)}}
     for name in ("S1", "S2"):
         if name in results and results[name].info["analysis"] != "dynamic":
@@ -301,7 +304,7 @@ def verification_text(ver: dict | None) -> str:
     lines = ["## Verification", "",
              f"* Energy balance of the ideal model (work of the motors against the change of kinetic plus potential "
              f"energy): relative error {ver['energy_balance_rel_error']:.2g} (required < 1e-6).",
-             f"* Plant against the closed-form kinematics: max |error| {ver['closed_form_max_error']['r_P_m']:.2g} m, "
+             f"* Integrated plant against the closed-form kinematics: max |error| {ver['closed_form_max_error']['r_P_m']:.2g} m, "
              f"{ver['closed_form_max_error']['v_P_m_s']:.2g} m/s, {ver['closed_form_max_error']['a_P_m_s2']:.2g} m/s^2.",
              f"* Free-free steel rod 20 mm x 1.106 m, first two bending pairs: ours ({ff['segments']} rigid-finite-element "
              f"springs) {ff['rfe'][0]:.1f} / {ff['rfe'][1]:.1f} Hz, Euler-Bernoulli {ff['euler_bernoulli'][0]:.1f} / "

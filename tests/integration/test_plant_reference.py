@@ -26,12 +26,15 @@ def test_mass_matrix_is_consistent_with_rnea(reference_cfg):
     assert dm.total_mass_kg == pytest.approx(3 * 1.58 + 6 * 2.677 + 2.0 + 5.0)
 
 
-def test_end_effector_motion_matches_closed_form(reference_run, reference_cfg):
+def test_end_effector_motion_matches_closed_form(reference_dynamic_run, reference_cfg):
+    """The integrated plant (Pinocchio's tree, loops closed by constraints) against the closed form (on
+    which the kinematic analysis is built: checking that one here would check the closed form against itself)."""
+    run = reference_dynamic_run
     kin = DeltaKinematics(reference_cfg.robot)
-    P, V, A = kin.motion(reference_run.q, reference_run.dq, reference_run.ddq)
-    np.testing.assert_allclose(reference_run.p, P, atol=1e-8)
-    np.testing.assert_allclose(reference_run.v, V, atol=1e-5)
-    np.testing.assert_allclose(reference_run.a, A, atol=1e-2)
+    P, V, A = kin.motion(run.q, run.dq, run.ddq)
+    np.testing.assert_allclose(run.p, P, atol=1e-8)
+    np.testing.assert_allclose(run.v, V, atol=1e-5)
+    np.testing.assert_allclose(run.a, A, atol=1e-2)
 
 
 def test_reference_figures_beside_the_paper(reference_run, reference_cfg):
