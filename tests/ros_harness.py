@@ -161,3 +161,45 @@ def harness_factory():
     yield make
     for h in made:
         h.close()
+
+
+class NodeProcesses:
+    """Node executables started as processes, each logging to its own file; all ended by ``close``
+    (SIGINT, SIGTERM, SIGKILL: ``stop_process``) and waited for."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.started: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, exe: str, domain_id: int, *ros_args: str) -> subprocess.Popen:
+        """Run node executable ``exe`` (node name ``exe``) on ``domain_id``, its output in ``name``.log."""
+        from delta_twin.ros.env import node_env
+
+        with open(self.folder / f"{name}.log", "wb") as out:
+            proc = subprocess.Popen([node_executable(exe), "--ros-args", "-r", f"__node:={exe}", *ros_args],
+                                    env=node_env(domain_id), stdout=out, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL)
+        self.started.append((name, proc))
+        return proc
+
+    stop = staticmethod(stop_process)
+
+    def log(self, name: str) -> str:
+        return (self.folder / f"{name}.log").read_text(errors="replace")
+
+    def logs(self) -> str:
+        """The last 2000 characters of every process's log (for a failure's message)."""
+        return "\n".join(f"--- {name}\n{self.log(name)[-2000:]}" for name, _p in self.started)
+
+    def close(self) -> None:
+        for _name, proc in reversed(self.started):
+            stop_process(proc)
+
+
+@pytest.fixture
+def processes(tmp_path):
+    """A NodeProcesses for the test; every process it started is ended after the test."""
+    procs = NodeProcesses(tmp_path)
+    yield procs
+    procs.close()
+

@@ -27,14 +27,13 @@ their installed executables (domain 62), with a collector in this process. DDS s
 """
 from __future__ import annotations
 
-import subprocess
 import time
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from delta_twin.ros.env import confine_dds_to_loopback, node_env
+from delta_twin.ros.env import confine_dds_to_loopback
 
 confine_dds_to_loopback()
 
@@ -54,7 +53,7 @@ from delta_twin.testing.synthetic import config_with, make_measurement, write_ba
 from delta_twin.twin import monitor as mn  # noqa: E402
 from delta_twin.twin.compare import run_compare  # noqa: E402
 from delta_twin.twin.residuals import worst_window  # noqa: E402
-from ros_harness import MessageCollector, RosHarness, node_executable, stop_process  # noqa: E402
+from ros_harness import MessageCollector, RosHarness  # noqa: E402
 
 
 RATE_HZ = 1000.0
@@ -305,32 +304,6 @@ def test_live_monitor_agrees_with_compare(live_case, live_run):
 
 
 # -- the loop as separate processes ------------------------------------------------------------------
-@pytest.fixture
-def processes(tmp_path):
-    """Start node executables; every one is ended at the end (SIGINT, SIGTERM, SIGKILL), and waited for."""
-    started: list[tuple[str, subprocess.Popen]] = []
-
-    def log(name):
-        return (tmp_path / f"{name}.log").read_text(errors="replace")
-
-    def start(name, exe, domain_id, *ros_args):
-        with open(tmp_path / f"{name}.log", "wb") as out:
-            proc = subprocess.Popen([node_executable(exe), "--ros-args", "-r", f"__node:={name}", *ros_args],
-                                    env=node_env(domain_id), stdout=out, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL)
-        started.append((name, proc))
-        return proc
-
-    stop = stop_process
-
-    def logs():
-        return "\n".join(f"--- {name}\n{log(name)[-2000:]}" for name, _p in started)
-
-    yield SimpleNamespace(start=start, stop=stop, log=log, logs=logs, started=started)
-    for _name, proc in reversed(started):
-        stop(proc)
-
-
 def test_live_twin_as_processes(live_case, harness_factory, processes):
     c = live_case
     n = c.n

@@ -17,14 +17,12 @@ message's wall-clock arrival. DDS on loopback.
 """
 from __future__ import annotations
 
-import subprocess
 import threading
 import time
 
 import numpy as np
-import pytest
 
-from delta_twin.ros.env import confine_dds_to_loopback, node_env
+from delta_twin.ros.env import confine_dds_to_loopback
 
 confine_dds_to_loopback()
 
@@ -40,33 +38,10 @@ from delta_twin.core.trajectory import QuinticTrajectory  # noqa: E402
 from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, stamp_ns  # noqa: E402
-from ros_harness import node_executable, stop_process  # noqa: E402
 
 NS = 1_000_000_000
 #: the requirement (issue 8): first sample within 50 ms of the command, every tick within 50 ms of its due time
 MAX_LAG_S = 0.050
-
-
-@pytest.fixture
-def processes(tmp_path):
-    started = []
-
-    def start(name, exe, domain, *ros_args):
-        with open(tmp_path / f"{name}.log", "wb") as out:
-            proc = subprocess.Popen([node_executable(exe), "--ros-args", "-r", f"__node:={exe}", *ros_args],
-                                    env=node_env(domain), stdout=out, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL)
-        started.append((name, proc))
-        return proc
-
-    def logs():
-        return "\n".join(f"--- {n}\n{(tmp_path / f'{n}.log').read_text(errors='replace')[-2000:]}"
-                         for n, _p in started)
-
-    start.logs = logs
-    yield start
-    for _name, proc in reversed(started):
-        stop_process(proc)
 
 
 class Arrivals(Node):
@@ -99,7 +74,7 @@ def _paced_run(h, processes, domain: int, factor: float):
     col = h.add(Arrivals("pace_collector", {contract.JOINT_STATES: JointState}, **h.kw()))
     talker = h.add(Node("pace_commander", **h.kw()))
     pub = talker.create_publisher(JointTrajectory, contract.JOINT_REFERENCE, LATCHED_QOS)
-    processes("plant", "plant", domain, "-p", f"real_time_factor:={factor!r}", "-p", "markers_rate_hz:=0.0")
+    processes.start("plant", "plant", domain, "-p", f"real_time_factor:={factor!r}", "-p", "markers_rate_hz:=0.0")
     h.wait_for(lambda: pub.get_subscription_count() >= 1 and col.count_publishers(contract.JOINT_STATES) >= 1,
                what="the plant", on_fail=processes.logs)
     time.sleep(1.0)                                 # matched both ways (the start-up race)
@@ -155,10 +130,10 @@ def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, pr
     pubs = {cell: talker.create_publisher(JointTrajectory, cell + contract.JOINT_REFERENCE, LATCHED_QOS)
             for cell in cells}
     for cell in cells:
-        processes(f"plant{cell[1:]}", "plant", domain, "-r", f"__ns:={cell}", "-p", "diagnostics_rate_hz:=10.0",
+        processes.start(f"plant{cell[1:]}", "plant", domain, "-r", f"__ns:={cell}", "-p", "diagnostics_rate_hz:=10.0",
                   "-p", "markers_rate_hz:=0.0")
         # each cell's monitor compares its twin with itself (measured_prefix ''): every residual 0
-        processes(f"monitor{cell[1:]}", "monitor", domain, "-r", f"__ns:={cell}", "-p", 'measured_prefix:=""',
+        processes.start(f"monitor{cell[1:]}", "monitor", domain, "-r", f"__ns:={cell}", "-p", 'measured_prefix:=""',
                   "-p", "diagnose:=false", "-p", "markers_rate_hz:=0.0")
     h.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
                and all(col.count_publishers(c + contract.JOINT_STATES) >= 1 for c in cells)
@@ -208,9 +183,9 @@ def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, t
     h = harness_factory(domain)
     measured = contract.MEASURED_PREFIX + contract.JOINT_STATES
     col = h.add(Arrivals("follow_collector", {measured: JointState, contract.JOINT_STATES: JointState}, **h.kw()))
-    processes("plant", "plant", domain, "-p", f"angles_topic:={measured}", "-p", "markers_rate_hz:=0.0")
+    processes.start("plant", "plant", domain, "-p", f"angles_topic:={measured}", "-p", "markers_rate_hz:=0.0")
     h.wait_for(lambda: col.count_publishers(contract.JOINT_STATES) >= 1, what="the plant", on_fail=processes.logs)
-    processes("player", "player", domain, "-p", f"bag_path:={bag}", "-p", f"topic_prefix:={contract.MEASURED_PREFIX}",
+    processes.start("player", "player", domain, "-p", f"bag_path:={bag}", "-p", f"topic_prefix:={contract.MEASURED_PREFIX}",
               "-p", f"clock_topic:={contract.MEASURED_PREFIX}{contract.CLOCK}", "-p", "rate:=1.0",
               "-p", "wait_for_subscribers:=2", "-p", f"wait_topic:={contract.JOINT_STATES}")
     n = len(m.t_joints)
