@@ -125,6 +125,17 @@ class RobotPose:
                    robot.payload_radius_m, robot.payload_height_m)
 
 
+def marker_indices(t_s, rate_hz: float = DEFAULT_MARKER_RATE_HZ) -> np.ndarray:
+    """The samples drawn at ``rate_hz`` of sim time: the first, each first one at or after
+    every 1 / rate_hz since, and the last."""
+    t_s = np.asarray(t_s, dtype=float)
+    if len(t_s) == 0:
+        return np.zeros(0, dtype=int)
+    slot = np.floor((t_s - t_s[0]) * rate_hz + 1e-9).astype(np.int64)
+    first = np.flatnonzero(np.diff(slot, prepend=slot[0] - 1) > 0)
+    return np.union1d(first, [len(t_s) - 1])
+
+
 # -- markers as plain dicts ---------------------------------------------------------------------
 def _point(x) -> dict:
     return {"x": float(x[0]), "y": float(x[1]), "z": float(x[2])}

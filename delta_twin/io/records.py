@@ -15,7 +15,8 @@ import numpy as np
 from delta_twin.core.contract import (AXES, CLOCK, EE_ACCELERATION, EE_POSITION, EE_VELOCITY, FRAME, JOINT_REFERENCE,
                                       JOINT_STATES, LATCHED_TOPICS, MOTOR_NAMES, ROBOT_MARKERS, RUN_TOPICS,
                                       TOPIC_TYPES)
-from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
+from delta_twin.core.drawing import (DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose,  # noqa: F401
+                                    marker_indices, robot_markers)
 from delta_twin.core.kinematics import DeltaKinematics
 from delta_twin.core.robot import RobotParams
 from delta_twin.core.results import PlantResult
@@ -35,28 +36,21 @@ def _xyz(v) -> dict:
     return {axis: float(x) for axis, x in zip(AXES, v)}
 
 
-def marker_indices(t_s, rate_hz: float = DEFAULT_MARKER_RATE_HZ) -> np.ndarray:
-    """The samples drawn at ``rate_hz`` of sim time: the first, each first one at or after
-    every 1 / rate_hz since, and the last."""
-    t_s = np.asarray(t_s, dtype=float)
-    if len(t_s) == 0:
-        return np.zeros(0, dtype=int)
-    slot = np.floor((t_s - t_s[0]) * rate_hz + 1e-9).astype(np.int64)
-    first = np.flatnonzero(np.diff(slot, prepend=slot[0] - 1) > 0)
-    return np.union1d(first, [len(t_s) - 1])
-
-
 def run_poses(robot: RobotParams, result: PlantResult, indices) -> list[RobotPose]:
     """The robot's pose at the given samples of a run: the plant's bodies where it kept them
     (``info['balls_m']``.. : bent rods, clearance offsets), else the rigid closed form from q, with P."""
     kin = DeltaKinematics(robot)
     info = result.info or {}
+    drawn = info.get("bodies_drawn") or {}      # a plant that keeps its bodies at the drawn samples only
+    at = {int(i): j for j, i in enumerate(np.asarray(drawn.get("index", []), dtype=int))}
     poses = []
     for i in indices:
         row = {"q": result.q[i], "p": result.p[i]}
         for key in ("balls", "sockets", "rod_nodes"):
             if f"{key}_m" in info:
                 row[key] = info[f"{key}_m"][i]
+            elif int(i) in at:
+                row[key] = drawn[f"{key}_m"][at[int(i)]]
         poses.append(RobotPose.from_row(robot, row, kin))
     return poses
 

@@ -67,12 +67,14 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
 from scipy.interpolate import CubicSpline
 
+from delta_twin.core.drawing import marker_indices
 from delta_twin.core.errors import KinematicsError, SimulationError
 from delta_twin.core.kinematics import PARALLEL_MARGIN, SERIAL_MARGIN, Z
 from delta_twin.core.results import PlantResult
@@ -117,6 +119,15 @@ FRICTION_PASSES = 2
 #: CHOSEN: the finite-difference linearisation at every 2nd node (20 ms), linear in between; the rigid
 #: loads stay at every node (they carry the motion). Every node instead moves r_P by < 0.05 um
 LINEARISE_EVERY = 2
+#: CHOSEN: ``stream``'s chunks, in node intervals (10 ms each): two of 20 ms, then 40 ms each. A chunk costs
+#: ~8 ms whatever its length plus ~1.5 ms per node built (measured, S2 at 1 kHz): the first (5 nodes with
+#: its margin) is ready after ~15 ms, the second ~10 ms later, about when its first sample is due at 1x,
+#: the later ones before theirs (a first chunk of 40 ms came after ~21 ms). The nodes' splines see
+#: 2 nodes beyond each end (a spline's end effect decays by ~4x per node: the chunked run agrees with
+#: the whole run to ~0.2 % of the rods' torque deviation, tests/integration/test_flexible_fast.py)
+STREAM_FIRST_CHUNKS = (2, 2)
+STREAM_CHUNK_NODES = 4
+STREAM_MARGIN_NODES = 2
 #: effects this path models (anything else: use Plant)
 SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
 
@@ -159,6 +170,37 @@ def _quintic_like(command):
         return tuple(np.array([r[i] for r in rows]) for i in range(3))
 
     return evaluate, t0, t1
+
+
+@dataclass
+class _Prepared:
+    """One run's command, stamps, node grid and step, and its node rows as they are built."""
+    evaluate: Callable
+    t_start: float
+    t_end: float
+    t_out: np.ndarray
+    t0: float
+    nodes: np.ndarray
+    kin: "_Kinematics"
+    qn: np.ndarray
+    dqn: np.ndarray
+    ddqn: np.ndarray
+    Pn: np.ndarray
+    h: float
+    rows: dict = field(default_factory=dict)        # node index -> row
+    ready: set = field(default_factory=set)         # rows with their linearisation and geometric stiffness
+
+
+def _row_of_result(result: PlantResult, k: int) -> dict:
+    """Sample k of a PlantResult as a stream row."""
+    row = {"tau": result.tau[k], "p": result.p[k], "v": result.v[k], "a": result.a[k], "q": result.q[k],
+           "dq": result.dq[k], "ddq": result.ddq[k], "energy": float(result.info["energy_J"][k]),
+           "joint_forces": result.info["joint_forces_N"][k],
+           "closure_error": result.info.get("max_closure_error_m", 0.0)}
+    for key in ("balls", "sockets", "rod_nodes"):
+        if f"{key}_m" in result.info:
+            row[key] = result.info[f"{key}_m"][k]
+    return row
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -596,11 +638,9 @@ class FlexiblePlant:
             Gtau[i] = X[:, mv] + Tm[dv].T @ X[:, dv]
         row["Gt"], row["Gtau"] = Gt, Gtau
 
-    # -- a whole run ----------------------------------------------------------------------------
-    def run(self, command, t_out: np.ndarray | None = None,
-            progress: Callable[[float, float], None] | None = None) -> PlantResult:
-        """The run over ``command`` (QuinticTrajectory, JointCommand or any evaluate(t) command) at t_out."""
-        wall0 = time.perf_counter()
+    # -- a whole run, or a stream of chunks -------------------------------------------------------
+    def _prepare_run(self, command, t_out) -> "_Prepared":
+        """The command, the output stamps, the node grid and the step of a run (checked against the workspace)."""
         evaluate, t_start, t_end = _quintic_like(command)
         sim = self.simulation
         if t_out is None:
@@ -627,56 +667,183 @@ class FlexiblePlant:
             bad = True
         if bad:
             self.dm.kin.check_path(nodes, qn, what=f"{self.name}: the command")
-        # -- nodes
-        rows = []
-        for k in range(n_nodes):
-            q = self._rigid_q(qn[k], Pn[k] - kin.tool)
-            rows.append(self._node(q, dqn[k], ddqn[k], linearise=(k % LINEARISE_EVERY == 0 or k == n_nodes - 1)))
-            rows[-1]["node_t"] = float(nodes[k])
-            if progress is not None:
-                progress(float(nodes[k]), t_end)
-        # the linearisation (finite differences: the costly part) at every LINEARISE_EVERY-th node, linear between
-        done = [k for k, r in enumerate(rows) if "KqR" in r]
-        for k, r in enumerate(rows):
-            if "KqR" not in r:
-                lo = max(i for i in done if i < k)
-                hi = min(i for i in done if i > k)
-                s = (nodes[k] - nodes[lo]) / (nodes[hi] - nodes[lo])
+        # the step: at most max_step_s, dividing the output spacing
+        h_max = min(sim.max_step_s, STEP_S)
+        uniform = len(t_out) > 1 and np.allclose(np.diff(t_out), t_out[1] - t_out[0], rtol=1e-9, atol=1e-12)
+        spacing = (t_out[1] - t_out[0]) if uniform else h_max
+        if spacing >= h_max:            # a step that divides the output spacing: every stamp on the grid
+            h = spacing / math.ceil(spacing / h_max - 1e-9)
+        else:                           # stamps denser than the steps: quintic Hermite between grid points
+            h = h_max
+        return _Prepared(evaluate, t_start, t_end, t_out, t0, nodes, kin, qn, dqn, ddqn, Pn, h)
+
+    def _rows(self, prep: "_Prepared", lo: int, hi: int, progress=None) -> list[dict]:
+        """The node rows lo..hi (built once per run, kept in ``prep``): the rigid motion and its loads at each,
+        the finite-difference linearisation at every LINEARISE_EVERY-th node and the last, linear in between."""
+        nodes, n = prep.nodes, len(prep.nodes)
+        linearised = lambda k: k % LINEARISE_EVERY == 0 or k == n - 1
+
+        def raw(k):
+            if k not in prep.rows:
+                q = self._rigid_q(prep.qn[k], prep.Pn[k] - prep.kin.tool)
+                row = self._node(q, prep.dqn[k], prep.ddqn[k], linearise=linearised(k))
+                row["node_t"] = float(nodes[k])
+                prep.rows[k] = row
+                if progress is not None:
+                    progress(float(nodes[k]), prep.t_end)
+            return prep.rows[k]
+
+        for k in range(lo, hi + 1):
+            r = raw(k)
+            if k in prep.ready:
+                continue
+            if "KqR" not in r:       # between two linearised nodes (built here if the window ends short of them)
+                a = k - k % LINEARISE_EVERY
+                b = min(a + LINEARISE_EVERY, n - 1)
+                ra, rb = raw(a), raw(b)
+                s = (nodes[k] - nodes[a]) / (nodes[b] - nodes[a])
                 for key in ("KqR", "DvR", "DvP", "Gq"):
-                    r[key] = (1 - s) * rows[lo][key] + s * rows[hi][key]
+                    r[key] = (1 - s) * ra[key] + s * rb[key]
             self._geometric(r)
-        out = self._solve(rows, nodes, evaluate, kin, t0, t_out)
+            prep.ready.add(k)
+        return [prep.rows[k] for k in range(lo, hi + 1)]
+
+    def _result(self, prep: "_Prepared", out: dict, wall0: float) -> PlantResult:
         info = out["info"]
         info["wall_time_s"] = time.perf_counter() - wall0
-        result = PlantResult(t=t_out, scenario=self.name, info=info,
-                             **{k: out[k] for k in ("q", "dq", "ddq", "tau", "p", "v", "a")})
-        problems = info["flexible"]["problems"]
+        info["bodies_drawn"] = self._bodies_drawn(prep.t_out, out)
+        return PlantResult(t=prep.t_out, scenario=self.name, info=info,
+                           **{k: out[k] for k in ("q", "dq", "ddq", "tau", "p", "v", "a")})
+
+    def run(self, command, t_out: np.ndarray | None = None,
+            progress: Callable[[float, float], None] | None = None) -> PlantResult:
+        """The run over ``command`` (QuinticTrajectory, JointCommand or any evaluate(t) command) at t_out:
+        the whole run as one chunk (``stream`` steps the same system in chunks)."""
+        wall0 = time.perf_counter()
+        prep = self._prepare_run(command, t_out)
+        rows = self._rows(prep, 0, len(prep.nodes) - 1, progress)
+        out = self._solve(rows, prep.nodes, prep.evaluate, prep.kin, prep.t0, prep.t_out, prep.h)
+        result = self._result(prep, out, wall0)
+        problems = out["info"]["flexible"]["problems"]
         if problems:
             message = f"{self.name}: the linearised flexible path's assumption fails: {'; '.join(problems)}"
             if not self.fallback:
                 warnings.warn(message + " (results kept: fallback off)", RuntimeWarning, stacklevel=2)
                 return result
             warnings.warn(message + "; falling back to the full model (Plant)", RuntimeWarning, stacklevel=2)
-            full = self.fallback(command, t_out, progress)
+            full = self.fallback(command, prep.t_out, progress)
             full.info["assumption"] = "full model (fallback): " + message
-            full.info["flexible"] = info["flexible"]
+            full.info["flexible"] = out["info"]["flexible"]
             return full
         return result
 
     def stream(self, command, t_out: np.ndarray | None = None,
-               progress: Callable[[float, float], None] | None = None):
+               progress: Callable[[float, float], None] | None = None,
+               chunk_nodes: int = STREAM_CHUNK_NODES):
         """(t, outputs) per stamp, as Plant.stream yields them (tau, p, v, a, q, dq, ddq, energy, joint_forces,
-        closure_error). The whole command is solved first (it takes a fraction of its duration), then yielded."""
-        result = self.run(command, t_out, progress)
-        self.last_stream_info = {"n_steps": result.info["n_steps"], "n_evaluations": result.info["n_evaluations"]}
-        for k, t in enumerate(result.t):
-            yield float(t), {"tau": result.tau[k], "p": result.p[k], "v": result.v[k], "a": result.a[k],
-                             "q": result.q[k], "dq": result.dq[k], "ddq": result.ddq[k],
-                             "energy": float(result.info["energy_J"][k]),
-                             "joint_forces": result.info["joint_forces_N"][k],
-                             "closure_error": result.info["max_closure_error_m"]}
+        closure_error, and ``bending_rad``: the rods' bending coordinates (6, 8)), chunk by chunk.
 
-    def _solve(self, rows, nodes, evaluate, kin, t0, t_out) -> dict:
+        The same system as ``run``, stepped in chunks of ``chunk_nodes`` node intervals (the first of
+        STREAM_FIRST_CHUNKS), each chunk continuing from the state the one before ended in (on the common step
+        grid) and built on the nodes it covers plus STREAM_MARGIN_NODES either side (the nodes' splines): the
+        first outputs come after a few nodes' work, not after the whole run. Agrees with ``run`` to
+        a small fraction of the elastic correction (tests/integration/test_flexible_fast.py). Where a chunk's
+        assumption check fails, the rest of the run comes from ``fallback`` (the full model), with a warning.
+        """
+        prep = self._prepare_run(command, t_out)
+        nodes, t_out, h, t0 = prep.nodes, prep.t_out, prep.h, prep.t0
+        n = len(nodes)
+        first = list(np.cumsum(STREAM_FIRST_CHUNKS))
+        ends = first + list(range(first[-1] + chunk_nodes, n - 1, max(LINEARISE_EVERY, int(chunk_nodes))))
+        ends = sorted({e - e % LINEARISE_EVERY for e in ends if e < n - 1}) + [n - 1]
+        step_of = lambda t: int(math.ceil((t - t0) / h - 1e-9))       # the first grid step at or after t
+        x, i_out, a_k, n_steps, problems_all = None, 0, 0, 0, []
+        max_bend = 0.0
+        for c, b in enumerate(ends):
+            last = b == n - 1
+            b_k = None if last else step_of(nodes[b])
+            b_t = math.inf if last else t0 + h * b_k
+            j = len(t_out) if last else int(np.searchsorted(t_out, b_t - 1e-9 * h))
+            if j == i_out and not last:             # no stamp in this chunk: it joins the next
+                continue
+            a_t = t0 + h * a_k
+            a = int(np.searchsorted(nodes, a_t + 1e-12, side="right")) - 1
+            lo = max(0, a - STREAM_MARGIN_NODES)
+            lo -= lo % LINEARISE_EVERY
+            hi = n - 1 if last else min(n - 1, b + STREAM_MARGIN_NODES)
+            rows = self._rows(prep, lo, hi, progress)
+            out = self._solve(rows, nodes[lo:hi + 1], prep.evaluate, prep.kin, t0, t_out[i_out:j], h,
+                              x0=x, first_step=a_k, state_step=b_k)
+            info = out["info"]
+            n_steps += info["n_steps"]
+            max_bend = max(max_bend, info["flexible"]["max_bending_angle_rad"])
+            problems = info["flexible"]["problems"]
+            if problems:
+                message = (f"{self.name}: the linearised flexible path's assumption fails from t = {a_t:.4f} s: "
+                           f"{'; '.join(problems)}")
+                if self.fallback:
+                    warnings.warn(message + "; the rest of the run from the full model (Plant)", RuntimeWarning,
+                                  stacklevel=2)
+                    full = self.fallback(command, t_out, progress)
+                    for k in range(i_out, len(t_out)):
+                        yield float(t_out[k]), _row_of_result(full, k)
+                    self.last_stream_info = {"n_steps": n_steps + int(full.info.get("n_steps", 0)),
+                                             "n_evaluations": len(prep.rows) + int(full.info.get("n_evaluations", 0))}
+                    return
+                if not problems_all:
+                    warnings.warn(message + " (results kept: fallback off)", RuntimeWarning, stacklevel=2)
+                problems_all += problems
+            for k in range(j - i_out):
+                yield float(t_out[i_out + k]), {
+                    "tau": out["tau"][k], "p": out["p"][k], "v": out["v"][k], "a": out["a"][k],
+                    "q": out["q"][k], "dq": out["dq"][k], "ddq": out["ddq"][k],
+                    "energy": float(info["energy_J"][k]), "joint_forces": info["joint_forces_N"][k],
+                    "closure_error": info["max_closure_error_m"], "bending_rad": out["bending_rad"][k]}
+            i_out, a_k, x = j, b_k, out.get("state")
+        self.last_stream_info = {"n_steps": n_steps, "n_evaluations": len(prep.rows),
+                                 "max_bending_angle_rad": max_bend}
+
+    # -- the bodies, for drawing (core.drawing): rods bent -----------------------------------------
+    def bodies_at(self, q_motor: np.ndarray, bending_rad: np.ndarray) -> dict:
+        """Ball and socket centres (12, 3) and each rod's joints (6, n, 3) [m] at motor angles q_motor and bending
+        coordinates (6, 8): the configuration q_rigid + T b of the linearisation (q_rigid: the closed form)."""
+        m, d, dm = self.model, self.data, self.dm
+        q_motor = np.asarray(q_motor, dtype=float)
+        q = self._rigid_q(q_motor, dm.kin.forward(q_motor) - dm.kin.tool)
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        Phi = np.vstack([pin.getFrameJacobian(m, d, c.ball_frame, LWA)[:3]
+                         - pin.getFrameJacobian(m, d, c.socket_frame, LWA)[:3] for c in dm.closures])
+        b = np.asarray(bending_rad, dtype=float).ravel()
+        dq = np.zeros(m.nv)
+        dq[self.bv] = b
+        dq[self.dv] = -np.linalg.solve(Phi[:, self.dv], Phi[:, self.bv] @ b)
+        sockets = np.array([d.oMf[s.socket_frame].translation for s in dm.spherical])
+        pin.framesForwardKinematics(m, d, q + dq)       # every coordinate is an angle or a length (nq = nv)
+        nodes = np.array([[d.oMi[j].translation for j in rod.joint_ids] + [d.oMf[dm.closures[i].ball_frame].translation]
+                          for i, rod in enumerate(self.rods)])                  # (6, n, 3)
+        # the joints are ideal: each ball on its socket. To first order the bent chain ends there too; its
+        # chord's second-order shortening (~13 um, which the outputs carry through P) is spread along the rod
+        s = np.concatenate([[0.0], np.cumsum(self.rods[0].element_lengths_m)])
+        s = s / s[-1]
+        gap = sockets[1::2] - nodes[:, -1]
+        nodes = nodes + s[None, :, None] * gap[:, None, :]
+        return {"balls": sockets.copy(), "sockets": sockets, "rod_nodes": nodes}
+
+    def _bodies_drawn(self, t_out: np.ndarray, out: dict) -> dict:
+        """The bodies at the samples a bag draws (core.drawing.marker_indices at its default rate)."""
+        idx = marker_indices(t_out)
+        try:
+            drawn = [self.bodies_at(out["q"][i], out["bending_rad"][i]) for i in idx]
+        except (np.linalg.LinAlgError, KinematicsError):        # a pose the closed form refuses: drawn rigid
+            idx, drawn = idx[:0], []
+        return {"index": idx, **{f"{k}_m": np.array([b[k] for b in drawn]) if drawn else np.zeros((0, 12, 3))
+                                 for k in ("balls", "sockets", "rod_nodes")}}
+
+    def _solve(self, rows, nodes, evaluate, kin, t0, t_out, h, x0=None, first_step=0, state_step=None) -> dict:
+        """The elastic system over the node rows on the run's step grid t0 + h k, stepped from k = first_step
+        and state x0 (None: the static sag), the outputs at t_out; with state_step, also the state there
+        (``state``). The grid's times are the whole run's, to the bit (the frozen matrices change at the nodes)."""
         n_rod, nb = len(self.rods), self.nb_rod
         dv, bv, mv = self.dv, self.bv, self.mv
         nn = len(nodes)
@@ -761,18 +928,9 @@ class FlexiblePlant:
         A[..., :nb, nb:] = np.eye(nb)
         A[..., nb:, :nb] = -Minv @ Km
         A[..., nb:, nb:] = -Minv @ Cm
-        # the step: at most max_step_s, dividing the output spacing
-        sim = self.simulation
-        h_max = min(sim.max_step_s, STEP_S)
-        span = nodes[-1] - t0
-        uniform = len(t_out) > 1 and np.allclose(np.diff(t_out), t_out[1] - t_out[0], rtol=1e-9, atol=1e-12)
-        spacing = (t_out[1] - t_out[0]) if uniform else h_max
-        if spacing >= h_max:            # a step that divides the output spacing: every stamp on the grid
-            h = spacing / math.ceil(spacing / h_max - 1e-9)
-        else:                           # stamps denser than the steps: quintic Hermite between grid points
-            h = h_max
+        span = nodes[-1] - (t0 + h * first_step)
         n_steps = int(math.ceil(span / h - 1e-9))
-        grid = t0 + h * np.arange(n_steps + 1)
+        grid = t0 + h * np.arange(first_step, first_step + n_steps + 1)
         # balanced first-order form [w b, b'] (w ~ the highest elastic frequency): ||A h|| drops from ~w^2 h
         # to ~w h, so the exponential needs a few squarings instead of ~14
         w_s = math.sqrt(float(np.max(np.abs(A[..., nb:, :nb]).sum(axis=-1))))
@@ -793,7 +951,9 @@ class FlexiblePlant:
         c = _const_apply(G0, "rij,nrj->nri", k_step, Fg[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Fg[1:])
         # start: static sag under gravity (as RodFlexibility.initial_state)
         x = np.zeros((n_rod, 2 * nb))
-        if self.flex.params["start_in_static_equilibrium"]:
+        if x0 is not None:
+            x = np.array(x0, dtype=float)
+        elif self.flex.params["start_in_static_equilibrium"]:
             F0 = stack("F_parts")[0, 0].reshape(n_rod, nb)                   # gravity part at the start
             x[:, :nb] = np.linalg.solve(Kb[0], F0[..., None])[..., 0]
             # the effect's own report (RodFlexibility.initial_state sets it in Plant's start)
@@ -831,7 +991,7 @@ class FlexiblePlant:
             acc_grid = self._acc(X, Ft, Minv, Cm, Km, k_grid, nb)
         Fg = Ft if SECOND_ORDER_PASSES else Fg
         # states at the output stamps: on the grid, or quintic Hermite (b, b', b'') between grid points
-        j = np.clip(np.round((t_out - t0) / h).astype(int), 0, n_steps)
+        j = np.clip(np.round((t_out - t0) / h).astype(int) - first_step, 0, n_steps)
         if np.allclose(grid[j], t_out, rtol=0.0, atol=1e-9 * h):
             b, bd, bdd = X[j, :, :nb], X[j, :, nb:], acc_grid[j]
         else:
@@ -930,7 +1090,10 @@ class FlexiblePlant:
                 **fric_info,
             },
         }
-        return {"q": qo, "dq": dqo, "ddq": ddqo, "tau": tau, "p": p, "v": v, "a": a, "info": info}
+        out = {"q": qo, "dq": dqo, "ddq": ddqo, "tau": tau, "p": p, "v": v, "a": a, "info": info, "bending_rad": b}
+        if state_step is not None:          # the next chunk starts there
+            out["state"] = X[state_step - first_step].copy()
+        return out
 
     @staticmethod
     def _weights(dq, ddq) -> np.ndarray:

@@ -375,7 +375,7 @@ class Plant:
         joint_forces, closure_error); after the last one, ``self.last_stream_info`` holds the
         integrator's statistics.
         """
-        if self.linearised is not None:      # solved whole, then yielded (a fraction of the motion's time)
+        if self.linearised is not None:      # stepped in chunks (plant.flexible: the first after ~20 ms of work)
             yield from self.linearised.stream(command, t_out, progress)
             self.last_stream_info = self.linearised.last_stream_info
             return
@@ -464,6 +464,14 @@ class Plant:
             raise SimulationError(f"{self.name}: the kinematic analysis gave a non-finite value (a singular pose?)")
         keys = _ROW_KEYS + ("balls", "sockets")
         return [(float(tj), {**{key: out[key][j] for key in keys}, "closure_error": 0.0}) for j, tj in enumerate(t)]
+
+    def drawn_bodies(self, row: dict) -> dict:
+        """``row`` with its bodies for drawing (core.drawing.RobotPose.from_row: balls, sockets, rod_nodes): the
+        row's own where the analysis gives them; the linearised path's bent rods computed here (a few
+        Pinocchio calls: for the rows drawn, not every row); else the row as it is (the rigid closed form)."""
+        if "bending_rad" in row and "rod_nodes" not in row and self.linearised is not None:
+            return {**row, **self.linearised.bodies_at(row["q"], row["bending_rad"])}
+        return row
 
     def _output(self, t: float, y: np.ndarray, command) -> dict:
         row = self._evaluate(t, y, command, full=True)[1]

@@ -2,8 +2,10 @@
 
 Subscribes ``/delta/joint_reference`` (trajectory_msgs/JointTrajectory, latched QoS; parameter
 ``reference_topic``). For each command received it runs the plant over the command in a
-background thread and publishes each tick as soon as the integrator has passed it
-(``Plant.stream``), in sim time, the stamps being
+background thread and publishes each tick as soon as the plant has computed it (``Plant.stream``:
+the kinematic analysis in chunks of 64 samples, the linearised flexible path in chunks of 20-40 ms of
+motion, the integrator step by step), computed ahead by a thread of its own while the ticks before
+are paced out (``common.computed_ahead``), in sim time, the stamps being
 the command's start (its ``header.stamp``) plus its own sample times (``time_from_start``), in
 integer nanoseconds: from 0 for the ``trajectory`` node's command (stamp zero); a command replayed
 from a recording (stamped with the recording's start) gives stamps in the recording's time base,
@@ -36,7 +38,8 @@ Following measured angles (no recorded command): ``angles_topic`` (default '': o
 ``/measured/joint_states``) makes the twin take each measured motor-angle sample as its command as it
 arrives (delta_twin.twin.follow: rates and accelerations from a local fit within 20 ms either side,
 so the twin runs 20 ms behind), solved at once by the kinematic analysis (a rigid model) and
-published on the measured sample's own stamp. A motion ends after ``follow_quiet_s`` without a
+published on the measured sample's own stamp, and drawn (``/delta/robot_markers``) as a command's run is.
+A motion ends after ``follow_quiet_s`` without a
 sample (its last 20 ms are then solved), or where the stamps jump back (a replay starts over).
 
 Learning live, from the next motion on (a run already going keeps its model):
@@ -83,8 +86,8 @@ from delta_twin.twin.follow import AngleFollower
 from delta_twin.core import contract
 from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
 from delta_twin.core.kinematics import DeltaKinematics
-from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, declare, run_node,
-               wait_for_readers)
+from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, computed_ahead, declare,
+                                  run_node, wait_for_readers)
 from delta_twin.ros.msgconv import (BASE_FRAME, MessageError, joint_state, joint_state_fields, marker_array,
                                     point_stamped, stamp_ns,
                                     time_msg_ns, to_ns, trajectory_to_command, vector3_stamped,
@@ -170,6 +173,8 @@ class PlantNode(Node):
         self.tick_lags_s: list[float] = []
         self.first_sample_lag_s = float("nan")
         self._worker = Worker("plant-run", self._run, self.get_logger())
+        self._spare = None                  # (cfg, Plant): the next motion's plant, built ahead
+        self._build_spare()
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
         self._follower = None               # twin.follow.AngleFollower of the motion being followed
         self._never = threading.Event()     # the followed ticks' publisher is never stopped mid-motion
@@ -326,6 +331,7 @@ class PlantNode(Node):
                     cfg = self.cfg
                 f = AngleFollower(Plant.from_config(cfg))
                 f.first_ns, f.samples = ns, []
+                f.cfg, f.kin, f.next_marker = cfg, DeltaKinematics(cfg.robot), None
                 self._follower = f
                 self.received += 1
                 self.get_logger().info(f"following the measured angles on {self.resolve_topic_name(self._angles)}")
@@ -347,7 +353,9 @@ class PlantNode(Node):
     def _publish_followed(self, f, rows) -> None:
         ticks = TickPublisher(0.0, self._never, self.context.ok)
         for t, row in rows:
-            self._publish_row(ticks, t, f.first_ns + to_ns(t), row)
+            stamp_int = f.first_ns + to_ns(t)
+            self._publish_row(ticks, t, stamp_int, row)
+            f.next_marker = self._publish_markers(ticks, f.plant, f.cfg, f.kin, t, stamp_int, row, f.next_marker)
             f.samples.append((t, row))
         if rows:
             f.plant.last_stream_info = {"n_steps": 0, "n_evaluations": f.plant.n_evaluations}
@@ -367,14 +375,30 @@ class PlantNode(Node):
 
     def _run(self, job, stop) -> None:
         command, start_ns, received = job
-        log = self.get_logger()
         with self._cfg_lock:
             cfg = self.cfg                  # the model of this motion (a new overlay: from the next)
+        spare, self._spare = self._spare, None
         try:
-            plant = Plant.from_config(cfg)
+            plant = spare[1] if spare is not None and spare[0] is cfg else Plant.from_config(cfg)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             self._failed(exc)
             return
+        try:
+            self._run_with(plant, cfg, command, start_ns, received, stop)
+        finally:
+            self._build_spare()
+
+    def _build_spare(self) -> None:
+        """A fresh plant of the current model, built before its command comes (10-15 ms less to the first tick)."""
+        with self._cfg_lock:
+            cfg = self.cfg
+        try:
+            self._spare = (cfg, Plant.from_config(cfg))
+        except Exception:  # noqa: BLE001 - the run that needs it builds it again and reports the error
+            self._spare = None
+
+    def _run_with(self, plant, cfg, command, start_ns: int, received: float, stop) -> None:
+        log = self.get_logger()
         # the readers first: each tick then goes out as soon as the plant has computed it
         if stop.is_set() or not wait_for_readers(
                 self.joint_pub, self.wait_for_subscribers, self.wait_timeout_s, self.settle_s, stop,
@@ -384,17 +408,15 @@ class PlantNode(Node):
         wall0 = time.perf_counter()
         rtf = self.real_time_factor
         ticks = TickPublisher(0.0 if rtf > 0 else self.publish_rate_hz, stop, self.context.ok)
-        frame = self.frame_id
         samples = []
         lags = []
         self.tick_lags_s = lags
         self.first_sample_lag_s = float("nan")
         kin = DeltaKinematics(cfg.robot)
-        marker_period = 1.0 / self.markers_rate_hz if self.marker_pub is not None else None
         next_marker = None
         t_first = None
         try:
-            for t, row in plant.stream(command):
+            for t, row in computed_ahead(plant.stream(command), stop):
                 if t_first is None:
                     t_first = t
                 due = received + (t - t_first) / rtf if rtf > 0 else None
@@ -411,12 +433,7 @@ class PlantNode(Node):
                     self.first_sample_lag_s = now - received
                 lags.append(now - (received if due is None else due))
                 samples.append((t, row))
-                if marker_period is not None and (next_marker is None or t >= next_marker - 1e-9):
-                    next_marker = (t if next_marker is None else next_marker) + marker_period
-                    pose = RobotPose.from_row(cfg.robot, row, kin)
-                    ticks.publish(self.marker_pub, marker_array(robot_markers(
-                        pose, stamp_int, frame=frame, deformation_scale=self.deformation_scale)))
-                    self.markers_published += 1
+                next_marker = self._publish_markers(ticks, plant, cfg, kin, t, stamp_int, row, next_marker)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             self._failed(exc, f" after {len(samples)} ticks")
             return
@@ -427,6 +444,16 @@ class PlantNode(Node):
         log.info(f"simulated and published {len(samples)} ticks of '{plant.name}' on "
                  f"{self.joint_pub.topic_name} and {self.pos_pub.topic_name.rsplit('/', 1)[0]}/ee_* in "
                  f"{time.perf_counter() - wall0:.2f} s{pace}")
+
+    def _publish_markers(self, ticks, plant, cfg, kin, t: float, stamp_int: int, row: dict, next_marker):
+        """The robot markers of this tick if one is due (every 1 / markers_rate_hz of sim time); the next due time."""
+        if self.marker_pub is None or (next_marker is not None and t < next_marker - 1e-9):
+            return next_marker
+        pose = RobotPose.from_row(cfg.robot, plant.drawn_bodies(row), kin)
+        ticks.publish(self.marker_pub, marker_array(robot_markers(
+            pose, stamp_int, frame=self.frame_id, deformation_scale=self.deformation_scale)))
+        self.markers_published += 1
+        return (t if next_marker is None else next_marker) + 1.0 / self.markers_rate_hz
 
     def _failed(self, exc: Exception, where: str = "") -> None:
         what = "" if isinstance(exc, DeltaTwinError) else f"{type(exc).__name__}: "

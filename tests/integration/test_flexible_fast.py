@@ -188,3 +188,38 @@ def test_chord_shortening_form_matches_the_chain():
     exact = chord(q) - chord(q0)
     assert exact < 0
     assert -0.5 * b @ plant.Q @ b == pytest.approx(exact, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", ["S2", "S4"])
+def test_stream_in_chunks_matches_the_whole_run_and_starts_early(name):
+    """``stream`` steps the same system as ``run`` in chunks (each from the state the one before ended in):
+    it agrees with the whole run far inside issue 8's tolerances (torques within 1 % of the rods' own
+    torque deviation, r_P within 0.05 um, joint forces within 1e-3 of their peak), and its first sample
+    comes before the nodes past the first chunk are built (the plant node publishes it then)."""
+    cfg = scenario_config(name).with_simulation(output_rate_hz=1000.0)
+    command = QuinticTrajectory.from_config(cfg)
+    whole = FlexiblePlant.from_config(cfg, fallback=False).run(command)
+    rigid = Plant.from_config(cfg.without_effects()).run(command)
+    built = []
+    rows = []
+    stream = FlexiblePlant.from_config(cfg, fallback=False).stream(command, progress=lambda t, _end: built.append(t))
+    for t, row in stream:
+        if not rows:
+            first_built = max(built)
+        rows.append((t, row))
+    np.testing.assert_array_equal([t for t, _ in rows], whole.t)
+    tau = np.array([r["tau"] for _, r in rows])
+    elastic = np.max(np.abs(whole.tau - rigid.tau))          # the effects' torque deviation [N m]
+    assert elastic > 1.0
+    assert np.max(np.abs(tau - whole.tau)) <= 0.01 * elastic
+    assert np.max(np.abs(np.array([r["p"] for _, r in rows]) - whole.p)) <= 5e-8
+    jf = np.array([r["joint_forces"] for _, r in rows])
+    assert np.max(np.abs(jf - whole.info["joint_forces_N"])) <= 1e-3 * np.max(np.abs(whole.info["joint_forces_N"]))
+    energy = whole.info["energy_J"]                             # within 1e-3 of its change over the motion
+    assert np.max(np.abs(np.array([r["energy"] for _, r in rows]) - energy)) <= 1e-3 * np.ptp(energy)
+    # the first sample after the nodes of the first chunk and its margin only (0.04 s of the 0.2 s motion)
+    span = whole.t[-1] - whole.t[0]
+    node = flexible.NODE_SPACING_S
+    assert first_built <= whole.t[0] + (flexible.STREAM_FIRST_CHUNKS[0] + flexible.STREAM_MARGIN_NODES) * node + 1e-9
+    assert first_built < whole.t[0] + 0.5 * span
+    assert max(built) >= whole.t[-1] - 1e-9                  # ... and every node by the end

@@ -3,7 +3,7 @@
 Nodes run as processes (their installed executables), a collector in this process records each
 message's wall-clock arrival. DDS on loopback.
 
-- Pace (ROS_DOMAIN_ID 64, 66): the ``plant`` with ``real_time_factor`` f (the rigid reference
+- Pace (ROS_DOMAIN_ID 64, 66; 68 with the flexible rods of S2): the ``plant`` with ``real_time_factor`` f (the rigid reference
   model, 1 kHz command and output) gets a command; the sample for stamp t is due (t - t_0) / f
   after the command was sent. The documented requirement at f = 1: the first sample within 50 ms
   of the command, and every tick within 50 ms of its due time over the whole motion (each tick's
@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from delta_twin.ros.env import confine_dds_to_loopback
 
@@ -40,6 +42,7 @@ from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 from delta_twin.ros.msgconv import command_to_trajectory, stamp_ns  # noqa: E402
 
 NS = 1_000_000_000
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "scenarios"
 #: the requirement (issue 8): first sample within 50 ms of the command, every tick within 50 ms of its due time
 MAX_LAG_S = 0.050
 
@@ -69,12 +72,13 @@ def _command(rate_hz: float = 1000.0):
     return QuinticTrajectory.from_config(load_config([])).sample(rate_hz)
 
 
-def _paced_run(h, processes, domain: int, factor: float):
+def _paced_run(h, processes, domain: int, factor: float, scenario: str = "", what: str = "rigid model"):
     """(stamps [s], lag [s] of each tick against the wall clock) of one command paced at ``factor``."""
     col = h.add(Arrivals("pace_collector", {contract.JOINT_STATES: JointState}, **h.kw()))
     talker = h.add(Node("pace_commander", **h.kw()))
     pub = talker.create_publisher(JointTrajectory, contract.JOINT_REFERENCE, LATCHED_QOS)
-    processes.start("plant", "plant", domain, "-p", f"real_time_factor:={factor!r}", "-p", "markers_rate_hz:=0.0")
+    model = (["-p", f"config_files:=['{CONFIG / scenario}']"] if scenario else ["-p", "markers_rate_hz:=0.0"])
+    processes.start("plant", "plant", domain, "-p", f"real_time_factor:={factor!r}", *model)
     h.wait_for(lambda: pub.get_subscription_count() >= 1 and col.count_publishers(contract.JOINT_STATES) >= 1,
                what="the plant", on_fail=processes.logs)
     time.sleep(1.0)                                 # matched both ways (the start-up race)
@@ -89,7 +93,7 @@ def _paced_run(h, processes, domain: int, factor: float):
     wall = np.array([a for a, _m in arrivals])
     np.testing.assert_allclose(t, command.t, rtol=0, atol=1e-9)
     lag = wall - (sent + (t - t[0]) / factor)       # each tick against the wall clock
-    print(f"real time x{factor:g}, rigid model, 1 kHz: first sample {1e3 * lag[0]:.1f} ms after the command; "
+    print(f"real time x{factor:g}, {what}, 1 kHz: first sample {1e3 * lag[0]:.1f} ms after the command; "
           f"tick lag median {1e3 * np.median(lag):.1f} ms, max {1e3 * lag.max():.1f} ms "
           f"(at t = {t[np.argmax(lag)]:.3f} s)")
     assert np.all(lag > -0.005), "a tick went out before its time"
@@ -99,6 +103,14 @@ def _paced_run(h, processes, domain: int, factor: float):
 def test_plant_paced_at_real_time(harness_factory, processes):
     """The requirement: at 1x, first sample within 50 ms of the command, every tick within 50 ms of its time."""
     _t, lag = _paced_run(harness_factory(64), processes, 64, 1.0)
+    assert lag[0] <= MAX_LAG_S, f"first sample {1e3 * lag[0]:.1f} ms after the command"
+    assert lag.max() <= MAX_LAG_S, f"the plant fell {1e3 * lag.max():.1f} ms behind real time"
+
+
+def test_flexible_plant_paced_at_real_time(harness_factory, processes):
+    """The same requirement for the flexible rods (S2, the linearised path, streamed in chunks of 20-40 ms),
+    with the robot markers drawn (bent rods) at their default rate."""
+    _t, lag = _paced_run(harness_factory(68), processes, 68, 1.0, "S2.yaml", "flexible rods (S2)")
     assert lag[0] <= MAX_LAG_S, f"first sample {1e3 * lag[0]:.1f} ms after the command"
     assert lag.max() <= MAX_LAG_S, f"the plant fell {1e3 * lag.max():.1f} ms behind real time"
 
@@ -174,7 +186,7 @@ def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, t
     publishes at 1x, and publishes the twin's sample for each measured stamp within 50 ms of the
     measured sample (wall clock), through the whole motion; away from the motion's start and stop
     (where no local fit follows the command's jerk step: twin.follow) its torques agree with the
-    measured ones to about the drive's torque noise."""
+    measured ones to about the drive's torque noise; the followed twin is drawn (robot markers)."""
     from delta_twin.testing.synthetic import config_with, make_measurement, write_bag
 
     m = make_measurement(config_with(), joint_rate_hz=1000.0, tracker_rate_hz=250.0, seed=5)
@@ -182,8 +194,11 @@ def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, t
     domain = 67
     h = harness_factory(domain)
     measured = contract.MEASURED_PREFIX + contract.JOINT_STATES
-    col = h.add(Arrivals("follow_collector", {measured: JointState, contract.JOINT_STATES: JointState}, **h.kw()))
-    processes.start("plant", "plant", domain, "-p", f"angles_topic:={measured}", "-p", "markers_rate_hz:=0.0")
+    from visualization_msgs.msg import MarkerArray
+
+    col = h.add(Arrivals("follow_collector", {measured: JointState, contract.JOINT_STATES: JointState,
+                                              contract.ROBOT_MARKERS: MarkerArray}, **h.kw()))
+    processes.start("plant", "plant", domain, "-p", f"angles_topic:={measured}")
     h.wait_for(lambda: col.count_publishers(contract.JOINT_STATES) >= 1, what="the plant", on_fail=processes.logs)
     processes.start("player", "player", domain, "-p", f"bag_path:={bag}", "-p", f"topic_prefix:={contract.MEASURED_PREFIX}",
               "-p", f"clock_topic:={contract.MEASURED_PREFIX}{contract.CLOCK}", "-p", "rate:=1.0",
@@ -208,3 +223,42 @@ def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, t
     rms = np.sqrt(np.mean((twin - meas)[away] ** 2, axis=0))
     noise = m.noise.torque_N_m
     assert np.all(rms < 3 * noise), f"torque residual RMS {rms} N m, the drive's noise {noise} N m"
+    # the followed twin drawn in 3D too: markers at 50 Hz of sim time (default), on measured stamps
+    marker_stamps = [stamp_ns(arr.markers[0].header.stamp) for _a, arr in col.got[contract.ROBOT_MARKERS]]
+    span = (stamps[-1] - stamps[0]) / NS
+    assert len(marker_stamps) >= int(span * 50.0)
+    assert set(marker_stamps) <= set(stamps)
+
+
+@pytest.mark.parametrize("domain, scenario, what", [(69, "", "rigid model (reference)"),
+                                                    (70, "S2.yaml", "flexible rods (S2)")])
+def test_twin_in_lockstep_with_a_played_measurement(harness_factory, processes, tmp_path, domain, scenario, what):
+    """Issue 11, item 1: a ``player`` plays a recording (with its command) at 1x; the ``plant`` follows the
+    played command as it arrives (``/measured/delta/joint_reference``, ``real_time_factor`` 1) and publishes
+    the twin's sample for each stamp within 50 ms (wall clock) of the measured sample of that stamp,
+    through the whole motion, for the rigid-joint and the flexible model (each sample's lag printed)."""
+    from delta_twin.testing.synthetic import config_with, make_measurement, write_bag
+
+    m = make_measurement(config_with(), joint_rate_hz=1000.0, tracker_rate_hz=250.0, seed=7)
+    bag = write_bag(tmp_path / "played", m)
+    h = harness_factory(domain)
+    measured = contract.MEASURED_PREFIX + contract.JOINT_STATES
+    col = h.add(Arrivals("lockstep_collector", {measured: JointState, contract.JOINT_STATES: JointState}, **h.kw()))
+    model = ["-p", f"config_files:=['{CONFIG / scenario}']"] if scenario else []
+    processes.start("plant", "plant", domain, "-p", "real_time_factor:=1.0",
+                    "-p", f"reference_topic:={contract.MEASURED_PREFIX}{contract.JOINT_REFERENCE}", *model)
+    h.wait_for(lambda: col.count_publishers(contract.JOINT_STATES) >= 1, what="the plant", on_fail=processes.logs)
+    processes.start("player", "player", domain, "-p", f"bag_path:={bag}", "-p", f"topic_prefix:={contract.MEASURED_PREFIX}",
+                    "-p", f"clock_topic:={contract.MEASURED_PREFIX}{contract.CLOCK}", "-p", "rate:=1.0",
+                    "-p", f"wait_topic:={contract.JOINT_REFERENCE}", "-p", "wait_for_subscribers:=1")
+    n = len(m.t_joints)
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) >= n and col.count(measured) >= n, timeout=60.0,
+               what="every measured and twin sample", on_fail=processes.logs)
+    arrivals = {topic: {stamp_ns(msg.header.stamp): a for a, msg in col.got[topic]}
+                for topic in (measured, contract.JOINT_STATES)}
+    stamps = sorted(arrivals[measured])
+    assert set(arrivals[contract.JOINT_STATES]) == set(stamps)          # the twin on the measured stamps
+    lag = np.array([arrivals[contract.JOINT_STATES][s] - arrivals[measured][s] for s in stamps])
+    print(f"lockstep at 1x, {what}: twin sample {1e3 * np.median(lag):.1f} ms (median), {1e3 * lag.max():.1f} ms "
+          f"(max, at t = {(stamps[int(np.argmax(lag))] - stamps[0]) / NS:.3f} s) after the measured one")
+    assert lag.max() <= MAX_LAG_S, f"{1e3 * lag.max():.1f} ms behind the measured sample\n{processes.logs()}"
