@@ -25,6 +25,8 @@ effects:
     segments: 4                            # CHOSEN: the smallest number of RFE spring elements whose first two
                                            # free-free bending pairs lie within 2 % of Euler-Bernoulli (n = 4: -0.07 %,
                                            # -0.23 %; n = 3: +0.2 %, +11.8 %); the paper kept two pairs (< 250 Hz)
+    compliance_scale: 1.0                  # CHOSEN: the rods as specified: bending stiffness E I / l from E and d
+                                           # (Euler-Bernoulli); k scales by 1 / compliance_scale (diagnose fits it)
     damping_ratio: 0.01                    # notes: ADAMS' default modal damping, 1 % below 100 Hz, which the paper's
                                            # 78.7 Hz first rod mode got; applied to the rod's first free-free mode,
                                            # stiffness-proportional (d = beta k), so higher modes get more

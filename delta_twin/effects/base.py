@@ -206,7 +206,11 @@ class FitSpec:
     e.g. looser tolerances), ``fit_chaotic`` (True when its runs do not reproduce in time, e.g.
     impacts: it is fitted on the low-passed residual) and ``fit_significant`` ({name: smallest |value|
     worth reporting}: a fit below it on every parameter named is physically negligible and is not
-    selected, however strong the statistics; default none: statistical significance only).
+    selected, however strong the statistics; default none: statistical significance only) and
+    ``fit_grid`` ({name: values}: for a parameter that sets a frequency, whose residual has a minimum
+    every few per cent of it (a vibration's phase), so that a linearisation from one start ends in the
+    nearest of them: diagnose runs each value, the others at their start, and starts from the best;
+    ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing).
     """
 
     parameters: tuple[str, ...]
@@ -217,6 +221,7 @@ class FitSpec:
     #: forward-difference step of the sensitivity runs, relative to the start value
     rel_step: float = 0.2
     significant: Mapping[str, float] = field(default_factory=dict)
+    grid: Mapping[str, tuple] = field(default_factory=dict)
 
     def negligible(self, values: Mapping[str, float]) -> bool:
         """Whether fitted values are below the smallest size worth reporting on every parameter that declares one."""
@@ -231,8 +236,9 @@ class FitSpec:
             names = tuple(p.name for p in effect.parameters if p.choices is None)
         return cls(tuple(names), dict(getattr(effect, "fit_start", None) or {}),
                    dict(getattr(effect, "fit_null", None) or {}), dict(getattr(effect, "fit_simulation", None) or {}),
-                   bool(getattr(effect, "fit_chaotic", False)),
-                   significant={n: float(v) for n, v in (getattr(effect, "fit_significant", None) or {}).items()})
+                   bool(getattr(effect, "fit_chaotic", False)), float(getattr(effect, "fit_rel_step", 0.2)),
+                   significant={n: float(v) for n, v in (getattr(effect, "fit_significant", None) or {}).items()},
+                   grid={n: tuple(float(x) for x in v) for n, v in (getattr(effect, "fit_grid", None) or {}).items()})
 
 
 class Effect(abc.ABC):

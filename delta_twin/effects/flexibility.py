@@ -6,8 +6,21 @@ Each rod becomes a chain of rigid elements joined by two-axis bending joints (``
 in ``delta_twin.core.bodies``), in the classic RFE layout: ``segments`` = n spring-damper elements
 and n + 1 rigid elements, the two end elements of half length,
 ``[l/2, l, ..., l, l/2]`` with ``l = L / n``. Each bending joint carries, about both bending
-axes, a rotational spring ``k = E I / l`` (I = pi d^4 / 64 of the solid circular section of
-``robot.rod.diameter_m``; E = ``robot.material.youngs_modulus_Pa``) and a damper ``d = beta k``.
+axes, a rotational spring ``k = E I / (c l)`` (I = pi d^4 / 64 of the solid circular section of
+``robot.rod.diameter_m``; E = ``robot.material.youngs_modulus_Pa``; c = ``compliance_scale``, 1 by
+default) and a damper ``d = beta k``.
+
+Compliance scale (what diagnose fits with the damping)
+------------------------------------------------------
+``compliance_scale`` c [-] scales the rods' bending compliance: k = (E I / l) / c, so c = 1 is the
+Euler-Bernoulli value of the stated E and d (CHOSEN default: the robot as specified), c = 1.43 a
+rod 30 % softer (stiffness 1 / c = 0.7), c -> 0 rigid rods. Every bending frequency scales by
+1 / sqrt(c) (exactly as if E were E / c: the damping's beta follows the rod's first mode). It is a
+parameter of the effect, not the robot's E, because diagnose fits effect parameters only (the robot
+is the model's, shared by every effect, and E also sets the clearance's contact stiffness); and
+compliance rather than stiffness because the effect vanishes at c = 0 (rigid rods), where
+``fit_significant`` (a size below which the fit is negligible) and the fit's bounds have their
+meaning: a stiffness would vanish only at infinity. Fitted values read as a stiffness 1 / c.
 
 Why RFE and not a modal (floating-frame, ADAMS-MNF-like) body:
 
@@ -149,23 +162,35 @@ def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, yo
 @register
 class RodFlexibility(Effect):
     name = "flexibility"
-    summary = "elastic rods 2 and 3: rigid finite elements with bending springs E I / l and stiffness-proportional damping"
+    summary = ("elastic rods 2 and 3: rigid finite elements with bending springs E I / (c l) and "
+               "stiffness-proportional damping")
     order = 40                      # a pure state force: before the consumers of joint forces (friction)
     parameters = (
         Parameter("segments", "-", 1.0, 1000.0,
                   doc="number n of spring-damper (bending) elements per rod; n + 1 rigid elements, ends half length"),
+        Parameter("compliance_scale", "-", 0.0, 100.0, lower_inclusive=False,
+                  doc="bending compliance relative to Euler-Bernoulli's from E and d: k = (E I / l) / c "
+                      "(1: the stated steel rods; 0: rigid; the bending stiffness scales by 1 / c)"),
         Parameter("damping_ratio", "-", 0.0, 1.0, lower_inclusive=False,
                   doc="damping ratio of the rod's first free-free bending mode (stiffness-proportional damping)"),
         Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
                   doc="1: start with the rods in their static sag under gravity; 0: start straight"),
     )
-    # for diagnose: the damping is the only continuous parameter (the rod stiffness is the robot's
-    # E and d); RK45 rtol 1e-5 changes its deviations by < 1e-3 of their size
-    fit_parameters = ("damping_ratio",)
+    # for diagnose: the rods' bending compliance and their damping; RK45 rtol 1e-5 changes the deviations
+    # by < 1e-3 of their size
+    fit_parameters = ("compliance_scale", "damping_ratio")
     fit_simulation = {"rtol": 1e-5, "atol": 1e-8}
-    # no smallest size (statistical significance only): the fitted damping ratio does not measure how much
-    # the rods bend (their stiffness is fixed), so a small damping ratio is no small effect
-    fit_significant: dict = {}
+    # CHOSEN: rods 20 times stiffer than the stated steel rods (c < 0.05) are physically negligible: their
+    # quasi-static bending is 5 % of the steel rods' and their first robot mode above 150 Hz (34 Hz x sqrt(20)).
+    # The damping ratio declares none: a small damping ratio is no small flexibility.
+    fit_significant = {"compliance_scale": 0.05}
+    # CHOSEN: the compliance sets the frequency of the rods' ringing, whose phase over the 0.2 s motion makes
+    # the residual's valleys about +-7 % of c wide (S2, 30 % softer rods); a start from c = 1 ends in the
+    # nearest one. So diagnose starts from the best of a grid 5 % apart (the true c within 2.5 % of one),
+    # rods 2.5 times stiffer to 2.5 times softer than stated (38 runs of the linearised plant, ~0.1 s each),
+    # and takes its sensitivities with a 2 % step (a 20 % one would leap to the next valley)
+    fit_grid = {"compliance_scale": tuple(float(x) for x in np.geomspace(0.4, 2.5, 38))}
+    fit_rel_step = 0.02
 
     def _validate(self, where: str) -> None:
         from delta_twin.core.errors import ConfigError
@@ -184,13 +209,15 @@ class RodFlexibility(Effect):
         n = self.params["segments"]
         L, dia = robot.rod_length_m, robot.rod_diameter_m
         spec.rod_element_lengths_m = rfe_element_lengths(L, n)
-        self.EI = robot.youngs_modulus_Pa * second_moment_of_area(dia)
+        c = self.params["compliance_scale"]
+        self.EI = robot.youngs_modulus_Pa / c * second_moment_of_area(dia)      # effective: E / c
         self.k = self.EI * n / L
-        f = free_free_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa, n, n_modes=2 * n)
+        f = free_free_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa / c, n, n_modes=2 * n)
         omega1 = 2 * math.pi * f[0]
         self.beta = float(2 * self.params["damping_ratio"] / omega1)
         self.d = self.beta * self.k
         self.stats.update({
+            "compliance_scale": float(c),
             "bending_stiffness_N_m_rad": self.k,
             "bending_damping_N_m_s_rad": self.d,
             "stiffness_proportional_beta_s": self.beta,

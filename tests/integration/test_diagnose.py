@@ -178,11 +178,11 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
         assert spec.start == getattr(cls, "fit_start", {}) and spec.null == getattr(cls, "fit_null", {}), name
         assert spec.simulation == getattr(cls, "fit_simulation", {}), name
         assert spec.chaotic == getattr(cls, "fit_chaotic", False), name
-        # issue 9: each built-in states the smallest size worth reporting (flexibility: none, said why)
+        # issue 9: each built-in states the smallest size worth reporting
         assert "fit_significant" in vars(cls), name
         assert spec.significant == getattr(cls, "fit_significant") and set(spec.significant) <= set(spec.parameters)
         assert all(v > 0 for v in spec.significant.values()), name
-        assert bool(spec.significant) == (name != "flexibility"), name
+        assert spec.significant, name
     assert FitSpec.of(builtins["clearance"]).chaotic and not FitSpec.of(builtins["friction"]).chaotic
 
     class Undeclared(Effect):           # without fit_* attributes: every numeric parameter, from config
@@ -223,6 +223,26 @@ def test_an_effect_module_added_to_the_package_is_found_like_a_users(tmp_path, m
         EFFECTS.pop("extra_spring", None)
         sys.modules.pop("delta_twin.effects.extra_spring", None)
     assert "extra_spring" not in available_effects()
+
+
+def test_softer_rods_are_found_with_their_stiffness_and_damping(tmp_path):
+    """Issue 9 item 3: rods 30 % softer than stated (stiffness 0.7, compliance 1 / 0.7) and twice the damping;
+    the model's rods are rigid. diagnose names flexibility and fits both, with their uncertainties."""
+    stiffness, zeta = 0.7, 0.02
+    m, _ = measure(tmp_path, {"flexibility": {"compliance_scale": 1 / stiffness, "damping_ratio": zeta}})
+    d = diagnose(m, config_with(), candidates=["flexibility", *RIGID], run_cache=RUNS)
+    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
+    assert d.verdict == "explained"
+    fit = d.as_json()["ranking"][0]
+    c, dc = fit["parameters"]["compliance_scale"], fit["uncertainty"]["compliance_scale"]
+    assert 1 / c == pytest.approx(stiffness, rel=0.2)
+    assert fit["parameters"]["damping_ratio"] == pytest.approx(zeta, rel=0.2)
+    for name, value in fit["parameters"].items():
+        sigma = fit["uncertainty"][name]
+        assert 0 < sigma < 0.1 * value, name
+    assert abs(c - 1 / stiffness) < 0.05 * c and dc < 0.05 * c
+    for ch in TORQUES:
+        assert fallen(d, ch), ch
 
 
 # -- the whole library, clearance and flexibility included -------------------------------------------

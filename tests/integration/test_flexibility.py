@@ -96,6 +96,31 @@ def test_effect_builds_the_rfe_rods_and_returns_bending_torques(overlay):
     assert np.all(f[others] == 0.0)
 
 
+def test_compliance_scale_is_a_softer_youngs_modulus(overlay):
+    """compliance_scale c = 1.25 (stiffness 0.8) is the robot with E x 0.8: the same springs and dampers, every
+    bending frequency x sqrt(0.8), and the same runs on both paths (linearised and integrated)."""
+    soft = load_config([S2, overlay({"effects": {"flexibility": {"compliance_scale": 1.25}}})])
+    e08 = load_config([S2, overlay({"robot": {"material": {"youngs_modulus_Pa": 0.8 * E}}})])
+    nominal = Plant.from_config(load_config([S2])).effects
+    effs = [next(e for e in Plant.from_config(c).effects if e.name == "flexibility") for c in (soft, e08)]
+    flex0 = next(e for e in nominal if e.name == "flexibility")
+    assert effs[0].k == pytest.approx(effs[1].k, rel=1e-12) and effs[0].k == pytest.approx(0.8 * flex0.k, rel=1e-12)
+    assert effs[0].d == pytest.approx(effs[1].d, rel=1e-12)
+    np.testing.assert_allclose(effs[0].stats["free_free_frequencies_Hz"],
+                               math.sqrt(0.8) * np.array(flex0.stats["free_free_frequencies_Hz"]), rtol=1e-9)
+    runs = [simulate(c) for c in (soft, e08)]
+    assert runs[0].info["analysis"] == "linearised"
+    np.testing.assert_allclose(runs[0].tau, runs[1].tau, rtol=0, atol=1e-9 * np.abs(runs[1].tau).max())
+    steel = simulate(load_config([S2]))
+    assert np.abs(runs[0].tau - steel.tau).max() > 1.0            # N m: the scale changes the run
+    t = np.linspace(0.0, 0.03, 31)                                 # the integrated plant: 30 ms of it
+    from delta_twin.core.trajectory import QuinticTrajectory
+
+    dyn = [Plant.from_config(c.with_simulation(analysis="dynamic")) for c in (soft, e08)]
+    out = [p.run(QuinticTrajectory.from_config(soft), t_out=t) for p in dyn]
+    np.testing.assert_allclose(out[0].tau, out[1].tau, rtol=0, atol=1e-9 * np.abs(out[1].tau).max())
+
+
 def _start(cfg):
     from delta_twin.core.trajectory import QuinticTrajectory
 
@@ -173,6 +198,7 @@ def test_very_stiff_rods_reproduce_the_rigid_reference(overlay, s2_run, referenc
 
 @pytest.mark.parametrize("key,value", [("segments", -2), ("segments", 0), ("segments", 2.5),
                                        ("damping_ratio", 0.0), ("damping_ratio", -0.01),
+                                       ("compliance_scale", 0.0), ("compliance_scale", -1.0),
                                        ("start_in_static_equilibrium", 0.5)])
 def test_invalid_parameters_name_the_key(key, value):
     cls = effect_class("flexibility")

@@ -3,6 +3,9 @@
 What is fitted is what the effect class declares (``delta_twin.effects.FitSpec``: its
 ``fit_*`` attributes). Parameters are fitted scaled by their start values (u = theta / scale).
 
+* ``grid_start``: for a parameter the effect declares a grid of (``fit_grid``: one that sets a
+  frequency), one run per value, the start moved to the best (the linearisation then starts in
+  the right valley of a residual that has one every few per cent of a frequency).
 * ``linearise``: one run at the start values theta0 and the sensitivity J: the secant to the
   nominal run where the effect has a null value and one parameter (exact for effects linear in
   their parameter), else one forward-difference run per parameter (step ``rel_step``, 20 %).
@@ -136,15 +139,46 @@ def effects_of(group: Sequence[Candidate], thetas: Sequence[np.ndarray]) -> dict
     return {c.name: c.parameters(th) for c, th in zip(group, thetas)}
 
 
-def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
-    """Run at theta0 and the sensitivities: the secant to the nominal run if possible, else forward differences."""
+def grid_start(c: Candidate, runner: Runner, obj: Objective) -> None:
+    """Move theta0 to the best value of each declared grid (one run per value, the others at their start)."""
     sim = dict(c.spec.simulation)
+    for name, values in c.spec.grid.items():
+        if name not in c.fitted or not values:
+            continue
+        j = c.fitted.index(name)
+        best, best_rss = None, math.inf
+        for v in values:
+            u = c.theta0.copy()
+            u[j] = float(v) / c.scale[j]
+            if not c.bounds[0][j] <= u[j] <= c.bounds[1][j]:
+                continue
+            runs0 = runner.runs
+            model, dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: {name} = {v:.4g} (grid)")
+            c.runs += runner.runs - runs0
+            r = obj.data - obj.vector(model)
+            rss = float(r @ r)
+            if rss < best_rss:
+                best, best_rss = u[j], rss
+        if best is not None:
+            c.theta0 = c.theta0.copy()
+            c.theta0[j] = best
+
+
+def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
+    """Run at theta0 and the sensitivities: the secant to the nominal run if possible, else forward differences.
+
+    A declared grid (``grid_start``) first moves theta0 to its best value."""
+    sim = dict(c.spec.simulation)
+    grid_runs = 0
+    if c.spec.grid:
+        grid_start(c, runner, obj)
+        grid_runs = c.runs
     runs0 = runner.runs
     model, dt = runner.run({c.name: c.parameters(c.theta0)}, sim, f"{c.name}: start values")
     y_start = obj.vector(model)
     c.offset = y_start - y0
     c.run_s = dt
-    c.runs = runner.runs - runs0           # plant runs actually made (an effect on the measurement makes none)
+    c.runs = grid_runs + runner.runs - runs0   # plant runs actually made (an effect on the measurement makes none)
     if len(c.fitted) == 1 and c.fitted[0] in c.spec.null:
         u_null = c.spec.null[c.fitted[0]] / c.scale[0]
         c.J = (c.offset / (c.theta0[0] - u_null))[:, None]
