@@ -30,7 +30,20 @@ Hidden effects, each in another form than delta_twin.effects' (``Effects``):
 * motor viscous friction: a load torque -b dq_k on each crank (the motor supplies it);
 * encoder offset: a constant added to motor k's recorded angle (measurement only);
 * torque gain (an effect in no library of ours, for the "unexplained" case): drive k reports
-  gain_k x its true torque (a torque constant off its data sheet; measurement only).
+  gain_k x its true torque (a torque constant off its data sheet; measurement only);
+* elastic rods (``rod_elements`` > 0): each of the six rods a chain of Exudyn's 3D ANCF cable
+  elements (``ObjectANCFCable``: nonlinear Euler-Bernoulli beams in absolute nodal coordinates,
+  position and slope at each node; bending *and* stretching, EI and EA of the solid section of
+  ``robot.rod.diameter_m`` with E = ``robot.material.youngs_modulus_Pa`` x ``rod_stiffness_scale``,
+  the rod mass spread along it, no torsion: a cable's ends are balls), joined to the crank and the
+  platform by the same spherical joints at its end nodes. Damping of its own form: Kelvin-Voigt
+  material damping, stress = E (strain + eta d(strain)/dt) in bending and stretching alike (Exudyn's
+  d_K = eta EI, d_eps = eta EA), where our effect has discrete dampers on its bending joints only.
+  The rods start in their static sag under gravity, as ours do (reached by holding the cranks still
+  for SETTLE_S with heavy damping before t = 0: Exudyn's static solver does not converge here).
+  CHOSEN: 4 elements per rod (``rod_elements``; what the tests use): on S2 the torques move by at
+  most 1.0 N m with 8 elements and 0.55 N m with half the step, against deviations from the rigid
+  run of up to 65 N m (2 elements: 11 N m); the 0.22 s motion takes about 4.5 s (8 elements 7 s).
 
 Sensors: the same noise model as the project's synthetic recordings (19-bit encoder
 quantisation, 2e-3 rad/s rate noise, 0.2 N m torque noise, 10 um tracker noise, 5e-4 m/s, 0.05
@@ -46,8 +59,9 @@ from pathlib import Path
 import numpy as np
 
 import exudyn as exu
-from exudyn.itemInterface import (LoadTorqueVector, MarkerBodyPosition, MarkerBodyRigid, ObjectGround,
-                                  ObjectJointGeneric, ObjectJointSpherical, SensorBody, SensorObject)
+from exudyn.itemInterface import (LoadMassProportional, LoadTorqueVector, MarkerBodyMass, MarkerBodyPosition,
+                                  MarkerBodyRigid, MarkerNodePosition, NodePointSlope1, ObjectANCFCable, ObjectGround,
+                                  ObjectJointGeneric, ObjectJointSpherical, SensorBody, SensorObject, VObjectANCFCable)
 from exudyn.rigidBodyUtilities import RigidBodyInertia
 
 from delta_twin.core.robot import RobotParams
@@ -79,11 +93,42 @@ class Effects:
     viscous_N_m_s: float = 0.0
     encoder_offset_rad: tuple = (0.0, 0.0, 0.0)
     torque_gain: tuple = (1.0, 1.0, 1.0)   # measured / true driving torque per drive (in no library of ours)
+    rod_elements: int = 0                  # ANCF cable elements per rod (0: rigid rods)
+    rod_stiffness_scale: float = 1.0       # E of the elastic rods / the robot's E (bending and stretching)
+    rod_axial_scale: float = 1.0           # EA / (E A) of the elastic rods: > 1 stiffens the stretching alone (a probe)
+    #: Kelvin-Voigt retardation time eta [s]; None: the rod's first free-free Euler-Bernoulli mode gets a 1 %
+    #: damping ratio (zeta = eta omega / 2: the amount config/effects.yaml gives ours, in another form)
+    rod_retardation_s: float | None = None
 
     @property
     def mu_r_m(self) -> float:
         """mu_k r [m]: the friction lever at speed (what diagnose's fit identifies)."""
         return self.mu_dynamic * self.friction_r_m
+
+
+#: beta_1 L of the free-free Euler-Bernoulli beam (first root of cos x cosh x = 1)
+FREE_FREE_BETA1_L = 4.730040745
+#: CHOSEN: the damping ratio of the rod's first free-free bending mode the default retardation time gives
+#: (1 %, the value config/effects.yaml's flexibility.damping_ratio gives ours)
+ROD_DAMPING_RATIO = 0.01
+#: CHOSEN: settling into the static sag before t = 0: 50 ms with a retardation time of 7 ms (the rods' ~33 Hz robot
+#: mode then at a damping ratio of about 0.7: its amplitude falls by e^-7 in that time)
+SETTLE_S = 0.05
+SETTLE_RETARDATION_S = 7e-3
+
+
+def rod_section(robot: RobotParams, effects: Effects) -> dict:
+    """The elastic rods' section data [SI]: EI, EA, mass per length, the first free-free bending frequency
+    (Euler-Bernoulli, [Hz]) and the Kelvin-Voigt retardation time eta [s]."""
+    d, L = robot.rod_diameter_m, robot.rod_length_m
+    E = robot.youngs_modulus_Pa * effects.rod_stiffness_scale
+    EI, EA = E * math.pi * d**4 / 64, E * math.pi * d**2 / 4 * effects.rod_axial_scale
+    mu = robot.rod_mass_kg / L
+    f1 = FREE_FREE_BETA1_L**2 / (2 * math.pi * L**2) * math.sqrt(EI / mu)
+    eta = (2 * ROD_DAMPING_RATIO / (2 * math.pi * f1) if effects.rod_retardation_s is None
+           else float(effects.rod_retardation_s))
+    return {"EI_N_m2": EI, "EA_N": EA, "mass_per_length_kg_m": mu, "free_free_f1_Hz": f1, "retardation_s": eta,
+            "damping_ratio_f1": eta * math.pi * f1, "axial_stiffness_N_m": EA / L}
 
 
 @dataclass(frozen=True)
@@ -169,6 +214,9 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     """Build the Exudyn model of the robot, drive it along the motion, return its outputs at every step."""
     g = robot.gravity_m_s2
     grav = [0.0, 0.0, -g]
+    if effects.rod_elements and effects.friction_r_m:
+        raise ValueError("Exudyn engine: joint friction acts on rigid rods only (a cable carries no torque)")
+    section = rod_section(robot, effects) if effects.rod_elements else {}
     geo = DeltaGeometry(robot)
     R, r, l1, L, s = (robot.base_radius_m, robot.platform_radius_m, robot.crank_length_m, robot.rod_length_m,
                       robot.rod_spacing_m)
@@ -180,9 +228,10 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     mbs = SC.AddSystem()
     ground = mbs.AddObject(ObjectGround())
 
-    cranks, crank_joints, rods = [], [], []
+    cranks, crank_joints, rods, cables = [], [], [], []
     balls, ball_generic = [], []            # balls: (rod body, crank or platform body, joint); generic joint?
     motion_offsets = []
+    holding = {"on": False}             # True while the elastic rods settle: the cranks held at the start pose
     for k in range(3):
         x = geo.crank_axis(k, q0[k])
         Rc = np.column_stack([x, np.cross(geo.a[k], x), geo.a[k]])               # crank frame: x along, z = axis
@@ -198,10 +247,14 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         m_crank = mbs.AddMarker(MarkerBodyRigid(bodyNumber=b, localPosition=[-0.5 * l1, 0.0, 0.0]))
 
         def offset(mbs_, t, item, params, k=k):
+            if holding["on"]:
+                return [0.0] * 6
             qk, _, _ = motion.at(t)
             return [0.0, 0.0, 0.0, 0.0, 0.0, float(qk[k] - q0[k])]
 
         def offset_t(mbs_, t, item, params, k=k):
+            if holding["on"]:
+                return [0.0] * 6
             _, dqk, _ = motion.at(t)
             return [0.0, 0.0, 0.0, 0.0, 0.0, float(dqk[k])]
 
@@ -237,14 +290,21 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
             d = socket - ball
             assert abs(np.linalg.norm(d) - L) < 1e-9
             Rr = _frame_x(d, geo.a[k])
+            x_crank = geo.crank_axis(k, q0[k])
+            Rc = np.column_stack([x_crank, np.cross(geo.a[k], x_crank), geo.a[k]])
+            local_crank = Rc.T @ (ball - (R * geo.u[k] + 0.5 * l1 * x_crank))
+            if effects.rod_elements:
+                ends = _elastic_rod(mbs, ball, socket, effects.rod_elements, section, grav, cables)
+                m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
+                mbs.AddObject(ObjectJointSpherical(markerNumbers=[ends[0], m2]))
+                m4 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=plat, localPosition=list(socket - (p0 + c))))
+                mbs.AddObject(ObjectJointSpherical(markerNumbers=[ends[1], m4]))
+                continue
             inertia = RigidBodyInertia(robot.rod_mass_kg, _cyl(robot.rod_mass_kg, L, robot.rod_diameter_m / 2),
                                        inertiaTensorAtCOM=True)
             rb = mbs.CreateRigidBody(inertia=inertia, referencePosition=list(0.5 * (ball + socket)),
                                      referenceRotationMatrix=Rr, gravity=grav, show=False)
             rods.append(rb)
-            x_crank = geo.crank_axis(k, q0[k])
-            Rc = np.column_stack([x_crank, np.cross(geo.a[k], x_crank), geo.a[k]])
-            local_crank = Rc.T @ (ball - (R * geo.u[k] + 0.5 * l1 * x_crank))
             if LOCK_ROD_SPIN:
                 # a universal joint at the crank: the ball's three translations and the rod's spin relative
                 # to the crank locked (rotation about the rod's axis x), the two bending rotations free
@@ -321,6 +381,10 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         sens[name] = mbs.AddSensor(SensorBody(bodyNumber=plat, localPosition=list(P_local), outputVariableType=ovt,
                                               storeInternal=True, writeToFile=False))
     mbs.Assemble()
+    if effects.rod_elements:
+        holding["on"] = True
+        _settle(mbs, cables, section, step_s, SPECTRAL_RADIUS)
+        holding["on"] = False
 
     settings = exu.SimulationSettings()
     n_steps = int(round((motion.t_end_s - 0.0) / step_s))
@@ -364,7 +428,58 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         # negative torques, as shared/measurement-format.md says (the test checks it against our plant)
         tau[:, k] = data(sens["torque"][k])[:, 3]
     return EngineRun(t, q, dq, tau, data(sens["p"])[:, 1:], data(sens["v"])[:, 1:], data(sens["a"])[:, 1:],
-                     {"n_steps": n_steps, "step_s": step_s, "engine": f"exudyn {exu.__version__}"})
+                     {"n_steps": n_steps, "step_s": step_s, "engine": f"exudyn {exu.__version__}",
+                      "rod_section": section, "rod_elements": effects.rod_elements})
+
+
+def _elastic_rod(mbs, a, b, n, section, grav, cables):
+    """A rod from a to b as n ANCF cable elements (gravity on their mass); the markers of its two end nodes."""
+    d = (b - a) / np.linalg.norm(b - a)
+    nodes = [mbs.AddNode(NodePointSlope1(referenceCoordinates=list(a + (b - a) * i / n) + list(d)))
+             for i in range(n + 1)]
+    le = float(np.linalg.norm(b - a)) / n
+    eta = section["retardation_s"]
+    for i in range(n):
+        cable = mbs.AddObject(ObjectANCFCable(nodeNumbers=[nodes[i], nodes[i + 1]], length=le,
+                                              massPerLength=section["mass_per_length_kg_m"],
+                                              bendingStiffness=section["EI_N_m2"],
+                                              axialStiffness=section["EA_N"],
+                                              bendingDamping=eta * section["EI_N_m2"],
+                                              axialDamping=eta * section["EA_N"],
+                                              visualization=VObjectANCFCable(show=False)))
+        cables.append(cable)
+        mbs.AddLoad(LoadMassProportional(markerNumber=mbs.AddMarker(MarkerBodyMass(bodyNumber=cable)),
+                                         loadVector=list(grav)))
+    return (mbs.AddMarker(MarkerNodePosition(nodeNumber=nodes[0])),
+            mbs.AddMarker(MarkerNodePosition(nodeNumber=nodes[-1])))
+
+
+def _settle(mbs, cables, section, step_s, spectral_radius):
+    """The rods' static sag at the start pose, reached dynamically: SETTLE_S of holding the cranks still with the cables'
+    material damping raised to SETTLE_RETARDATION_S (the rods' robot mode then critically damped), then the
+    damping put back and the dynamics started from the settled state at rest (Exudyn's static solver does not
+    converge on this model: its first Newton step leaves the assembly)."""
+    for cable in cables:
+        mbs.SetObjectParameter(cable, "bendingDamping", SETTLE_RETARDATION_S * section["EI_N_m2"])
+        mbs.SetObjectParameter(cable, "axialDamping", SETTLE_RETARDATION_S * section["EA_N"])
+    st = exu.SimulationSettings()
+    n = int(round(SETTLE_S / step_s))
+    st.timeIntegration.numberOfSteps = n
+    st.timeIntegration.startTime = 0.0
+    st.timeIntegration.endTime = n * step_s
+    st.timeIntegration.verboseMode = 0
+    st.timeIntegration.generalizedAlpha.spectralRadius = spectral_radius
+    st.timeIntegration.generalizedAlpha.computeInitialAccelerations = True
+    st.solution.file.write = False
+    if not mbs.SolveDynamic(st, solverType=exu.DynamicSolverType.GeneralizedAlpha):
+        raise RuntimeError("Exudyn: settling the elastic rods in their sag did not converge")
+    eta = section["retardation_s"]
+    for cable in cables:
+        mbs.SetObjectParameter(cable, "bendingDamping", eta * section["EI_N_m2"])
+        mbs.SetObjectParameter(cable, "axialDamping", eta * section["EA_N"])
+    cur, ini = exu.ConfigurationType.Current, exu.ConfigurationType.Initial
+    mbs.systemData.SetODE2Coordinates(mbs.systemData.GetODE2Coordinates(cur), ini)
+    mbs.systemData.SetODE2Coordinates_t(np.zeros(mbs.systemData.ODE2Size()), ini)
 
 
 

@@ -1,0 +1,174 @@
+"""Flexible rods as real beams (issue 9 item 3, the flexible case of item 6): the independent engine's
+rods are Exudyn ANCF cables (nonlinear beams that bend *and* stretch, Kelvin-Voigt material damping),
+ours are rigid finite elements that bend only (effects/flexibility.py).
+
+What holds, and is asserted here:
+
+* on S2 the two agree in size: torque deviations from the rigid run of the same order and frequency;
+  the engine's tool point sits further off, by the rods' quasi-static stretch under their forces
+  (EA / L with the rigid robot's rod forces), which our inextensible rods cannot give; with the
+  engine's stretching stiffened tenfold the torques agree to a few per cent;
+* diagnose (rigid model, flexibility among the candidates) names flexibility and fits the rods'
+  stiffness within a few per cent, from a bag and from a CSV; the residual it leaves is the stretch:
+  r_P's is the quasi-static stretch estimate, the verdict "unexplained" naming r_P; on the engine
+  with its stretching stiffened tenfold the same diagnosis explains the torques and r_P (at most the
+  platform's acceleration, with a tenth of the stretching left, stands out still), stiffness and
+  damping ratio within 20 %.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/: the engines package
+
+from engines.exudyn_delta import Effects, Motion, build_and_run, record  # noqa: E402
+
+from delta_twin.core.trajectory import JointCommand  # noqa: E402
+from delta_twin.io.config import config_dir, load_config  # noqa: E402
+from delta_twin.io.measurement import load_measurement  # noqa: E402
+from delta_twin.plant.loop import Plant  # noqa: E402
+from delta_twin.testing.synthetic import write_bag, write_csv  # noqa: E402
+from delta_twin.twin.compare import residuals  # noqa: E402
+from delta_twin.twin.diagnose import diagnose  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
+CANDIDATES = ["flexibility", "friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction",
+              "encoder_offset"]
+TORQUES = ("TA", "TB", "TC")
+T_JOINT = np.arange(0, 221) * 1e-3                 # the 1 kHz joint stamps of the 0.22 s record [s]
+BEAMS = Effects(rod_elements=4)                    # the rods as config/robot.yaml states them, as beams
+STIFF_AXIAL = Effects(rod_elements=4, rod_axial_scale=10.0)   # a probe: stretching 10 x stiffer, bending as stated
+SOFT = Effects(rod_elements=4, rod_stiffness_scale=0.7)       # rods 30 % softer (bending and stretching)
+RUNS: dict = {}
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config([])
+
+
+@pytest.fixture(scope="module")
+def engine(cfg):
+    runs = {}
+
+    def get(effects):
+        if effects not in runs:
+            runs[effects] = build_and_run(cfg.robot, Motion(), effects)
+        return runs[effects]
+    return get
+
+
+def _ours(cfg, t, scenario=None):
+    command = JointCommand(t, *Motion().at(t))
+    model = load_config([config_dir() / "scenarios" / f"{scenario}.yaml"]) if scenario else cfg
+    return Plant.from_config(model).run(command, t_out=t)
+
+
+def _at(run, t):
+    return np.clip(np.searchsorted(run.t, t - 0.5 * run.info["step_s"]), 0, len(run.t) - 1)
+
+
+def rod_stretch_offset(cfg, t) -> np.ndarray:
+    """(N, 3) [m]: how far P moves when the six rods stretch quasi-statically under the rigid robot's rod
+    forces, delta_L = N L / (E A): u_i . (dP + dtheta x s_i) = delta_L_i over the six rods (u_i the rod's
+    direction, s_i its platform ball from P), solved for the platform's translation dP and small rotation."""
+    rigid = _ours(cfg, t)
+    robot = cfg.robot
+    ea_per_l = robot.youngs_modulus_Pa * np.pi * robot.rod_diameter_m**2 / 4 / robot.rod_length_m
+    forces, balls = rigid.info["joint_forces_N"], rigid.info["balls_m"]
+    out = np.zeros((len(t), 3))
+    for n in range(len(t)):
+        rows, rhs = [], []
+        for i in range(6):                          # model.spherical order: per rod, crank end then platform end
+            b1, b2 = balls[n, 2 * i], balls[n, 2 * i + 1]
+            u = (b2 - b1) / np.linalg.norm(b2 - b1)
+            tension = 0.5 * (forces[n, 2 * i + 1] @ u - forces[n, 2 * i] @ u)
+            rows.append(np.concatenate([u, np.cross(b2 - rigid.p[n], u)]))
+            rhs.append(tension / ea_per_l)
+        out[n] = np.linalg.solve(np.array(rows), np.array(rhs))[:3]
+    return out
+
+
+def _rms(x, axis=0):
+    return np.sqrt(np.mean(np.asarray(x) ** 2, axis=axis))
+
+
+def test_the_beam_engine_agrees_with_our_flexible_rods_in_size_and_stretches(cfg, engine):
+    """S2: our RFE rods against the engine's beams, both as deviations from their own rigid run."""
+    i = _at(engine(Effects()), T_JOINT)
+    rigid_e, beams = engine(Effects()), engine(BEAMS)
+    rigid_o, ours = _ours(cfg, T_JOINT), _ours(cfg, T_JOINT, "S2")
+    d_e = beams.tau[i] - rigid_e.tau[i]
+    d_o = ours.tau - rigid_o.tau
+    for k, ch in enumerate(TORQUES):
+        assert 0.7 < np.abs(d_e[:, k]).max() / np.abs(d_o[:, k]).max() < 1.6, ch
+        assert 0.8 < _rms(d_e[:, k]) / _rms(d_o[:, k]) < 1.4, ch
+        f = np.fft.rfftfreq(len(T_JOINT), 1e-3)
+        spectrum = [np.abs(np.fft.rfft(x - x.mean())) for x in (d_e[:, k], d_o[:, k])]
+        assert f[np.argmax(spectrum[0])] == f[np.argmax(spectrum[1])], ch    # the rods' ringing, ~32-36 Hz
+    # both start in the rods' static sag: the same torques at rest (within a tenth of the drives' noise)
+    np.testing.assert_allclose(d_e[0], d_o[0], atol=0.1)
+    # P: the engine's rods stretch, ours do not; what the engine adds is their quasi-static stretch
+    stretch = rod_stretch_offset(cfg, T_JOINT)
+    extra = (beams.p[i] - rigid_e.p[i]) - (ours.p - rigid_o.p)
+    assert np.all(np.abs(stretch).max(axis=0) > 3 * np.abs(ours.p - rigid_o.p).max(axis=0))   # it dominates P
+    assert np.all(_rms(extra - stretch) < 0.25 * _rms(stretch))
+    # with the engine's stretching ten times stiffer, the torques agree to a few per cent of the deviation
+    stiff = engine(STIFF_AXIAL)
+    d_s = stiff.tau[i] - rigid_e.tau[i]
+    assert np.all(np.abs(d_s - d_o).max(axis=0) < 0.1 * np.abs(d_o).max())       # 2.4-3.7 N m of 56 N m
+    assert np.all(np.abs(d_e - d_o).max(axis=0) > 3 * np.abs(d_s - d_o).max(axis=0))   # the rest was stretching
+
+
+def _recording(engine, tmp_path_factory, effects, seed):
+    run = engine(effects)
+    m = record(run, Motion(), effects, seed=seed)
+    folder = tmp_path_factory.mktemp("beams")
+    return {"bag": write_bag(folder / "rec", m), "csv": write_csv(folder / "rec.csv", m)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("form", ["bag", "csv"])
+def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_leaves_their_stretch(
+        cfg, engine, tmp_path_factory, form):
+    """Rods 30 % softer than stated, beams that stretch: flexibility named, its stiffness fitted; the rest is
+    the stretch our rods lack: r_P's residual is the quasi-static stretch, and the verdict says unexplained."""
+    files = _recording(engine, tmp_path_factory, SOFT, 301)
+    m = load_measurement(files[form])
+    d = diagnose(m, cfg, candidates=CANDIDATES, run_cache=RUNS)
+    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
+    fitted = d.selected_parameters["flexibility"]
+    assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.05)
+    for ch in TORQUES:       # most of the torque residual explained, not all of it
+        assert d.residual_rms_final[ch] < 0.35 * d.residual_rms_before[ch], ch
+        assert d.residual_rms_final[ch] > 3 * d.noise_floor[ch], ch
+    assert d.verdict == "unexplained"
+    assert not d.standing_out["r_P.z"]["explained"]
+    # what is left of r_P is the rods' stretch under their forces (E x 0.7: the stretch / 0.7)
+    res = residuals(m, d.final_model, windows=False)["r_P"]
+    stretch = rod_stretch_offset(cfg, res.t) / SOFT.rod_stiffness_scale
+    assert np.all(_rms(res.residual - stretch) < 0.5 * _rms(res.residual))
+    assert np.all(_rms(res.residual - stretch) < 2.0 * np.array(list(res.axis_noise_floor.values())))
+
+
+@pytest.mark.slow
+def test_diagnose_explains_beams_whose_stretching_is_stiffened(cfg, engine, tmp_path_factory):
+    """The probe: the same beams with their stretching ten times stiffer: torques explained, stiffness and damping
+    fitted (the damping ratio of the rod's first free-free mode that the engine's Kelvin-Voigt damping gives)."""
+    files = _recording(engine, tmp_path_factory, STIFF_AXIAL, 302)
+    d = diagnose(load_measurement(files["bag"]), cfg, candidates=CANDIDATES, run_cache=RUNS)
+    assert d.selected == ["flexibility"]
+    # every torque and position block explained; what may stand out still is the platform's acceleration (a
+    # tenth of the stretching is left: 1.9 x its noise floor on a_P.z with this seed, explained with others)
+    for key, block in d.standing_out.items():
+        if not block["explained"]:
+            assert key.startswith("a_P") and block["ratio_after"] < 2.5, (key, block)
+    assert all(d.standing_out[ch]["explained"] for ch in TORQUES)
+    fitted = d.selected_parameters["flexibility"]
+    truth = engine(STIFF_AXIAL).info["rod_section"]
+    assert 1 / fitted["compliance_scale"] == pytest.approx(1.0, rel=0.05)
+    assert fitted["damping_ratio"] == pytest.approx(truth["damping_ratio_f1"], rel=0.2)
+    for ch in TORQUES:
+        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
