@@ -52,7 +52,12 @@ Torsion is rigid: the crank-side universal joint locks the rod's spin (an axisym
 spin carries no dynamics), the bending joints are universal joints without a spin axis, and
 the first torsion mode of a 20 mm steel rod (free-free f = (1 / 2L) sqrt(G / rho), about
 1.4 kHz) lies far above the paper's 250 Hz cut-off. Axial stretching is rigid as well (first
-axial mode about 2.3 kHz).
+axial mode about 2.3 kHz). That is a limit, not a detail: a rod stretches by N L / (E A) under its
+axial force N (E A / L = 6.0e7 N/m; on S2 the rods carry -1.8 to +1.5 kN, up to 30 um each), which
+moves P by up to 55 / 56 / 118 um (x / y / z) where the bending moves it by 14 um. An independent
+engine whose rods are beams that stretch (tests/engines/exudyn_delta.py, ANCF cables) shows exactly
+that offset, and torques off ours by up to 24 N m (3.7 N m with its stretching made 10 x stiffer);
+tests/integration/test_independent_engine_beams.py keeps the figures.
 
 Rod mass (a consequence of the paper's inconsistent data)
 ---------------------------------------------------------
