@@ -26,12 +26,6 @@ SERIAL_MARGIN = 0.05
 PARALLEL_MARGIN = 0.02
 
 
-def _cross3(a, b):
-    """a x b for (N, 3) arrays (numpy's cross moves axes about: slower on many small vectors)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
-
-
 def arm_frames() -> tuple[np.ndarray, np.ndarray]:
     """u_k (radial) and a_k (motor axis) as (3, 3) arrays, one row per arm."""
     c, s = np.cos(ARM_ANGLES_RAD), np.sin(ARM_ANGLES_RAD)
@@ -160,13 +154,18 @@ class DeltaKinematics:
         """
         t_s = np.asarray(t_s, dtype=float)
         q_rad = np.atleast_2d(np.asarray(q_rad, dtype=float))
-        p = self.forward_many(q_rad, strict=False)
-        assembled = np.all(np.isfinite(p), axis=1)
-        w = self._rod_vectors_many(q_rad, np.where(assembled[:, None], p, 0.0))
-        dc = (-self.l1 * np.sin(q_rad))[..., None] * self.u - (self.l1 * np.cos(q_rad))[..., None] * Z
-        norms = np.linalg.norm(w, axis=2)
-        serial = np.einsum("nij,nij->ni", w, dc) / (norms * self.l1)
-        parallel = np.abs(np.linalg.det(w / norms[..., None]))
+        qT = np.ascontiguousarray(q_rad.T)
+        cq, sq = np.cos(qT), np.sin(qT)
+        c = self._centres_by_arm(cq, sq)
+        pc = self._forward_by_arm(c, strict=False)
+        assembled = np.isfinite(pc[0]) & np.isfinite(pc[1]) & np.isfinite(pc[2])
+        w = tuple(np.where(assembled, pc[i], 0.0) - c[i] for i in range(3))      # rod vectors (3 arms, N)
+        dc = (-self.l1 * sq * self.u[:, 0, None], -self.l1 * sq * self.u[:, 1, None], -self.l1 * cq)
+        norms = np.sqrt(_dot3(w, w))
+        serial = (_dot3(w, dc) / (norms * self.l1)).T                            # (N, 3 arms)
+        unit = tuple(x / norms for x in w)
+        w0, w1, w2 = (tuple(x[k] for x in unit) for k in range(3))
+        parallel = np.abs(_dot3(w0, _cross_c(w1, w2)))                           # |det| of the unit rod directions
         crossed = np.zeros_like(serial, dtype=bool)
         crossed[1:] = np.sign(serial[1:]) != np.sign(serial[:-1])
         bad_arm = crossed | (np.abs(serial) < SERIAL_MARGIN)
@@ -186,36 +185,37 @@ class DeltaKinematics:
                               f"three arms become coplanar (parallel singularity) at motor angles {deg} deg")
 
     # -- many samples at once: (N, 3) motor motion, vectorised over N (the plant's kinematic analysis) --
-    def _centres_many(self, q: np.ndarray) -> np.ndarray:
-        """Sphere centres (N, 3 arms, 3) for motor angles q (N, 3) [rad]."""
-        return (self.l0 + self.l1 * np.cos(q))[..., None] * self.u - (self.l1 * np.sin(q))[..., None] * Z
+    # Worked component by component, each component an array with the samples last ((3 arms, N) or (N,)):
+    # every numpy call then runs over the samples (on (N, 3) arrays it would loop over 3 at a time).
+    def _centres_by_arm(self, cq, sq):
+        """Sphere centres by component, each (3 arms, N), from cos q and sin q (3, N)."""
+        rho = self.l0 + self.l1 * cq
+        return rho * self.u[:, 0, None], rho * self.u[:, 1, None], -self.l1 * sq
 
-    def forward_many(self, q_rad: np.ndarray, strict: bool = True) -> np.ndarray:
-        """P [m] (N, 3) for motor angles (N, 3) [rad]: ``forward`` for every row at once.
-
-        ``strict=False``: rows without an assembly are NaN instead of an error."""
-        q = np.atleast_2d(np.asarray(q_rad, dtype=float))
-        c = self._centres_many(q)
-        e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
-        n = np.cross(e1, e2)
-        norm_n = np.linalg.norm(n, axis=1)
+    def _forward_by_arm(self, c, strict: bool, q=None):
+        """The platform centre (three (N,) arrays) from the sphere centres c (``_centres_by_arm``): the
+        trilateration of ``forward`` for every sample. ``strict=False``: NaN where there is no assembly."""
+        c0, c1, c2 = (tuple(x[k] for x in c) for k in range(3))
+        e1, e2 = _sub3(c1, c0), _sub3(c2, c0)
+        n = _cross_c(e1, e2)
+        norm_n = np.sqrt(_dot3(n, n))
         if not strict:
             norm_n = np.where(norm_n < 1e-12, np.nan, norm_n)
         elif np.any(norm_n < 1e-12):
             i = int(np.argmax(norm_n < 1e-12))
             raise KinematicsError(f"forward kinematics: degenerate crank configuration q = {np.degrees(q[i])} deg")
-        b1 = 0.5 * np.einsum("ij,ij->i", e1, c[:, 1] + c[:, 0])
-        b2 = 0.5 * np.einsum("ij,ij->i", e2, c[:, 2] + c[:, 0])
+        b1 = 0.5 * _dot3(e1, _add3(c1, c0))
+        b2 = 0.5 * _dot3(e2, _add3(c2, c0))
         # the minimum-norm solution of [e1; e2] x = b (what lstsq gives per sample): A^T (A A^T)^-1 b,
         # with the 2 x 2 Gram matrix inverted in closed form (its determinant is |e1 x e2|^2 > 0)
-        g11, g12, g22 = (np.einsum("ij,ij->i", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+        g11, g12, g22 = _dot3(e1, e1), _dot3(e1, e2), _dot3(e2, e2)
         det = g11 * g22 - g12 * g12
         y1, y2 = (g22 * b1 - g12 * b2) / det, (g11 * b2 - g12 * b1) / det
-        x0 = y1[:, None] * e1 + y2[:, None] * e2
-        d = n / norm_n[:, None]
-        w = x0 - c[:, 0]
-        bq = np.einsum("ij,ij->i", w, d)
-        disc = bq * bq - (np.einsum("ij,ij->i", w, w) - self.L**2)
+        x0 = tuple(y1 * e1[i] + y2 * e2[i] for i in range(3))
+        d = tuple(x / norm_n for x in n)
+        w = _sub3(x0, c0)
+        bq = _dot3(w, d)
+        disc = bq * bq - (_dot3(w, w) - self.L**2)
         if not strict:
             disc = np.where(disc < 0, np.nan, disc)
         elif np.any(disc < 0):
@@ -224,42 +224,62 @@ class DeltaKinematics:
                 f"forward kinematics: motor angles {np.round(np.degrees(q[i]), 3).tolist()} deg "
                 "leave the rods unable to meet (no assembly)")
         root = np.sqrt(disc)
-        low = np.where(d[:, 2] > 0, -bq - root, -bq + root)           # the solution below the base
-        return x0 + low[:, None] * d + self.tool
+        low = np.where(d[2] > 0, -bq - root, -bq + root)              # the solution below the base
+        return tuple(x0[i] + low * d[i] for i in range(3))
 
-    def _rod_vectors_many(self, q, p):
-        """w_k = platform centre - sphere centre k (N, 3, 3): the rod direction of each arm times L."""
-        return (p - self.tool)[:, None, :] - self._centres_many(q)
+    def forward_many(self, q_rad: np.ndarray, strict: bool = True) -> np.ndarray:
+        """P [m] (N, 3) for motor angles (N, 3) [rad]: ``forward`` for every row at once.
 
-    def _rates_many(self, q_rad, p_m):
-        """Rod vectors w (N, 3, 3), the inverse of the matrix of their rows (Cramer: cross products, one for
-        both velocity and acceleration), the crank tips' derivatives in q and jq = w_k . dc_k/dq_k."""
-        w = self._rod_vectors_many(q_rad, p_m)
-        w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
-        cols = np.stack([_cross3(w1, w2), _cross3(w2, w0), _cross3(w0, w1)], axis=2)   # adjugate, by columns
-        inv = cols / np.einsum("ij,ij->i", w0, cols[:, :, 0])[:, None, None]
-        s, c = np.sin(q_rad)[..., None], np.cos(q_rad)[..., None]
-        dc = -self.l1 * (s * self.u + c * Z)
-        ddc = -self.l1 * (c * self.u - s * Z)
-        return w, inv, dc, ddc, np.einsum("nij,nij->ni", w, dc)
+        ``strict=False``: rows without an assembly are NaN instead of an error."""
+        q = np.atleast_2d(np.asarray(q_rad, dtype=float))
+        qT = np.ascontiguousarray(q.T)
+        pc = self._forward_by_arm(self._centres_by_arm(np.cos(qT), np.sin(qT)), strict, q)
+        return np.stack([pc[i] + self.tool[i] for i in range(3)], axis=1)
 
-    def velocity_many(self, q_rad, dq_rad_s, p_m, _rates=None) -> np.ndarray:
-        """dP/dt [m/s] (N, 3), as ``velocity`` row by row."""
-        _w, inv, _dc, _ddc, jq = self._rates_many(q_rad, p_m) if _rates is None else _rates
-        return np.einsum("nij,nj->ni", inv, jq * dq_rad_s)
-
-    def acceleration_many(self, q_rad, dq_rad_s, ddq_rad_s2, p_m, v_m_s, _rates=None) -> np.ndarray:
-        """d2P/dt2 [m/s^2] (N, 3), as ``acceleration`` row by row."""
-        w, inv, dc, ddc, jq = self._rates_many(q_rad, p_m) if _rates is None else _rates
-        wdot = v_m_s[:, None, :] - dc * dq_rad_s[..., None]
-        rhs = (jq * ddq_rad_s2 + np.einsum("nij,nij->ni", w, ddc) * dq_rad_s**2
-               - np.einsum("nij,nij->ni", wdot, wdot))
-        return np.einsum("nij,nj->ni", inv, rhs)
+    def motion_by_arm(self, qT, dqT, ddqT, cq=None, sq=None):
+        """The platform centre's position, velocity and acceleration, each three (N,) arrays, for motor
+        motion by arm (3, N) (cos q and sin q if at hand): the vectorised core of ``motion``."""
+        cq = np.cos(qT) if cq is None else cq
+        sq = np.sin(qT) if sq is None else sq
+        c = self._centres_by_arm(cq, sq)
+        pc = self._forward_by_arm(c, True, qT.T)
+        # rod vectors w_k = pc - centre_k (rows of the velocity equations W dP = jq dq), the crank tips'
+        # derivatives in q, and W^-1 by columns (Cramer: its adjugate over its determinant)
+        w = tuple(pc[i] - c[i] for i in range(3))
+        dc = (-self.l1 * sq * self.u[:, 0, None], -self.l1 * sq * self.u[:, 1, None], -self.l1 * cq)
+        ddc = (-self.l1 * cq * self.u[:, 0, None], -self.l1 * cq * self.u[:, 1, None], self.l1 * sq)
+        w0, w1, w2 = (tuple(x[k] for x in w) for k in range(3))
+        cols = (_cross_c(w1, w2), _cross_c(w2, w0), _cross_c(w0, w1))
+        inv_det = 1.0 / _dot3(w0, cols[0])
+        inv = tuple(np.stack([cols[0][i], cols[1][i], cols[2][i]]) * inv_det for i in range(3))
+        jq = _dot3(w, dc)
+        rhs = jq * dqT
+        V = tuple((inv[i] * rhs).sum(axis=0) for i in range(3))
+        wdot = tuple(V[i] - dc[i] * dqT for i in range(3))
+        rhs = jq * ddqT + _dot3(w, ddc) * (dqT * dqT) - _dot3(wdot, wdot)
+        A = tuple((inv[i] * rhs).sum(axis=0) for i in range(3))
+        return pc, V, A
 
     def motion(self, q, dq, ddq):
         """P, dP/dt, d2P/dt2 for sampled motor motion (N, 3) arrays (vectorised over the samples)."""
-        q, dq, ddq = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, dq, ddq))
-        P = self.forward_many(q)
-        rates = self._rates_many(q, P)
-        V = self.velocity_many(q, dq, P, rates)
-        return P, V, self.acceleration_many(q, dq, ddq, P, V, rates)
+        qT, dqT, ddqT = (np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=float)).T) for x in (q, dq, ddq))
+        pc, V, A = self.motion_by_arm(qT, dqT, ddqT)
+        return (np.stack([pc[i] + self.tool[i] for i in range(3)], axis=1), np.stack(V, axis=1),
+                np.stack(A, axis=1))
+
+
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross_c(a, b):
+    """a x b for vectors given by their components (arrays over the samples)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _add3(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+def _sub3(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])

@@ -114,6 +114,11 @@ class RigidMotion:
     ``joint_angular_velocity`` (N, 12, 3): omega_rod - omega_socket_body at each joint [rad/s];
     ``joint_forces`` (N, 12, 3): the force on the ball (rod) at each joint [N]; both in the order of
     ``model.spherical`` (arm, rod, crank side then platform side).
+
+    Joint forces that depend on the effects' own loads (friction) are found by repeated substitution:
+    ``rigid_loads`` is called once per pass with the same motion and the latest ``joint_forces``, and
+    ``extras`` is the same dict in every pass of one solve: an effect may keep there what depends on
+    the motion alone (under a key of its own), so that a pass recomputes only what the forces change.
     """
 
     t: np.ndarray                      # (N,) [s]
@@ -122,6 +127,7 @@ class RigidMotion:
     ddq: np.ndarray                    # (N, 3) [rad/s^2]
     joint_angular_velocity: np.ndarray
     joint_forces: np.ndarray
+    extras: dict = field(default_factory=dict)
 
 
 @dataclass

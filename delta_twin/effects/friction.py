@@ -49,16 +49,25 @@ class SphericalJointFriction(Effect):
         p = self.params
         return p["mu_dynamic"] + (p["mu_static"] - p["mu_dynamic"]) * np.exp(-(speed_rad_s / p["stribeck_velocity_rad_s"]) ** 2)
 
+    def torque_per_newton(self, w: np.ndarray) -> np.ndarray:
+        """Friction torque on the rod per newton of joint force [N m / N] (..., 3) at joints of relative
+        angular velocity w [rad/s] (..., 3): -mu(|w|) r tanh(|w| / w_eps) w / |w| (zero at w = 0)."""
+        p = self.params
+        w = np.asarray(w, dtype=float)
+        speed = np.sqrt(w[..., 0] * w[..., 0] + w[..., 1] * w[..., 1] + w[..., 2] * w[..., 2])
+        lever = self.coefficient(speed) * p["ball_radius_m"] * np.tanh(speed / p["regularisation_velocity_rad_s"])
+        per_speed = np.divide(-lever, speed, out=np.zeros_like(speed), where=speed > 0.0)
+        return per_speed[..., None] * w
+
+    @staticmethod
+    def _magnitude(force: np.ndarray) -> np.ndarray:
+        force = np.asarray(force, dtype=float)
+        return np.sqrt(force[..., 0] * force[..., 0] + force[..., 1] * force[..., 1] + force[..., 2] * force[..., 2])
+
     def torque(self, w: np.ndarray, force: np.ndarray) -> np.ndarray:
         """Friction torque on the rod [N m] (..., 3) at joints of relative angular velocity w [rad/s] (..., 3)
         carrying the force ``force`` [N] (..., 3): the law, for one state or many samples at once."""
-        p = self.params
-        speed = np.sqrt(np.einsum("...i,...i->...", w, w))
-        magnitude = (self.coefficient(speed) * np.sqrt(np.einsum("...i,...i->...", force, force)) * p["ball_radius_m"]
-                     * np.tanh(speed / p["regularisation_velocity_rad_s"]))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            direction = np.where(speed[..., None] > 0.0, w / speed[..., None], 0.0)
-        return -magnitude[..., None] * direction
+        return self.torque_per_newton(w) * self._magnitude(force)[..., None]
 
     def joint_torques(self, state) -> np.ndarray:
         """(12, 3) friction torque on each rod at its joints [N m], frame `base`."""
@@ -66,7 +75,13 @@ class SphericalJointFriction(Effect):
         return self.torque(w, state.joint_forces)
 
     def rigid_loads(self, motion) -> RigidLoads:
-        return RigidLoads(joint_torques=self.torque(motion.joint_angular_velocity, motion.joint_forces))
+        # the motion is the same in every pass of the kinematic analysis (only the joint forces change):
+        # the torque per newton is computed in the first pass and kept in the motion's extras
+        key = ("friction.torque_per_newton", id(self))
+        per_newton = motion.extras.get(key)
+        if per_newton is None:
+            per_newton = motion.extras[key] = self.torque_per_newton(motion.joint_angular_velocity)
+        return RigidLoads(joint_torques=per_newton * self._magnitude(motion.joint_forces)[..., None])
 
     def generalized_force(self, state) -> np.ndarray:
         torques = self.joint_torques(state)

@@ -43,9 +43,13 @@ from delta_twin.effects.base import Effect, RigidMotion
 ROD_SIDES = (+1.0, -1.0)
 
 
-# Vectors are arrays with the component first, (3, N, m): m arms or rods side by side, each component a
-# contiguous (N, m) block, so that every product below is one pass over contiguous memory (numpy's
-# cross and einsum on (N, m, 3) arrays cost several times more).
+# A vector is a tuple of its three components, each an array with the samples last: (3, N) per arm
+# (arm k in row k) or (3, 2, N) per rod (arm, rod); a constant component is (3, 1) or (3, 2, 1), or a
+# plain number (0.0 for the motor axes' z). Every product is then one numpy call whose inner loop runs
+# over the N contiguous samples, a per-arm array broadcasts onto the rods (x[:, None]) without a copy,
+# and nothing is stacked or moved between layouts until the outputs. (numpy on (N, m, 3) arrays, or a
+# (3,) constant against (N, 3), loops over 3 elements at a time: several times slower. The plant's
+# run is a few hundred such calls on 2001 samples.)
 
 
 def _dot(a, b):
@@ -53,30 +57,48 @@ def _dot(a, b):
 
 
 def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _apply(columns, x):
-    """R x for R given by its three columns (each (3, N, m)) and x (3, N, m)."""
-    return columns[0] * x[0] + columns[1] * x[1] + columns[2] * x[2]
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-def _solve_by_columns(columns, b):
-    """x with sum_k x_k columns_k = b, for columns_k = columns[:, :, k] (3, N) and b (3, N) (Cramer's rule)."""
-    c0, c1, c2 = columns[:, :, 0], columns[:, :, 1], columns[:, :, 2]
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _scale(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+def _rods(a):
+    """A per-arm vector (3, N) as the per-rod vector of both rods of each arm (3, 1, N): a view, no copy."""
+    return tuple(x[:, None] if isinstance(x, np.ndarray) else x for x in a)
+
+
+def _apply(m, x):
+    """M x for a matrix given by its entries m[i][j] (arrays or numbers) and a vector x."""
+    return tuple(m[i][0] * x[0] + m[i][1] * x[1] + m[i][2] * x[2] for i in range(3))
+
+
+def _column_solver(columns):
+    """The inverse of the matrix with columns c_k = columns[:][k] (column k: row k of each component's
+    (3, N) array) by rows (Cramer's rule): x = sum_i rows[i] b_i solves sum_k x_k c_k = b, x (3, N)."""
+    c0, c1, c2 = (tuple(x[k] for x in columns) for k in range(3))
     r0, r1, r2 = _cross(c1, c2), _cross(c2, c0), _cross(c0, c1)
-    det = _dot(c0, r0)
-    return np.stack([_dot(r0, b), _dot(r1, b), _dot(r2, b)], axis=-1) / det[:, None]
+    inv_det = 1.0 / _dot(c0, r0)
+    return tuple(np.stack([r0[i], r1[i], r2[i]]) * inv_det for i in range(3))
 
 
-def _to_samples(v):
-    """(3, N, m) -> (N, m, 3): the layout of the effect interface and of PlantResult."""
-    return np.ascontiguousarray(np.moveaxis(v, 0, -1))
+def _solve(rows, b):
+    """x (3, N) from a _column_solver and b (three (N,) arrays)."""
+    return rows[0] * b[0] + rows[1] * b[1] + rows[2] * b[2]
 
 
-def _from_samples(v):
-    """(N, m, 3) -> (3, N, m)."""
-    return np.ascontiguousarray(np.moveaxis(v, -1, 0))
+def _total(x):
+    """The sum over the arms (and rods) of each sample: (3, N) or (3, 2, N) -> (N,)."""
+    return x.reshape(-1, x.shape[-1]).sum(axis=0)
 
 
 def _frame_from_x(x: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
@@ -136,53 +158,58 @@ class KinematicAnalysis:
             raise SimulationError("kinematic analysis: the rods of an arm are not parallel (inconsistent geometry)")
         self.G0_in_crank = G0[0::2]                                              # (3 arms, 3, 3)
         self.crank_frame0 = np.stack([_rot_z(np.arctan2(self.u[k, 1], self.u[k, 0])) for k in range(3)])
-        # the same constants, component first (3, 1, m) for the vectorised solve
-        col = lambda v: np.ascontiguousarray(np.asarray(v, dtype=float).T[:, None, :])   # noqa: E731
-        self._u, self._a, self._pivot = col(self.u), col(self.a), col(self.pivot)
-        self._ball_offset, self._lever = col(self.ball_offset), col(self.socket_offset - self.platform_com)
-        self._pair_centre = col(r * self.u - self.platform_com)
-        self._g = self.g[:, None, None]
-        # Rz(phi_k) by columns (3, 3 columns) per arm, and G0's entries per arm: G = Rz(phi) Ry(q) G0
-        self._rz = [col(self.crank_frame0[:, :, j]) for j in range(3)]
-        self._g0 = self.G0_in_crank                                              # (3 arms, 3, 3)
-        self._passes = 3 if any(e.uses_joint_forces for e in self.effects) else 1
+        # the same constants by component: per arm (3, 1), per rod (3, 2, 1)
+        arm_const = lambda v: tuple(np.asarray(v, dtype=float)[:, i, None].copy() for i in range(3))  # noqa: E731
+        rod_const = lambda v: tuple(np.asarray(v, dtype=float).reshape(3, 2, 3)[..., i, None].copy()  # noqa: E731
+                                    for i in range(3))
+        self._u = arm_const(self.u)[:2] + (0.0,)
+        self._a = arm_const(self.a)[:2] + (0.0,)
+        self._lever = rod_const(self.socket_offset - self.platform_com)          # socket from the centre of mass
+        self._ball_offset = rod_const(self.ball_offset)[:2] + (0.0,)
+        self._pair_centre = arm_const(r * self.u - self.platform_com)
+        # G0's entries per arm: the universal joint's first frame is G = C(q) G0 with C = (radial, a, -down)
+        self._g0 = [[self.G0_in_crank[:, i, j, None].copy() for j in range(3)] for i in range(3)]
+        # how often the effects' loads are evaluated: twice where they depend on the joint forces
+        self._passes = (2 if any(e.uses_joint_forces for e in self.effects) else 1) if self.effects else 0
 
     # -- the motion of every body ------------------------------------------------------------------
-    def _universal_frames(self, cq, sq):
-        """The columns of G = Rz(phi_k) Ry(q_k) G0_k (each (3, N, 3 arms)): the universal joint's first frame."""
-        rz0, rz1, rz2 = self._rz
-        crank = (rz0 * cq - rz2 * sq, rz1 * np.ones_like(cq), rz0 * sq + rz2 * cq)     # Rz Ry by columns
-        g0 = self._g0
-        return [crank[0] * g0[:, 0, j] + crank[1] * g0[:, 1, j] + crank[2] * g0[:, 2, j] for j in range(3)]
-
     def motion(self, t, q, dq, ddq) -> dict:
         """Positions, velocities and accelerations of every body at the samples (N, 3) of the motors.
 
         The two rods of an arm stay parallel (a parallelogram) and their universal joints are built
         alike, so they share direction, angular velocity and acceleration: those are per arm. Vectors
-        come component first, (3, N, 3 arms).
+        come as components, each (3 arms, N).
         """
         kin, l1, L = self.kin, self.robot.crank_length_m, self.L
-        P, V, A = kin.motion(q, dq, ddq)
-        pc, Vc, Ac = (P - kin.tool).T[:, :, None], V.T[:, :, None], A.T[:, :, None]
-        cq, sq = np.cos(q), np.sin(q)
+        q, dq, ddq = (np.asarray(x, dtype=float).reshape(-1, 3) for x in (q, dq, ddq))
+        qT, dqT, ddqT = (np.ascontiguousarray(x.T) for x in (q, dq, ddq))
+        cq, sq = np.cos(qT), np.sin(qT)
+        pc, Vc, Ac = kin.motion_by_arm(qT, dqT, ddqT, cq, sq)                   # platform centre, each (N,)
+        P, V, A = (np.stack([pc[i] + kin.tool[i] for i in range(3)], axis=1), np.stack(Vc, axis=1),
+                   np.stack(Ac, axis=1))
         ux, uy = self._u[0], self._u[1]
-        radial = np.array([cq * ux, cq * uy, -sq])                  # crank direction
-        down = np.array([-sq * ux, -sq * uy, -cq])                  # its derivative in q
-        tip = self._pivot + l1 * radial
-        dtip = l1 * down * dq
-        ddtip = l1 * (down * ddq - radial * dq**2)
+        radial = (cq * ux, cq * uy, -sq)                            # crank direction
+        down = (-sq * ux, -sq * uy, -cq)                            # its derivative in q (= a x radial)
+        R = self.robot.base_radius_m
+        tip = (R * ux + l1 * radial[0], R * uy + l1 * radial[1], l1 * radial[2])
+        dq2 = dqT * dqT
+        dtip = _scale(l1 * dqT, down)
+        ddtip = tuple(l1 * (down[i] * ddqT - radial[i] * dq2) for i in range(3))
         # rod direction of each arm: from the sphere centre (tip - r u) to the platform centre
-        e = (pc - tip + self.robot.platform_radius_m * self._u) / L
-        de = (Vc - dtip) / L
-        dde = (Ac - ddtip) / L
+        r_p = self.robot.platform_radius_m
+        e = ((pc[0] - tip[0] + r_p * ux) / L, (pc[1] - tip[1] + r_p * uy) / L, (pc[2] - tip[2]) / L)
+        de = tuple((Vc[i] - dtip[i]) / L for i in range(3))
+        dde = tuple((Ac[i] - ddtip[i]) / L for i in range(3))
         # the universal joint: angles theta1 (about G's y), theta2 (about the rotated z) from e in G
-        w_crank = dq * self._a
-        al_crank = ddq * self._a
-        G = self._universal_frames(cq, sq)
+        w_crank = (dqT * self._a[0], dqT * self._a[1], 0.0)
+        al_crank = (ddqT * self._a[0], ddqT * self._a[1], 0.0)
+        g0, a = self._g0, self._a
+        G = [(radial[0] * g0[0][j] + a[0] * g0[1][j] - down[0] * g0[2][j],
+              radial[1] * g0[0][j] + a[1] * g0[1][j] - down[1] * g0[2][j],
+              radial[2] * g0[0][j] - down[2] * g0[2][j]) for j in range(3)]
         w_x_e = _cross(w_crank, e)
-        rel = de - w_x_e
-        rel2 = dde - _cross(al_crank, e) - 2 * _cross(w_crank, de) + _cross(w_crank, w_x_e)
+        rel = _sub(de, w_x_e)
+        rel2 = _sub(_sub(dde, _cross(al_crank, e)), _sub(_scale(2.0, _cross(w_crank, de)), _cross(w_crank, w_x_e)))
         x, y, z = (_dot(g, e) for g in G)
         dx, dy, dz = (_dot(g, rel) for g in G)
         ddx, ddy, ddz = (_dot(g, rel2) for g in G)
@@ -197,91 +224,143 @@ class KinematicAnalysis:
         ddth1 = ((z * ddx - x * ddz) - 2 * dth1 * (x * dx + z * dz)) / c2sq
         s1, c1 = -z / c2, x / c2                                    # sin, cos theta1
         # in G: second axis z1 = (s1, 0, c1), constraint-moment axis n = y x z1 = (c1, 0, -s1)
-        w_rel = _apply(G, np.array([dth2 * s1, dth1, dth2 * c1]))
-        al_rel = _apply(G, np.array([ddth2 * s1 + dth1 * dth2 * c1, ddth1, ddth2 * c1 - dth1 * dth2 * s1]))
-        return {"t": t, "q": q, "dq": dq, "ddq": ddq, "p": P, "v": V, "a": A, "pc": pc, "tip": tip,
-                "e": e, "a_com": 0.5 * (ddtip + Ac), "v_com": 0.5 * (dtip + Vc),
-                "w_rel": w_rel, "w_rod": w_crank + w_rel,
-                "al_rod": al_crank + al_rel + _cross(w_crank, w_rel), "n_u": G[0] * c1 - G[2] * s1}
+        in_G = lambda v: tuple(G[0][i] * v[0] + G[1][i] * v[1] + G[2][i] * v[2] for i in range(3))  # noqa: E731
+        w_rel = in_G((dth2 * s1, dth1, dth2 * c1))
+        d12 = dth1 * dth2
+        al_rel = in_G((ddth2 * s1 + d12 * c1, ddth1, ddth2 * c1 - d12 * s1))
+        return {"t": t, "q": q, "dq": dq, "ddq": ddq, "qT": qT, "dqT": dqT, "ddqT": ddqT, "p": P, "v": V, "a": A,
+                "pc": pc, "vc": Vc, "ac": Ac, "tip": tip, "down": down, "e": e,
+                "a_com": tuple(0.5 * (ddtip[i] + Ac[i]) for i in range(3)),
+                "v_com": tuple(0.5 * (dtip[i] + Vc[i]) for i in range(3)),
+                "w_rel": w_rel, "w_rod": _add(w_crank, w_rel),
+                "al_rod": _add(_add(al_crank, al_rel), _cross(w_crank, w_rel)),
+                "n_u": tuple(G[0][i] * c1 - G[2][i] * s1 for i in range(3))}
 
     def _rod_inertia_times(self, e, w):
         """I w for the rods' inertia about their centre of mass (symmetric about e)."""
-        return self.rod_transverse * w + (self.rod_axial - self.rod_transverse) * _dot(e, w) * e
+        ew = (self.rod_axial - self.rod_transverse) * _dot(e, w)
+        return tuple(self.rod_transverse * w[i] + ew * e[i] for i in range(3))
 
     # -- the forces -------------------------------------------------------------------------------
     @staticmethod
-    def _joint_order(crank_side, platform_side):
-        """(N, 12, 3) in DeltaModel.spherical order (arm, rod, end) from (3, N, 6) per rod at each end."""
-        n = crank_side.shape[1]
-        return np.ascontiguousarray(np.stack([crank_side, platform_side], axis=-1).transpose(1, 2, 3, 0)).reshape(n, 12, 3)
+    def _joint_order(crank_side, platform_side, n):
+        """(N, 12, 3) in DeltaModel.spherical order (arm, rod, end) from per-rod (or per-arm (3, 1, N))
+        vectors at each end: a view of memory laid out (component, arm, rod, end, sample), so that each
+        component of it is one contiguous block (what the effects compute on)."""
+        out = np.empty((3, 3, 2, 2, n))
+        for end, v in enumerate((crank_side, platform_side)):
+            for i in range(3):
+                out[i, :, :, end] = v[i]
+        return out.reshape(3, 12, n).transpose(2, 1, 0)
 
     def solve(self, t, q, dq, ddq) -> dict:
         """Every output of the plant at the samples t (N,) of motor motion q, dq, ddq (N, 3)."""
         mo = self.motion(t, q, dq, ddq)
-        n = len(t)
-        L, k = self.L, self.arm
-        e_arm, w, al = mo["e"], mo["w_rod"], mo["al_rod"]
-        inertial_arm = self.rod_mass * (mo["a_com"] - self._g)                   # m (a_c - g) per rod of arm k
-        H = (self._rod_inertia_times(e_arm, al) + _cross(w, self._rod_inertia_times(e_arm, w))
-             + _cross(0.5 * L * e_arm, inertial_arm))[:, :, k]                   # (3, N, 6)
-        e, n_u, inertial = e_arm[:, :, k], mo["n_u"][:, :, k], inertial_arm[:, :, k]
+        q, dq, ddq, ddqT = mo["q"], mo["dq"], mo["ddq"], mo["ddqT"]
+        n = len(q)
+        L, g, m_rod = self.L, self.robot.gravity_m_s2, self.rod_mass
+        e, w, al, n_u = mo["e"], mo["w_rod"], mo["al_rod"], mo["n_u"]
+        # per arm (both rods of an arm move alike): m (a_c - g) and the moment H of the rod's inertia about b
+        a_com = mo["a_com"]
+        inertial = (m_rod * a_com[0], m_rod * a_com[1], m_rod * (a_com[2] + g))
+        H = _add(_add(self._rod_inertia_times(e, al), _cross(w, self._rod_inertia_times(e, w))),
+                 _cross(_scale(0.5 * L, e), inertial))
+        # the platform-side force across the rod from Gv = H - tau_1 - tau_2 (the moment balance about b,
+        # the universal joint's moment mu n_u taken out along e): F2_perp = M Gv, mu = (Gv . e) / (n_u . e)
         n_dot_e = _dot(n_u, e)
+        el = _scale(1.0 / L, e)
+        c = _scale(1.0 / n_dot_e, _cross(n_u, el))
+        M = ((-c[0] * e[0], el[2] - c[0] * e[1], -el[1] - c[0] * e[2]),
+             (-el[2] - c[1] * e[0], -c[1] * e[1], el[0] - c[1] * e[2]),
+             (el[1] - c[2] * e[0], -el[0] - c[2] * e[1], -c[2] * e[2]))
+        F2p_H = _apply(M, H)
         # the platform's six equations for the rods' axial forces f. The rods of arm k share e_k, so they
         # enter as the sum S_k = f_k2 + f_k3 (forces: sum_k S_k e_k) and the difference D_k = f_k2 - f_k3
-        # (moments, through the rods' offsets +-s/2 a_k): two 3 x 3 systems
-        pair_axis = 0.5 * self.robot.rod_spacing_m * _cross(self._a, e_arm)      # D_k's moment per unit, (3, N, 3)
-        pair_moment = _cross(self._pair_centre, e_arm)                           # S_k's moment per unit
-        platform_force = self.platform_mass * (self._g[:, :, 0] - mo["a"].T)     # the sum of F2 over the rods
-        joint_w = self._joint_order(mo["w_rel"][:, :, k], w[:, :, k])
-        forces = np.zeros((n, 12, 3))
-        tau1 = tau2 = np.zeros((3, n, 6))
-        motor_effects = np.zeros((n, 3))
+        # (moments, through the rods' offsets +-s/2 a_k): two 3 x 3 systems, the same in every pass
+        force_rows = _column_solver(e)
+        moment_rows = _column_solver(_scale(0.5 * self.robot.rod_spacing_m, _cross(self._a, e)))
+        pair_moment = _cross(self._pair_centre, e)                              # S_k's moment per unit
+        a_p = mo["ac"]
+        platform_force = (-self.platform_mass * a_p[0], -self.platform_mass * a_p[1],
+                          -self.platform_mass * (a_p[2] + g))
+        def rod_forces(F2p, S, moment):
+            D = _solve(moment_rows, moment)
+            f = np.stack([0.5 * (S + D), 0.5 * (S - D)], axis=1)               # (3, 2, N): rods 2 (+a_k) and 3
+            F2 = tuple(F2p[i] + f * e[i][:, None] for i in range(3))
+            F1 = tuple(inertial[i][:, None] - F2[i] for i in range(3))
+            return F1, F2, self._joint_order(F1, F2, n)
+
+        # first without the effects' joint torques (both rods of an arm carry the same F2_perp) ...
+        S = _solve(force_rows, tuple(platform_force[i] - 2.0 * F2p_H[i].sum(axis=0) for i in range(3)))
+        moment = tuple(-2.0 * x.sum(axis=0) - _total(y * S)
+                       for x, y in zip(_cross(self._pair_centre, F2p_H), pair_moment))
+        F1, F2, forces = rod_forces(_rods(F2p_H), S, moment)
+        # ... then the effects' loads at those joint forces, and the forces again with their joint torques:
+        # friction depends on the joint forces and they on friction (an algebraic loop), solved by repeated
+        # substitution from the frictionless solve, as the dynamic analysis does (two substitutions)
+        joint_w, extras = None, {}          # what the effects keep between passes (the motion is the same)
+        tau1 = tau2 = None
+        motor_effects = 0.0
         for _ in range(self._passes):
-            if self.effects:
-                tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces))
-            Gv = H - tau1 - tau2
-            mu = _dot(Gv, e) / n_dot_e
-            F2_perp = _cross(Gv - mu * n_u, e) / L
-            S = _solve_by_columns(e_arm, platform_force - F2_perp.sum(axis=-1))
-            moment = -(tau2 + _cross(self._lever, F2_perp)).sum(axis=-1) - (pair_moment * S).sum(axis=-1)
-            D = _solve_by_columns(pair_axis, moment)
-            f = np.empty((n, 6))
-            f[:, 0::2], f[:, 1::2] = 0.5 * (S + D), 0.5 * (S - D)                   # rods 2 (+a_k side) and 3
-            F2 = F2_perp + f * e
-            F1 = inertial - F2
-            forces = self._joint_order(F1, F2)
-        # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects
-        moment = _cross(mo["tip"][:, :, k] + self._ball_offset - self._pivot[:, :, k], F1) + mu * n_u + tau1
-        moment_arm = moment[:, :, 0::2] + moment[:, :, 1::2]
-        gravity = _cross(0.5 * (mo["tip"] - self._pivot), self.crank_mass * self._g)
-        tau = self.crank_axis_inertia * ddq + _dot(moment_arm - gravity, self._a) - motor_effects
-        ball = mo["tip"][:, :, k] + self._ball_offset                            # crank side; ideal joints:
-        centres = self._joint_order(ball, ball + L * e)                          # each ball on its socket centre
+            if joint_w is None:
+                joint_w = self._joint_order(_rods(mo["w_rel"]), _rods(w), n)
+            tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces, extras))
+            if tau1 is None:                 # no joint torques: the forces stay (a second pass would repeat it)
+                break
+            F2p = _sub(_rods(F2p_H), _apply([_rods(row) for row in M], _add(tau1, tau2)))
+            S = _solve(force_rows, tuple(platform_force[i] - _total(F2p[i]) for i in range(3)))
+            lever_F2p = _cross(self._lever, F2p)
+            moment = tuple(-_total(tau2[i] + lever_F2p[i]) - _total(pair_moment[i] * S) for i in range(3))
+            F1, F2, forces = rod_forces(F2p, S, moment)
+        # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects.
+        # About a_k, the reaction F1 at the ball b = tip + side s/2 a_k has the moment l1 F1 . (a_k x radial) =
+        # l1 F1 . down for either rod; the universal joint's moment mu n_u and the effects' tau_1 add theirs
+        down = mo["down"]
+        F1_arm = tuple(x[:, 0] + x[:, 1] for x in F1)
+        if tau1 is None:
+            mu_arm = 2.0 * _dot(H, e) / n_dot_e
+            tau1_a = 0.0
+        else:
+            mu_arm = (2.0 * _dot(H, e) - _dot(_add(tau1, tau2), _rods(e)).sum(axis=1)) / n_dot_e
+            tau1_a = _dot(tau1, _rods(self._a)).sum(axis=1)
+        gravity = -0.5 * self.crank_mass * g * down[2]                         # (r_c x m_c g) . a_k = m_c g . (a_k x r_c)
+        tau = (self.crank_axis_inertia * ddqT + self.robot.crank_length_m * (_dot(F1_arm, down) - gravity)
+               + mu_arm * _dot(n_u, self._a) + tau1_a)
+        tau = np.ascontiguousarray(tau.T) - motor_effects
+        tip = mo["tip"]
+        ball = tuple(tip[i][:, None] + self._ball_offset[i] for i in range(3))    # crank side; ideal joints:
+        centres = np.ascontiguousarray(self._joint_order(ball, tuple(ball[i] + L * e[i][:, None] for i in range(3)), n))
         return {"tau": tau, "p": mo["p"], "v": mo["v"], "a": mo["a"], "q": q, "dq": dq, "ddq": ddq,
-                "energy": self._energy(mo, dq), "joint_forces": forces, "balls": centres, "sockets": centres}
+                "energy": self._energy(mo), "joint_forces": np.ascontiguousarray(forces),
+                "balls": centres, "sockets": centres}
 
     def _loads(self, motion: RigidMotion):
-        """The effects' torques on the rods at the crank and platform ends (3, N, 6) and on the motors (N, 3)."""
+        """The effects' torques on the rods at the crank and platform ends (per rod, (3, 2, N) each; None:
+        none) and on the motors ((N, 3), or 0.0)."""
         n = len(motion.t)
-        joint, motor = np.zeros((n, 12, 3)), np.zeros((n, 3))
+        joint, motor = None, 0.0
         for effect in self.effects:
             loads = effect.rigid_loads(motion)
             if loads is None:
                 continue
             if loads.joint_torques is not None:
-                joint += loads.joint_torques
+                joint = loads.joint_torques if joint is None else joint + loads.joint_torques
             if loads.motor_torques is not None:
-                motor += loads.motor_torques
-        joint = _from_samples(joint.reshape(n, 6, 2, 3))                          # (3, N, 6, 2)
-        return joint[..., 0], joint[..., 1], motor
+                motor = motor + loads.motor_torques
+        if joint is None:
+            return None, None, motor
+        joint = np.asarray(joint, dtype=float).reshape(n, 12, 3).transpose(2, 1, 0).reshape(3, 3, 2, 2, n)
+        return (tuple(joint[i, :, :, 0] for i in range(3)), tuple(joint[i, :, :, 1] for i in range(3)), motor)
 
-    def _energy(self, mo, dq) -> np.ndarray:
+    def _energy(self, mo) -> np.ndarray:
         """Kinetic plus potential energy [J] of every body (potential zero at z = 0 of `base`)."""
-        vc, w, e = mo["v_com"], mo["w_rod"], mo["e"]              # per arm: both rods move alike
-        rods = (self.rod_mass * _dot(vc, vc) + _dot(w, self._rod_inertia_times(e, w))).sum(axis=-1)
-        rods_pe = -2 * self.rod_mass * (mo["tip"][2] + 0.5 * self.L * e[2]).sum(axis=-1) * self.g[2]
-        cranks = 0.5 * self.crank_axis_inertia * (dq**2).sum(axis=1)
-        cranks_pe = -self.crank_mass * (0.5 * mo["tip"][2]).sum(axis=-1) * self.g[2]
-        platform = 0.5 * self.platform_mass * np.einsum("ij,ij->i", mo["v"], mo["v"])
-        platform_pe = -self.platform_mass * (mo["pc"][2, :, 0] + self.platform_com[2]) * self.g[2]
+        vc, w, e, tip = mo["v_com"], mo["w_rod"], mo["e"], mo["tip"]              # per arm: both rods move alike
+        g, dq = self.robot.gravity_m_s2, mo["dqT"]
+        rods = (self.rod_mass * _dot(vc, vc) + _dot(w, self._rod_inertia_times(e, w))).sum(axis=0)
+        rods_pe = 2 * self.rod_mass * g * (tip[2] + 0.5 * self.L * e[2]).sum(axis=0)
+        cranks = 0.5 * self.crank_axis_inertia * (dq * dq).sum(axis=0)
+        cranks_pe = self.crank_mass * g * (0.5 * tip[2]).sum(axis=0)
+        v = mo["vc"]
+        platform = 0.5 * self.platform_mass * _dot(v, v)
+        platform_pe = self.platform_mass * g * (mo["pc"][2] + self.platform_com[2])
         return rods + rods_pe + cranks + cranks_pe + platform + platform_pe
