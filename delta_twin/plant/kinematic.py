@@ -101,12 +101,13 @@ def _total(x):
     return x.reshape(-1, x.shape[-1]).sum(axis=0)
 
 
-def _frame_from_x(x: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
-    """A rotation whose first column is x and whose second lies in the plane of x and y_hint (as DeltaModel builds)."""
-    x = x / np.linalg.norm(x)
-    y = y_hint - (y_hint @ x) * x
-    y /= np.linalg.norm(y)
-    return np.column_stack([x, y, np.cross(x, y)])
+def _frames_from_x(x: np.ndarray, y_hint: np.ndarray) -> np.ndarray:
+    """Rotations (n, 3, 3) whose first column is x (n, 3) and whose second lies in the plane of x and
+    y_hint (n, 3) (as DeltaModel builds them)."""
+    x = x / np.linalg.norm(x, axis=1)[:, None]
+    y = y_hint - np.sum(y_hint * x, axis=1)[:, None] * x
+    y /= np.linalg.norm(y, axis=1)[:, None]
+    return np.stack([x, y, np.cross(x, y)], axis=2)
 
 
 def _rot_z(angle):
@@ -148,16 +149,13 @@ class KinematicAnalysis:
         # the universal joint's first frame G0 (fixed in the crank, as DeltaModel places it: built in the
         # pose q = 0 with its x along the rod), expressed in the crank frame at q = 0; alike for both rods
         p0 = self.kin.forward(np.zeros(3)) - self.kin.tool
-        G0 = np.empty((6, 3, 3))
-        for i in range(6):
-            k = self.arm[i]
-            ball = (R + l1) * self.u[k] + self.side[i] * s / 2 * self.a[k]
-            F0 = _frame_from_x(p0 + self.socket_offset[i] - ball, self.a[k])
-            G0[i] = _rot_z(np.arctan2(self.u[k, 1], self.u[k, 0])).T @ F0
+        self.crank_frame0 = np.stack([_rot_z(np.arctan2(self.u[k, 1], self.u[k, 0])) for k in range(3)])
+        ball = (R + l1) * self.u[self.arm] + self.ball_offset
+        G0 = self.crank_frame0[self.arm].transpose(0, 2, 1) @ _frames_from_x(p0 + self.socket_offset - ball,
+                                                                              self.a[self.arm])
         if not np.allclose(G0[0::2], G0[1::2], atol=1e-12):
             raise SimulationError("kinematic analysis: the rods of an arm are not parallel (inconsistent geometry)")
         self.G0_in_crank = G0[0::2]                                              # (3 arms, 3, 3)
-        self.crank_frame0 = np.stack([_rot_z(np.arctan2(self.u[k, 1], self.u[k, 0])) for k in range(3)])
         # the same constants by component: per arm (3, 1), per rod (3, 2, 1)
         arm_const = lambda v: tuple(np.asarray(v, dtype=float)[:, i, None].copy() for i in range(3))  # noqa: E731
         rod_const = lambda v: tuple(np.asarray(v, dtype=float).reshape(3, 2, 3)[..., i, None].copy()  # noqa: E731
@@ -167,8 +165,8 @@ class KinematicAnalysis:
         self._lever = rod_const(self.socket_offset - self.platform_com)          # socket from the centre of mass
         self._ball_offset = rod_const(self.ball_offset)[:2] + (0.0,)
         self._pair_centre = arm_const(r * self.u - self.platform_com)
-        # G0's entries per arm: the universal joint's first frame is G = C(q) G0 with C = (radial, a, -down)
-        self._g0 = [[self.G0_in_crank[:, i, j, None].copy() for j in range(3)] for i in range(3)]
+        # the universal joint's first axis (G's y) in the crank frame, per arm: G = C(q) G0 with C = (radial, a, -down)
+        self._g0 = [self.G0_in_crank[:, i, 1, None].copy() for i in range(3)]
         # how often the effects' loads are evaluated: twice where they depend on the joint forces
         self._passes = (2 if any(e.uses_joint_forces for e in self.effects) else 1) if self.effects else 0
 
@@ -200,41 +198,38 @@ class KinematicAnalysis:
         e = ((pc[0] - tip[0] + r_p * ux) / L, (pc[1] - tip[1] + r_p * uy) / L, (pc[2] - tip[2]) / L)
         de = tuple((Vc[i] - dtip[i]) / L for i in range(3))
         dde = tuple((Ac[i] - ddtip[i]) / L for i in range(3))
-        # the universal joint: angles theta1 (about G's y), theta2 (about the rotated z) from e in G
+        # the universal joint: its first axis g (fixed in the crank: G's y), the second fixed in the rod
+        # across e; the rod turns relative to the crank by w_rel with w_rel x e = e's rate seen from the
+        # crank (rel) and no component along the constraint-moment axis n = (e - (g.e) g) / |g x e|
+        # (perpendicular to both axes), hence w_rel = e x rel + kappa e; al_rel is its rate seen from the
+        # crank (the crank-frame rates of e, rel and g are rel, rel2 and 0)
         w_crank = (dqT * self._a[0], dqT * self._a[1], 0.0)
         al_crank = (ddqT * self._a[0], ddqT * self._a[1], 0.0)
         g0, a = self._g0, self._a
-        G = [(radial[0] * g0[0][j] + a[0] * g0[1][j] - down[0] * g0[2][j],
-              radial[1] * g0[0][j] + a[1] * g0[1][j] - down[1] * g0[2][j],
-              radial[2] * g0[0][j] - down[2] * g0[2][j]) for j in range(3)]
+        g = (radial[0] * g0[0] + a[0] * g0[1] - down[0] * g0[2], radial[1] * g0[0] + a[1] * g0[1] - down[1] * g0[2],
+             radial[2] * g0[0] - down[2] * g0[2])
         w_x_e = _cross(w_crank, e)
         rel = _sub(de, w_x_e)
         rel2 = _sub(_sub(dde, _cross(al_crank, e)), _sub(_scale(2.0, _cross(w_crank, de)), _cross(w_crank, w_x_e)))
-        x, y, z = (_dot(g, e) for g in G)
-        dx, dy, dz = (_dot(g, rel) for g in G)
-        ddx, ddy, ddz = (_dot(g, rel2) for g in G)
-        c2sq = x * x + z * z                                        # cos^2 theta2
+        y, dy = _dot(g, e), _dot(g, rel)                              # sin theta2 and its rate
+        c2sq = 1.0 - y * y                                            # cos^2 theta2 = |g x e|^2
         if np.any(c2sq < 1e-12):
             raise SimulationError("kinematic analysis: a rod's universal joint reaches its singularity")
-        c2 = np.sqrt(c2sq)
-        # theta2 = asin(y) and theta1 = atan2(-z, x): their first and second time derivatives
-        dth2 = dy / c2
-        ddth2 = (ddy + y * dth2**2) / c2
-        dth1 = (z * dx - x * dz) / c2sq
-        ddth1 = ((z * ddx - x * ddz) - 2 * dth1 * (x * dx + z * dz)) / c2sq
-        s1, c1 = -z / c2, x / c2                                    # sin, cos theta1
-        # in G: second axis z1 = (s1, 0, c1), constraint-moment axis n = y x z1 = (c1, 0, -s1)
-        in_G = lambda v: tuple(G[0][i] * v[0] + G[1][i] * v[1] + G[2][i] * v[2] for i in range(3))  # noqa: E731
-        w_rel = in_G((dth2 * s1, dth1, dth2 * c1))
-        d12 = dth1 * dth2
-        al_rel = in_G((ddth2 * s1 + d12 * c1, ddth1, ddth2 * c1 - d12 * s1))
+        b = _cross(g, e)
+        rate_b, rate2_b = _dot(rel, b), _dot(rel2, b)
+        kappa = y * rate_b / c2sq
+        dkappa = (dy * rate_b + y * rate2_b + 2.0 * kappa * y * dy) / c2sq
+        e_x_rel, e_x_rel2 = _cross(e, rel), _cross(e, rel2)
+        w_rel = tuple(e_x_rel[i] + kappa * e[i] for i in range(3))
+        al_rel = tuple(e_x_rel2[i] + dkappa * e[i] + kappa * rel[i] for i in range(3))
+        inv_c2 = 1.0 / np.sqrt(c2sq)
         return {"t": t, "q": q, "dq": dq, "ddq": ddq, "qT": qT, "dqT": dqT, "ddqT": ddqT, "p": P, "v": V, "a": A,
                 "pc": pc, "vc": Vc, "ac": Ac, "tip": tip, "down": down, "e": e,
                 "a_com": tuple(0.5 * (ddtip[i] + Ac[i]) for i in range(3)),
                 "v_com": tuple(0.5 * (dtip[i] + Vc[i]) for i in range(3)),
                 "w_rel": w_rel, "w_rod": _add(w_crank, w_rel),
                 "al_rod": _add(_add(al_crank, al_rel), _cross(w_crank, w_rel)),
-                "n_u": tuple(G[0][i] * c1 - G[2][i] * s1 for i in range(3))}
+                "n_u": tuple((e[i] - y * g[i]) * inv_c2 for i in range(3))}
 
     def _rod_inertia_times(self, e, w):
         """I w for the rods' inertia about their centre of mass (symmetric about e)."""
