@@ -198,38 +198,45 @@ class KinematicAnalysis:
         e = ((pc[0] - tip[0] + r_p * ux) / L, (pc[1] - tip[1] + r_p * uy) / L, (pc[2] - tip[2]) / L)
         de = tuple((Vc[i] - dtip[i]) / L for i in range(3))
         dde = tuple((Ac[i] - ddtip[i]) / L for i in range(3))
-        # the universal joint: its first axis g (fixed in the crank: G's y), the second fixed in the rod
-        # across e; the rod turns relative to the crank by w_rel with w_rel x e = e's rate seen from the
-        # crank (rel) and no component along the constraint-moment axis n = (e - (g.e) g) / |g x e|
-        # (perpendicular to both axes), hence w_rel = e x rel + kappa e; al_rel is its rate seen from the
-        # crank (the crank-frame rates of e, rel and g are rel, rel2 and 0)
         w_crank = (dqT * self._a[0], dqT * self._a[1], 0.0)
         al_crank = (ddqT * self._a[0], ddqT * self._a[1], 0.0)
+        w_rel, al_rel, n_u = self._universal_joint(radial, down, e, de, dde, w_crank, al_crank)
+        return {"t": t, "q": q, "dq": dq, "ddq": ddq, "qT": qT, "dqT": dqT, "ddqT": ddqT, "p": P, "v": V, "a": A,
+                "pc": pc, "vc": Vc, "ac": Ac, "tip": tip, "down": down, "e": e,
+                "a_com": tuple(0.5 * (ddtip[i] + Ac[i]) for i in range(3)),
+                "v_com": tuple(0.5 * (dtip[i] + Vc[i]) for i in range(3)),
+                "w_rel": w_rel, "w_rod": _add(w_crank, w_rel),
+                "al_rod": _add(_add(al_crank, al_rel), _cross(w_crank, w_rel)), "n_u": n_u}
+
+    def _universal_joint(self, radial, down, e, de, dde, w_crank, al_crank):
+        """The rod's angular velocity and acceleration relative to the crank and the universal joint's
+        constraint-moment axis n, per arm, from the rod direction e and its rates and the crank's motion.
+
+        The joint's first axis g is fixed in the crank (G's y), the second fixed in the rod across e.
+        The rod turns relative to the crank by w_rel with w_rel x e = rel (e's rate seen from the crank)
+        and no component along n = (e - (g.e) g) / |g x e| (perpendicular to both axes), hence
+        w_rel = e x rel + kappa e; al_rel is its rate seen from the crank (where e, rel and g change at
+        rel, rel2 and 0)."""
         g0, a = self._g0, self._a
         g = (radial[0] * g0[0] + a[0] * g0[1] - down[0] * g0[2], radial[1] * g0[0] + a[1] * g0[1] - down[1] * g0[2],
              radial[2] * g0[0] - down[2] * g0[2])
         w_x_e = _cross(w_crank, e)
         rel = _sub(de, w_x_e)
         rel2 = _sub(_sub(dde, _cross(al_crank, e)), _sub(_scale(2.0, _cross(w_crank, de)), _cross(w_crank, w_x_e)))
+        del w_x_e
         y, dy = _dot(g, e), _dot(g, rel)                              # sin theta2 and its rate
         c2sq = 1.0 - y * y                                            # cos^2 theta2 = |g x e|^2
         if np.any(c2sq < 1e-12):
             raise SimulationError("kinematic analysis: a rod's universal joint reaches its singularity")
         b = _cross(g, e)
         rate_b, rate2_b = _dot(rel, b), _dot(rel2, b)
+        del b
         kappa = y * rate_b / c2sq
         dkappa = (dy * rate_b + y * rate2_b + 2.0 * kappa * y * dy) / c2sq
-        e_x_rel, e_x_rel2 = _cross(e, rel), _cross(e, rel2)
-        w_rel = tuple(e_x_rel[i] + kappa * e[i] for i in range(3))
-        al_rel = tuple(e_x_rel2[i] + dkappa * e[i] + kappa * rel[i] for i in range(3))
+        w_rel = tuple(x + kappa * e[i] for i, x in enumerate(_cross(e, rel)))
+        al_rel = tuple(x + dkappa * e[i] + kappa * rel[i] for i, x in enumerate(_cross(e, rel2)))
         inv_c2 = 1.0 / np.sqrt(c2sq)
-        return {"t": t, "q": q, "dq": dq, "ddq": ddq, "qT": qT, "dqT": dqT, "ddqT": ddqT, "p": P, "v": V, "a": A,
-                "pc": pc, "vc": Vc, "ac": Ac, "tip": tip, "down": down, "e": e,
-                "a_com": tuple(0.5 * (ddtip[i] + Ac[i]) for i in range(3)),
-                "v_com": tuple(0.5 * (dtip[i] + Vc[i]) for i in range(3)),
-                "w_rel": w_rel, "w_rod": _add(w_crank, w_rel),
-                "al_rod": _add(_add(al_crank, al_rel), _cross(w_crank, w_rel)),
-                "n_u": tuple((e[i] - y * g[i]) * inv_c2 for i in range(3))}
+        return w_rel, al_rel, tuple((e[i] - y * g[i]) * inv_c2 for i in range(3))
 
     def _rod_inertia_times(self, e, w):
         """I w for the rods' inertia about their centre of mass (symmetric about e)."""
