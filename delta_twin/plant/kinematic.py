@@ -4,7 +4,8 @@ With rigid bodies and ideal joints the motors' prescribed motion fixes every bod
 three degrees of freedom and the motors take all three), so the plant needs no integrator: at each
 output stamp the closed-form kinematics give the platform's motion, the rods follow from their two
 ball centres, and Newton-Euler for each body gives the joint forces and the driving torques (what
-ADAMS calls a kinematic analysis). Everything is vectorised over the samples with numpy.
+ADAMS calls a kinematic analysis). Everything is vectorised over the samples with numpy (a vector
+is its three components, each an array with the samples last: see below).
 
 The bodies and joints are those of ``plant.model.DeltaModel`` (which the dynamic analysis,
 ``plant.loop``, integrates with Pinocchio): per arm k a crank on the motor axis a_k, two rods with a
@@ -24,7 +25,8 @@ axes) and tau_1, tau_2 the effects' torques on the rod at its two joints (fricti
 axial force f_kj: six unknowns, found from the platform's six equations (its forces and, with no
 rotation, its moments about its centre of mass). Then F1, and each crank's moment about its motor
 axis gives the driving torque. Joint friction depends on the joint forces and they on friction
-(an algebraic loop): solved by repeated substitution, as the dynamic analysis does.
+(an algebraic loop): solved by repeated substitution from the frictionless solve, as the dynamic
+analysis does; the frictionless solve and what depends on the motion alone are computed once.
 
 Checked against the dynamic analysis (Pinocchio's CRBA/RNEA, loops closed by constraints,
 integrated) on every rigid scenario: tests/integration/test_kinematic_analysis.py.
@@ -285,7 +287,9 @@ class KinematicAnalysis:
         a_p = mo["ac"]
         platform_force = (-self.platform_mass * a_p[0], -self.platform_mass * a_p[1],
                           -self.platform_mass * (a_p[2] + g))
+
         def rod_forces(F2p, S, moment):
+            """F1 and F2 per rod (3, 2, N) and the joint forces (N, 12, 3) from F2_perp, S and the moment."""
             D = _solve(moment_rows, moment)
             f = np.stack([0.5 * (S + D), 0.5 * (S - D)], axis=1)               # (3, 2, N): rods 2 (+a_k) and 3
             F2 = tuple(F2p[i] + f * e[i][:, None] for i in range(3))
@@ -296,10 +300,10 @@ class KinematicAnalysis:
         S = _solve(force_rows, tuple(platform_force[i] - 2.0 * F2p_H[i].sum(axis=0) for i in range(3)))
         moment = tuple(-2.0 * x.sum(axis=0) - _total(y * S)
                        for x, y in zip(_cross(self._pair_centre, F2p_H), pair_moment))
-        F1, F2, forces = rod_forces(_rods(F2p_H), S, moment)
+        frictionless = F1, F2, forces = rod_forces(_rods(F2p_H), S, moment)
         # ... then the effects' loads at those joint forces, and the forces again with their joint torques:
         # friction depends on the joint forces and they on friction (an algebraic loop), solved by repeated
-        # substitution from the frictionless solve, as the dynamic analysis does (two substitutions)
+        # substitution from the frictionless solve (two substitutions), as the dynamic analysis does
         joint_w, extras = None, {}          # what the effects keep between passes (the motion is the same)
         tau1 = tau2 = None
         motor_effects = 0.0
@@ -307,13 +311,15 @@ class KinematicAnalysis:
             if joint_w is None:
                 joint_w = self._joint_order(_rods(mo["w_rel"]), _rods(w), n)
             tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces, extras))
-            if tau1 is None:                 # no joint torques: the forces stay (a second pass would repeat it)
+            if tau1 is None:                 # no joint torques: the frictionless forces hold (another pass repeats it)
+                F1, F2, forces = frictionless
                 break
             F2p = _sub(_rods(F2p_H), _apply([_rods(row) for row in M], _add(tau1, tau2)))
             S = _solve(force_rows, tuple(platform_force[i] - _total(F2p[i]) for i in range(3)))
             lever_F2p = _cross(self._lever, F2p)
             moment = tuple(-_total(tau2[i] + lever_F2p[i]) - _total(pair_moment[i] * S) for i in range(3))
             F1, F2, forces = rod_forces(F2p, S, moment)
+        del frictionless
         # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects.
         # About a_k, the reaction F1 at the ball b = tip + side s/2 a_k has the moment l1 F1 . (a_k x radial) =
         # l1 F1 . down for either rod; the universal joint's moment mu n_u and the effects' tau_1 add theirs
@@ -325,13 +331,14 @@ class KinematicAnalysis:
         else:
             mu_arm = (2.0 * _dot(H, e) - _dot(_add(tau1, tau2), _rods(e)).sum(axis=1)) / n_dot_e
             tau1_a = _dot(tau1, _rods(self._a)).sum(axis=1)
-        gravity = -0.5 * self.crank_mass * g * down[2]                         # (r_c x m_c g) . a_k = m_c g . (a_k x r_c)
+        gravity = -0.5 * self.crank_mass * g * down[2]          # (r_c x m_c g) . a_k = m_c g . (a_k x r_c)
         tau = (self.crank_axis_inertia * ddqT + self.robot.crank_length_m * (_dot(F1_arm, down) - gravity)
                + mu_arm * _dot(n_u, self._a) + tau1_a)
         tau = np.ascontiguousarray(tau.T) - motor_effects
         tip = mo["tip"]
         ball = tuple(tip[i][:, None] + self._ball_offset[i] for i in range(3))    # crank side; ideal joints:
-        centres = np.ascontiguousarray(self._joint_order(ball, tuple(ball[i] + L * e[i][:, None] for i in range(3)), n))
+        socket = tuple(ball[i] + L * e[i][:, None] for i in range(3))
+        centres = np.ascontiguousarray(self._joint_order(ball, socket, n))
         return {"tau": tau, "p": mo["p"], "v": mo["v"], "a": mo["a"], "q": q, "dq": dq, "ddq": ddq,
                 "energy": self._energy(mo), "joint_forces": np.ascontiguousarray(forces),
                 "balls": centres, "sockets": centres}
