@@ -297,29 +297,33 @@ class KinematicAnalysis:
             return F1, F2, self._joint_order(F1, F2, n)
 
         # first without the effects' joint torques (both rods of an arm carry the same F2_perp) ...
-        S = _solve(force_rows, tuple(platform_force[i] - 2.0 * F2p_H[i].sum(axis=0) for i in range(3)))
-        moment = tuple(-2.0 * x.sum(axis=0) - _total(y * S)
-                       for x, y in zip(_cross(self._pair_centre, F2p_H), pair_moment))
-        frictionless = F1, F2, forces = rod_forces(_rods(F2p_H), S, moment)
+        S0 = _solve(force_rows, tuple(platform_force[i] - 2.0 * F2p_H[i].sum(axis=0) for i in range(3)))
+        moment0 = tuple(-2.0 * x.sum(axis=0) - _total(y * S0)
+                        for x, y in zip(_cross(self._pair_centre, F2p_H), pair_moment))
+        F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0)
         # ... then the effects' loads at those joint forces, and the forces again with their joint torques:
         # friction depends on the joint forces and they on friction (an algebraic loop), solved by repeated
         # substitution from the frictionless solve (two substitutions), as the dynamic analysis does
         joint_w, extras = None, {}          # what the effects keep between passes (the motion is the same)
         tau1 = tau2 = None
         motor_effects = 0.0
-        for _ in range(self._passes):
+        for k in range(self._passes):
             if joint_w is None:
                 joint_w = self._joint_order(_rods(mo["w_rel"]), _rods(w), n)
             tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces, extras))
             if tau1 is None:                 # no joint torques: the frictionless forces hold (another pass repeats it)
-                F1, F2, forces = frictionless
+                if k > 0:
+                    F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0)
                 break
+            F1 = F2 = forces = None          # the last pass's forces are spent: free them before the next
             F2p = _sub(_rods(F2p_H), _apply([_rods(row) for row in M], _add(tau1, tau2)))
             S = _solve(force_rows, tuple(platform_force[i] - _total(F2p[i]) for i in range(3)))
             lever_F2p = _cross(self._lever, F2p)
             moment = tuple(-_total(tau2[i] + lever_F2p[i]) - _total(pair_moment[i] * S) for i in range(3))
+            del lever_F2p
             F1, F2, forces = rod_forces(F2p, S, moment)
-        del frictionless
+            del F2p
+        del joint_w, extras, M, force_rows, moment_rows, F2p_H     # spent: the outputs need memory of their own
         # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects.
         # About a_k, the reaction F1 at the ball b = tip + side s/2 a_k has the moment l1 F1 . (a_k x radial) =
         # l1 F1 . down for either rod; the universal joint's moment mu n_u and the effects' tau_1 add theirs
@@ -335,6 +339,7 @@ class KinematicAnalysis:
         tau = (self.crank_axis_inertia * ddqT + self.robot.crank_length_m * (_dot(F1_arm, down) - gravity)
                + mu_arm * _dot(n_u, self._a) + tau1_a)
         tau = np.ascontiguousarray(tau.T) - motor_effects
+        del F1, F2, tau1, tau2, H
         tip = mo["tip"]
         ball = tuple(tip[i][:, None] + self._ball_offset[i] for i in range(3))    # crank side; ideal joints:
         socket = tuple(ball[i] + L * e[i][:, None] for i in range(3))
