@@ -61,12 +61,15 @@ class SphericalJointFriction(Effect):
 
     @staticmethod
     def _magnitude(force: np.ndarray) -> np.ndarray:
+        """|F| [N] (...) of the joint forces (..., 3) (component by component: fast on any layout)."""
         force = np.asarray(force, dtype=float)
         return np.sqrt(force[..., 0] * force[..., 0] + force[..., 1] * force[..., 1] + force[..., 2] * force[..., 2])
 
     def torque(self, w: np.ndarray, force: np.ndarray) -> np.ndarray:
         """Friction torque on the rod [N m] (..., 3) at joints of relative angular velocity w [rad/s] (..., 3)
-        carrying the force ``force`` [N] (..., 3): the law, for one state or many samples at once."""
+        carrying the force ``force`` [N] (..., 3): the law, for one state or many samples at once. The
+        torque is |F| times a factor of the motion alone (``torque_per_newton``): the kinematic analysis
+        keeps that factor between the passes of its algebraic loop."""
         return self.torque_per_newton(w) * self._magnitude(force)[..., None]
 
     def joint_torques(self, state) -> np.ndarray:
