@@ -169,7 +169,8 @@ class KinematicAnalysis:
         self._pair_centre = arm_const(r * self.u - self.platform_com)
         # the universal joint's first axis (G's y) in the crank frame, per arm: G = C(q) G0 with C = (radial, a, -down)
         self._g0 = [self.G0_in_crank[:, i, 1, None].copy() for i in range(3)]
-        # how often the effects' loads are evaluated: twice where they depend on the joint forces
+        # how often the effects' loads are evaluated: twice where they depend on the joint forces (then the
+        # forces they see are laid out for them: for_effects in _joint_order), else once or never
         self._passes = (2 if any(e.uses_joint_forces for e in self.effects) else 1) if self.effects else 0
 
     # -- the motion of every body ------------------------------------------------------------------
@@ -247,15 +248,22 @@ class KinematicAnalysis:
 
     # -- the forces -------------------------------------------------------------------------------
     @staticmethod
-    def _joint_order(crank_side, platform_side, n):
+    def _joint_order(crank_side, platform_side, n, for_effects=False):
         """(N, 12, 3) in DeltaModel.spherical order (arm, rod, end) from per-rod (or per-arm (3, 1, N))
-        vectors at each end: a view of memory laid out (component, arm, rod, end, sample), so that each
-        component of it is one contiguous block (what the effects compute on)."""
-        out = np.empty((3, 3, 2, 2, n))
+        vectors at each end: C-contiguous (an output), or ``for_effects`` a view of memory laid out
+        (component, arm, rod, end, sample), each component one contiguous block (what the effects
+        compute on, component by component)."""
+        if for_effects:
+            out = np.empty((3, 3, 2, 2, n))
+            for end, v in enumerate((crank_side, platform_side)):
+                for i in range(3):
+                    out[i, :, :, end] = v[i]
+            return out.reshape(3, 12, n).transpose(2, 1, 0)
+        out = np.empty((n, 3, 2, 2, 3))
         for end, v in enumerate((crank_side, platform_side)):
             for i in range(3):
-                out[i, :, :, end] = v[i]
-        return out.reshape(3, 12, n).transpose(2, 1, 0)
+                out[:, :, :, end, i] = np.moveaxis(v[i], -1, 0)
+        return out.reshape(n, 12, 3)
 
     def solve(self, t, q, dq, ddq) -> dict:
         """Every output of the plant at the samples t (N,) of motor motion q, dq, ddq (N, 3)."""
@@ -288,19 +296,19 @@ class KinematicAnalysis:
         platform_force = (-self.platform_mass * a_p[0], -self.platform_mass * a_p[1],
                           -self.platform_mass * (a_p[2] + g))
 
-        def rod_forces(F2p, S, moment):
+        def rod_forces(F2p, S, moment, for_effects):
             """F1 and F2 per rod (3, 2, N) and the joint forces (N, 12, 3) from F2_perp, S and the moment."""
             D = _solve(moment_rows, moment)
             f = np.stack([0.5 * (S + D), 0.5 * (S - D)], axis=1)               # (3, 2, N): rods 2 (+a_k) and 3
             F2 = tuple(F2p[i] + f * e[i][:, None] for i in range(3))
             F1 = tuple(inertial[i][:, None] - F2[i] for i in range(3))
-            return F1, F2, self._joint_order(F1, F2, n)
+            return F1, F2, self._joint_order(F1, F2, n, for_effects)
 
         # first without the effects' joint torques (both rods of an arm carry the same F2_perp) ...
         S0 = _solve(force_rows, tuple(platform_force[i] - 2.0 * F2p_H[i].sum(axis=0) for i in range(3)))
         moment0 = tuple(-2.0 * x.sum(axis=0) - _total(y * S0)
                         for x, y in zip(_cross(self._pair_centre, F2p_H), pair_moment))
-        F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0)
+        F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0, for_effects=self._passes > 1)
         # ... then the effects' loads at those joint forces, and the forces again with their joint torques:
         # friction depends on the joint forces and they on friction (an algebraic loop), solved by repeated
         # substitution from the frictionless solve (two substitutions), as the dynamic analysis does
@@ -309,11 +317,11 @@ class KinematicAnalysis:
         motor_effects = 0.0
         for k in range(self._passes):
             if joint_w is None:
-                joint_w = self._joint_order(_rods(mo["w_rel"]), _rods(w), n)
+                joint_w = self._joint_order(_rods(mo["w_rel"]), _rods(w), n, for_effects=True)
             tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces, extras))
             if tau1 is None:                 # no joint torques: the frictionless forces hold (another pass repeats it)
                 if k > 0:
-                    F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0)
+                    F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0, for_effects=False)
                 break
             F1 = F2 = forces = None          # the last pass's forces are spent: free them before the next
             F2p = _sub(_rods(F2p_H), _apply([_rods(row) for row in M], _add(tau1, tau2)))
@@ -321,7 +329,7 @@ class KinematicAnalysis:
             lever_F2p = _cross(self._lever, F2p)
             moment = tuple(-_total(tau2[i] + lever_F2p[i]) - _total(pair_moment[i] * S) for i in range(3))
             del lever_F2p
-            F1, F2, forces = rod_forces(F2p, S, moment)
+            F1, F2, forces = rod_forces(F2p, S, moment, for_effects=k + 1 < self._passes)
             del F2p
         del joint_w, extras, M, force_rows, moment_rows, F2p_H     # spent: the outputs need memory of their own
         # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects.
@@ -343,7 +351,7 @@ class KinematicAnalysis:
         tip = mo["tip"]
         ball = tuple(tip[i][:, None] + self._ball_offset[i] for i in range(3))    # crank side; ideal joints:
         socket = tuple(ball[i] + L * e[i][:, None] for i in range(3))
-        centres = np.ascontiguousarray(self._joint_order(ball, socket, n))
+        centres = self._joint_order(ball, socket, n)
         return {"tau": tau, "p": mo["p"], "v": mo["v"], "a": mo["a"], "q": q, "dq": dq, "ddq": ddq,
                 "energy": self._energy(mo), "joint_forces": np.ascontiguousarray(forces),
                 "balls": centres, "sockets": centres}
