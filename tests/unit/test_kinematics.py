@@ -41,3 +41,25 @@ def test_unreachable_pose_is_a_clear_error(kin):
         kin.inverse([0.0, 0.0, -3.0])
     with pytest.raises(KinematicsError, match="out of reach"):
         kin.inverse([2.0, 0.0, -0.5])
+
+
+def test_vectorised_motion_matches_the_one_sample_formulas(kin):
+    """forward_many and motion (the plant's kinematic analysis, component by component) against forward
+    (lstsq), velocity and acceleration (linalg.solve) one sample at a time."""
+    rng = np.random.default_rng(8)
+    q = rng.uniform(-0.4, 1.0, (40, 3))
+    dq, ddq = rng.normal(0.0, 5.0, (40, 3)), rng.normal(0.0, 200.0, (40, 3))
+    P, V, A = kin.motion(q, dq, ddq)
+    np.testing.assert_allclose(kin.forward_many(q), P, rtol=0, atol=1e-15)
+    for i in range(len(q)):
+        np.testing.assert_allclose(P[i], kin.forward(q[i]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(V[i], kin.velocity(q[i], dq[i]), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(A[i], kin.acceleration(q[i], dq[i], ddq[i]), rtol=1e-10, atol=1e-9)
+
+
+def test_vectorised_forward_marks_or_refuses_a_sample_without_assembly(kin):
+    q = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 3.0], [0.2, 0.1, 0.0]])
+    p = kin.forward_many(q, strict=False)
+    assert np.all(np.isfinite(p[[0, 2]])) and np.all(np.isnan(p[1]))
+    with pytest.raises(KinematicsError, match=r"motor angles \[0\.0, 0\.0, 171\.887\] deg leave the rods unable to meet"):
+        kin.forward_many(q)
