@@ -20,8 +20,8 @@ def _law(friction, w, force):
         if speed == 0.0:
             continue
         mu = p["mu_dynamic"] + (p["mu_static"] - p["mu_dynamic"]) * np.exp(-(speed / p["stribeck_velocity_rad_s"]) ** 2)
-        magnitude = mu * np.linalg.norm(force[idx]) * p["ball_radius_m"] * np.tanh(speed / p["regularisation_velocity_rad_s"])
-        out[idx] = -magnitude * w[idx] / speed
+        smooth_sign = np.tanh(speed / p["regularisation_velocity_rad_s"])
+        out[idx] = -mu * np.linalg.norm(force[idx]) * p["ball_radius_m"] * smooth_sign * w[idx] / speed
     return out
 
 

@@ -61,5 +61,5 @@ def test_vectorised_forward_marks_or_refuses_a_sample_without_assembly(kin):
     q = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 3.0], [0.2, 0.1, 0.0]])
     p = kin.forward_many(q, strict=False)
     assert np.all(np.isfinite(p[[0, 2]])) and np.all(np.isnan(p[1]))
-    with pytest.raises(KinematicsError, match=r"motor angles \[0\.0, 0\.0, 171\.887\] deg leave the rods unable to meet"):
+    with pytest.raises(KinematicsError, match=r"angles \[0\.0, 0\.0, 171\.887\] deg leave the rods unable to meet"):
         kin.forward_many(q)
