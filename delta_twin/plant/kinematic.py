@@ -128,7 +128,6 @@ class KinematicAnalysis:
         R, r, l1, L, s = (robot.base_radius_m, robot.platform_radius_m, robot.crank_length_m,
                           robot.rod_length_m, robot.rod_spacing_m)
         self.L = L
-        self.g = np.array([0.0, 0.0, -robot.gravity_m_s2])
         # crank about its motor axis: cylinder along the crank, centre of mass mid-crank, plus the rotor
         crank = cylinder_inertia(robot.crank_mass_kg, l1, robot.crank_diameter_m / 2, l1 / 2)
         self.crank_mass = robot.crank_mass_kg
@@ -146,7 +145,6 @@ class KinematicAnalysis:
         self.side = np.tile(ROD_SIDES, 3)                                        # (6,)
         self.arm = np.repeat(np.arange(3), 2)                                    # (6,)
         self.socket_offset = r * self.u[self.arm] + (self.side * s / 2)[:, None] * self.a[self.arm]
-        self.pivot = R * self.u                                                  # motor axes through R u_k
         self.ball_offset = (self.side * s / 2)[:, None] * self.a[self.arm]       # ball from the crank tip (6, 3)
         # the universal joint's first frame G0 (fixed in the crank, as DeltaModel places it: built in the
         # pose q = 0 with its x along the rod), expressed in the crank frame at q = 0; alike for both rods
@@ -318,12 +316,14 @@ class KinematicAnalysis:
         for k in range(self._passes):
             if joint_w is None:
                 joint_w = self._joint_order(_rods(mo["w_rel"]), _rods(w), n, for_effects=True)
+            if self._passes > 1:             # the last pass's are spent (only its joint forces go on): freed
+                F1 = F2 = tau1 = tau2 = None
             tau1, tau2, motor_effects = self._loads(RigidMotion(t, q, dq, ddq, joint_w, forces, extras))
             if tau1 is None:                 # no joint torques: the frictionless forces hold (another pass repeats it)
-                if k > 0:
+                if F1 is None:
                     F1, F2, forces = rod_forces(_rods(F2p_H), S0, moment0, for_effects=False)
                 break
-            F1 = F2 = forces = None          # the last pass's forces are spent: free them before the next
+            forces = None
             F2p = _sub(_rods(F2p_H), _apply([_rods(row) for row in M], _add(tau1, tau2)))
             S = _solve(force_rows, tuple(platform_force[i] - _total(F2p[i]) for i in range(3)))
             lever_F2p = _cross(self._lever, F2p)
