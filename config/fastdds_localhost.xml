@@ -37,16 +37,5 @@
         </builtin>
       </rtps>
     </participant>
-    <!-- CHOSEN: a reliable writer announces what it holds every 100 ms (Fast DDS default: 3 s), so that
-         a sample a busy subscriber missed is resent within 0.1 s, not 3 s: the live twin's 50 ms lag
-         cannot survive a 3 s gap (seen as a 3 s stall of one run on this 2-core machine) -->
-    <data_writer profile_name="delta_twin_writer" is_default_profile="true">
-      <times>
-        <heartbeat_period>
-          <sec>0</sec>
-          <nanosec>100000000</nanosec>
-        </heartbeat_period>
-      </times>
-    </data_writer>
   </profiles>
 </dds>

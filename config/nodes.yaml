@@ -41,6 +41,8 @@ plant:
     angles_topic: ""            # follow the measured motor angles on this JointState topic as they arrive
                                 # (no recorded command), e.g. "/measured/joint_states"; "" = off
     follow_quiet_s: 0.2         # [s] a followed motion ends after this long without a sample
+    compute_in_process: true    # compute each run in a process of its own (no contention with the
+                                # publishing thread for Python's interpreter lock); false: a thread
 
 plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
   ros__parameters:
@@ -61,6 +63,7 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
     deformation_scale: 100.0
     angles_topic: ""
     follow_quiet_s: 0.2
+    compute_in_process: true
 
 monitor:
   ros__parameters:
@@ -83,6 +86,7 @@ monitor:
     diagnose: true              # diagnose each motion when it ends (/diagnostics delta_twin/diagnosis,
                                 # /delta/diagnosis), in a process of its own
     config_files: []            # the twin's model the diagnosis starts from (as the plant's config_files)
+    diagnose_with_plant_overlays: true   # plus the overlays the plant reports it runs (learning live)
     diagnosis_candidates: []    # effects tried ([] = the whole library)
     diagnosis_max_effects: 3
 

@@ -65,6 +65,7 @@ TOPIC_TYPES = {
 RUN_TOPICS = (JOINT_STATES, EE_POSITION, EE_VELOCITY, EE_ACCELERATION, JOINT_REFERENCE, CLOCK)
 #: the status name of the diagnosis on /diagnostics
 DIAGNOSIS_STATUS = "delta_twin/diagnosis"
+PLANT_STATUS = "delta_twin/plant"          # the plant node's status on /diagnostics
 
 
 def relative(topic: str) -> str:

@@ -119,13 +119,14 @@ FRICTION_PASSES = 2
 #: CHOSEN: the finite-difference linearisation at every 2nd node (20 ms), linear in between; the rigid
 #: loads stay at every node (they carry the motion). Every node instead moves r_P by < 0.05 um
 LINEARISE_EVERY = 2
-#: CHOSEN: ``stream``'s chunks, in node intervals (10 ms each): two of 20 ms, then 40 ms each. A chunk costs
-#: ~8 ms whatever its length plus ~1.5 ms per node built (measured, S2 at 1 kHz): the first (5 nodes with
-#: its margin) is ready after ~15 ms, the second ~10 ms later, about when its first sample is due at 1x,
-#: the later ones before theirs (a first chunk of 40 ms came after ~21 ms). The nodes' splines see
-#: 2 nodes beyond each end (a spline's end effect decays by ~4x per node: the chunked run agrees with
-#: the whole run to ~0.2 % of the rods' torque deviation, tests/integration/test_flexible_fast.py)
-STREAM_FIRST_CHUNKS = (2, 2)
+#: CHOSEN: ``stream``'s chunks, in node intervals (10 ms each): four of 20 ms, then 40 ms each. A chunk
+#: costs ~8 ms whatever its length plus ~1.5 ms per node built (measured, S2 at 1 kHz): the first (5 nodes
+#: with its margin) is ready after ~15 ms, each later one before its first sample is due at 1x (20 ms
+#: chunks cost about half their duration, 40 ms ones a third); a first chunk of 40 ms came after ~21 ms,
+#: and a 40 ms third chunk just after its time. The nodes' splines see 2 nodes beyond each end (a
+#: spline's end effect decays by ~4x per node: the chunked run agrees with the whole run to ~0.2 % of
+#: the rods' torque deviation, tests/integration/test_flexible_fast.py)
+STREAM_FIRST_CHUNKS = (2, 2, 2, 2)
 STREAM_CHUNK_NODES = 4
 STREAM_MARGIN_NODES = 2
 #: effects this path models (anything else: use Plant)
@@ -740,8 +741,15 @@ class FlexiblePlant:
     def stream(self, command, t_out: np.ndarray | None = None,
                progress: Callable[[float, float], None] | None = None,
                chunk_nodes: int = STREAM_CHUNK_NODES):
-        """(t, outputs) per stamp, as Plant.stream yields them (tau, p, v, a, q, dq, ddq, energy, joint_forces,
-        closure_error, and ``bending_rad``: the rods' bending coordinates (6, 8)), chunk by chunk.
+        """(t, outputs) per stamp: ``stream_batches`` one row at a time."""
+        for batch in self.stream_batches(command, t_out, progress, chunk_nodes):
+            yield from batch
+
+    def stream_batches(self, command, t_out: np.ndarray | None = None,
+                       progress: Callable[[float, float], None] | None = None,
+                       chunk_nodes: int = STREAM_CHUNK_NODES):
+        """Lists of (t, outputs), a chunk each, as Plant.stream yields them one by one (tau, p, v, a, q, dq, ddq,
+        energy, joint_forces, closure_error, and ``bending_rad``: the rods' bending coordinates (6, 8)).
 
         The same system as ``run``, stepped in chunks of ``chunk_nodes`` node intervals (the first of
         STREAM_FIRST_CHUNKS), each chunk continuing from the state the one before ended in (on the common step
@@ -758,6 +766,7 @@ class FlexiblePlant:
         ends = sorted({e - e % LINEARISE_EVERY for e in ends if e < n - 1}) + [n - 1]
         step_of = lambda t: int(math.ceil((t - t0) / h - 1e-9))       # the first grid step at or after t
         x, i_out, a_k, n_steps, problems_all = None, 0, 0, 0, []
+        wall0, ready = time.perf_counter(), []
         max_bend = 0.0
         for c, b in enumerate(ends):
             last = b == n - 1
@@ -785,23 +794,24 @@ class FlexiblePlant:
                     warnings.warn(message + "; the rest of the run from the full model (Plant)", RuntimeWarning,
                                   stacklevel=2)
                     full = self.fallback(command, t_out, progress)
-                    for k in range(i_out, len(t_out)):
-                        yield float(t_out[k]), _row_of_result(full, k)
+                    yield [(float(t_out[k]), _row_of_result(full, k)) for k in range(i_out, len(t_out))]
                     self.last_stream_info = {"n_steps": n_steps + int(full.info.get("n_steps", 0)),
                                              "n_evaluations": len(prep.rows) + int(full.info.get("n_evaluations", 0))}
                     return
                 if not problems_all:
                     warnings.warn(message + " (results kept: fallback off)", RuntimeWarning, stacklevel=2)
                 problems_all += problems
-            for k in range(j - i_out):
-                yield float(t_out[i_out + k]), {
-                    "tau": out["tau"][k], "p": out["p"][k], "v": out["v"][k], "a": out["a"][k],
-                    "q": out["q"][k], "dq": out["dq"][k], "ddq": out["ddq"][k],
-                    "energy": float(info["energy_J"][k]), "joint_forces": info["joint_forces_N"][k],
-                    "closure_error": info["max_closure_error_m"], "bending_rad": out["bending_rad"][k]}
+            ready.append((float(t_out[i_out]), time.perf_counter() - wall0))
+            yield [(float(t_out[i_out + k]), {
+                "tau": out["tau"][k], "p": out["p"][k], "v": out["v"][k], "a": out["a"][k],
+                "q": out["q"][k], "dq": out["dq"][k], "ddq": out["ddq"][k],
+                "energy": float(info["energy_J"][k]), "joint_forces": info["joint_forces_N"][k],
+                "closure_error": info["max_closure_error_m"], "bending_rad": out["bending_rad"][k]})
+                for k in range(j - i_out)]
             i_out, a_k, x = j, b_k, out.get("state")
         self.last_stream_info = {"n_steps": n_steps, "n_evaluations": len(prep.rows),
-                                 "max_bending_angle_rad": max_bend}
+                                 "max_bending_angle_rad": max_bend,
+                                 "chunks_ready_s": ready}       # (first stamp [s], wall time from the start [s])
 
     # -- the bodies, for drawing (core.drawing): rods bent -----------------------------------------
     def bodies_at(self, q_motor: np.ndarray, bending_rad: np.ndarray) -> dict:

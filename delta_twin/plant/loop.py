@@ -375,8 +375,16 @@ class Plant:
         joint_forces, closure_error); after the last one, ``self.last_stream_info`` holds the
         integrator's statistics.
         """
-        if self.linearised is not None:      # stepped in chunks (plant.flexible: the first after ~20 ms of work)
-            yield from self.linearised.stream(command, t_out, progress)
+        for batch in self.stream_batches(command, t_out, progress):
+            yield from batch
+
+    def stream_batches(self, command, t_out: np.ndarray | None = None,
+                       progress: Callable[[float, float], None] | None = None) -> Iterator[list[tuple[float, dict]]]:
+        """``stream`` in the batches the analysis computes at once: a chunk of the kinematic analysis
+        (KINEMATIC_CHUNK stamps) or of the linearised flexible path (20-40 ms of motion), the stamps of one
+        integrator step (a process that sends the rows on sends a batch at a time: plant.ahead)."""
+        if self.linearised is not None:      # stepped in chunks (plant.flexible: the first after ~15 ms of work)
+            yield from self.linearised.stream_batches(command, t_out, progress)
             self.last_stream_info = self.linearised.last_stream_info
             return
         command, t_out, t_start, t_end = self._prepare(command, t_out)
@@ -423,8 +431,7 @@ class Plant:
                     j += 1
                 if j > i:                   # the step's stamps in one call, as OdeSolution evaluates them
                     Y = dense(t_out[i:j])
-                    for k in range(i, j):
-                        yield float(t_out[k]), self._output(float(t_out[k]), Y[:, k - i], command)
+                    yield [(float(t_out[k]), self._output(float(t_out[k]), Y[:, k - i], command)) for k in range(i, j)]
                     i = j
         except SimulationError:
             raise
@@ -441,12 +448,12 @@ class Plant:
             raise SimulationError(f"{self.name}: the kinematic analysis gave a non-finite value (a singular pose?)")
         return out
 
-    def _stream_kinematic(self, command, t_out, t_end, progress) -> Iterator[tuple[float, dict]]:
-        """``stream`` for the kinematic analysis: the stamps in chunks of KINEMATIC_CHUNK, each solved at once."""
+    def _stream_kinematic(self, command, t_out, t_end, progress) -> Iterator[list[tuple[float, dict]]]:
+        """``stream_batches`` for the kinematic analysis: the stamps in chunks of KINEMATIC_CHUNK, each solved at once."""
         self.n_evaluations = 0
         for i in range(0, len(t_out), KINEMATIC_CHUNK):
             t = t_out[i:i + KINEMATIC_CHUNK]
-            yield from self.rows_at(t, *_command_samples(command, t))
+            yield self.rows_at(t, *_command_samples(command, t))
             if progress is not None:
                 progress(float(t[-1]), t_end)
         self.last_stream_info = {"n_steps": 0, "n_evaluations": int(self.n_evaluations)}

@@ -156,7 +156,16 @@ def wait_for_readers(publisher, count: int, timeout_s: float, settle_s: float,
     return not stop.wait(settle_s)
 
 
+#: CHOSEN: Python's thread switch interval in a node that paces what other threads compute or receive
+#: [s]: at the default 5 ms a tick due now waits up to 5 ms for the interpreter, at each tick (measured:
+#: median tick lag 16-20 ms on the flexible plant at 1x); 0.5 ms
 SWITCH_INTERVAL_S = 5e-4
+
+
+def short_thread_switches() -> None:
+    """Switch threads every SWITCH_INTERVAL_S at most (for the whole process)."""
+    if sys.getswitchinterval() > SWITCH_INTERVAL_S:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
 
 
 def computed_ahead(rows, stop: threading.Event):
@@ -167,11 +176,7 @@ def computed_ahead(rows, stop: threading.Event):
     ends the thread."""
     items: queue.Queue = queue.Queue()
     done, closed = object(), threading.Event()
-    # the computing thread holds the interpreter between switches: at Python's default 5 ms interval a tick
-    # due now would wait up to 5 ms for it, at each tick (measured: median tick lag 16-20 ms on the flexible
-    # plant at 1x); CHOSEN: 0.5 ms, for the process (a node that paces what another thread computes)
-    if sys.getswitchinterval() > SWITCH_INTERVAL_S:
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+    short_thread_switches()
 
     def produce():
         try:

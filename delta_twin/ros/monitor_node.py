@@ -70,7 +70,9 @@ before there is a noise floor). Drawn when a deviation row goes out, from the sa
 Diagnosis on the wire (``diagnose``, default true): when a motion ends (the deviation row at the
 command's last stamp has gone out, once per command received), the monitor diagnoses what it saw
 of it (delta_twin.twin.live: the measured samples of the command's span against the model of
-``config_files``, the candidates ``diagnosis_candidates`` or the whole library, at most
+``config_files`` plus the overlays the plant reports it runs (``diagnose_with_plant_overlays``: after
+the plant took a fitted effect, the next motion is diagnosed against the twin that has it), the
+candidates ``diagnosis_candidates`` or the whole library, at most
 ``diagnosis_max_effects``) in a process of its own, so pairing and publishing never wait on it,
 and publishes the result: on /diagnostics a status ``delta_twin/diagnosis`` (level OK for
 nominal, WARN for explained, ERROR for unexplained; values ``verdict``, ``selected``, per selected
@@ -179,6 +181,9 @@ class MonitorNode(Node):
         self.diagnose = declare(self, "diagnose", True, "diagnose each motion when it ends")
         self.config_files = declare(self, "config_files", [], "the twin's model (overlays on the "
                                     "built-in robot) the diagnosis starts from", array_of=str)
+        self.with_plant_overlays = declare(self, "diagnose_with_plant_overlays", True, "diagnose against "
+                                           "config_files plus the overlays the plant reports it runs (its "
+                                           "/diagnostics status delta_twin/plant, value overlay_files)")
         self.candidates = declare(self, "diagnosis_candidates", [], "effects the diagnosis tries "
                                   "([] = the whole library)", array_of=str)
         self.max_effects = declare(self, "diagnosis_max_effects", 3, "effects a diagnosis may select",
@@ -194,6 +199,9 @@ class MonitorNode(Node):
         self.dev_pub = self.create_publisher(Float64MultiArray, DEVIATION_TOPIC, STREAM_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.diagnosis_pub = self.create_publisher(String, DIAGNOSIS_TOPIC, LATCHED_QOS)
+        self.plant_overlays: list[str] = []     # what the plant last said it runs on top of its config
+        if self.with_plant_overlays:
+            self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_plant_status, 10)
         self.topics = {"model": {}, "measured": {}}
         for side, prefix in (("model", twin), ("measured", measured)):
             for topic, msgtype in INPUTS.items():
@@ -361,6 +369,18 @@ class MonitorNode(Node):
                 del side[k]
 
     # -- the diagnosis of a motion -------------------------------------------------------------
+    def _on_plant_status(self, msg: DiagnosticArray) -> None:
+        """The overlays the plant runs (learning live: a fitted effect it took), for the next diagnosis."""
+        for st in msg.status:
+            if st.name == contract.PLANT_STATUS:
+                value = next((kv.value for kv in st.values if kv.key == "overlay_files"), "")
+                self.plant_overlays = [f for f in value.split(",") if f]
+
+    def diagnosis_config_files(self) -> list[str]:
+        """The model a motion is diagnosed against: config_files, then the plant's overlays (if followed)."""
+        extra = self.plant_overlays if self.with_plant_overlays else []
+        return list(self.config_files) + [f for f in extra if f not in self.config_files]
+
     def _motion_end(self, t_ns: int) -> None:
         """Start the diagnosis once the row at the command's last stamp went out (once per command)."""
         command, t0 = self.core.command, self.core.command_t0_ns
@@ -381,7 +401,7 @@ class MonitorNode(Node):
         ident = f"{t0}-{self.motions}"
         self.get_logger().info(f"motion ended (command at t0 = {t0} ns): diagnosing it in the background")
         self._pool.apply_async(
-            diagnose_motion, (measurement, list(self.config_files), list(self.candidates) or None,
+            diagnose_motion, (measurement, self.diagnosis_config_files(), list(self.candidates) or None,
                               int(self.max_effects)),
             callback=lambda result: self._diagnosed(result, ident, t0),
             error_callback=lambda exc: self.get_logger().error(

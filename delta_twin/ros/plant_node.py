@@ -4,8 +4,9 @@ Subscribes ``/delta/joint_reference`` (trajectory_msgs/JointTrajectory, latched 
 ``reference_topic``). For each command received it runs the plant over the command in a
 background thread and publishes each tick as soon as the plant has computed it (``Plant.stream``:
 the kinematic analysis in chunks of 64 samples, the linearised flexible path in chunks of 20-40 ms of
-motion, the integrator step by step), computed ahead by a thread of its own while the ticks before
-are paced out (``common.computed_ahead``), in sim time, the stamps being
+motion, the integrator step by step), computed ahead while the ticks before are paced out: by the
+node's plant process (``plant.ahead.PlantProcess``; parameter ``compute_in_process``, default true) or
+a thread (``common.computed_ahead``), in sim time, the stamps being
 the command's start (its ``header.stamp``) plus its own sample times (``time_from_start``), in
 integer nanoseconds: from 0 for the ``trajectory`` node's command (stamp zero); a command replayed
 from a recording (stamped with the recording's start) gives stamps in the recording's time base,
@@ -81,19 +82,23 @@ from trajectory_msgs.msg import JointTrajectory
 
 from delta_twin.io.config import load_config
 from delta_twin.core.errors import DeltaTwinError
+from delta_twin.plant.ahead import PlantProcess, flag_drawn
 from delta_twin.plant.loop import Plant
 from delta_twin.twin.follow import AngleFollower
 from delta_twin.core import contract
 from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
 from delta_twin.core.kinematics import DeltaKinematics
 from delta_twin.ros.common import (CLOCK_QOS, LATCHED_QOS, STREAM_QOS, TickPublisher, Worker, computed_ahead, declare,
-                                  run_node, wait_for_readers)
+                                  run_node, short_thread_switches, wait_for_readers)
 from delta_twin.ros.msgconv import (BASE_FRAME, MessageError, joint_state, joint_state_fields, marker_array,
                                     point_stamped, stamp_ns,
                                     time_msg_ns, to_ns, trajectory_to_command, vector3_stamped,
                                     visualization_msgs_available)
 
 REFERENCE_TOPIC = contract.relative(contract.JOINT_REFERENCE)
+#: CHOSEN: how long the node waits at its start for its plant process (imports: ~0.5-1.5 s here) [s]; a
+#: command before then is computed in a thread (slower beside the publishing thread)
+PROCESS_START_S = 20.0
 TOPICS = {
     "clock": contract.CLOCK,
     "joint_states": contract.JOINT_STATES,
@@ -140,6 +145,7 @@ class PlantNode(Node):
                                       "without a sample [s] (wall clock)", minimum=1e-3)
 
         self.prefix = prefix
+        short_thread_switches()             # the ticks are paced while other threads compute and receive
         self._cfg_lock = threading.Lock()
         self.cfg = load_config(self.config_files + self.overlay_files)
         self.applied: list[str] = []        # the diagnoses auto_apply took (their diagnosis_id), in order
@@ -173,7 +179,13 @@ class PlantNode(Node):
         self.tick_lags_s: list[float] = []
         self.first_sample_lag_s = float("nan")
         self._worker = Worker("plant-run", self._run, self.get_logger())
-        self._spare = None                  # (cfg, Plant): the next motion's plant, built ahead
+        in_process = declare(self, "compute_in_process", True, "compute each run in a process of its own "
+                             "(plant.ahead: no contention with the publishing thread); false: a thread")
+        self._process = PlantProcess() if in_process else None
+        if self._process is not None and not self._process.wait_ready(PROCESS_START_S):
+            self.get_logger().warning(f"the plant's process did not start within {PROCESS_START_S:g} s: "
+                                      "runs are computed in a thread until it has")
+        self._spare = None                  # (cfg, Plant): the next motion's plant, built ahead (thread mode)
         self._build_spare()
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
         self._follower = None               # twin.follow.AngleFollower of the motion being followed
@@ -196,6 +208,8 @@ class PlantNode(Node):
                        "second [Hz]", minimum=1e-3, maximum=1000.0)
         self.create_timer(1.0 / rate, self._publish_diagnostics,
                           clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self._overlays_changed = False
+        self.create_timer(0.05, self._publish_diagnostics_if_changed, clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"scenario '{self.cfg.scenario_name}' ({' + '.join(self.cfg.sources)}); "
             f"waiting for a command on {self.resolve_topic_name(reference)}")
@@ -214,6 +228,9 @@ class PlantNode(Node):
                     self.cfg, self.overlay_files = cfg, files
                 self.get_logger().info(f"overlay_files {files}: the next motion runs "
                                        f"{' + '.join(Path(x).name for x in cfg.sources)}")
+                self._overlays_changed = True       # said on /diagnostics at once (the monitor diagnoses with them)
+                self._build_spare()                 # the next motion's plant, of the new model
+
             elif p.name == "auto_apply":
                 self.auto_apply = bool(p.value)
         return SetParametersResult(successful=True)
@@ -257,7 +274,7 @@ class PlantNode(Node):
 
     def diagnostics(self) -> DiagnosticArray:
         """Status ``delta_twin/plant``: OK, WARN once a command was dropped, ERROR after a failed run."""
-        st = DiagnosticStatus(name="delta_twin/plant", hardware_id="delta_twin")
+        st = DiagnosticStatus(name=contract.PLANT_STATUS, hardware_id="delta_twin")
         level = 2 if self.failed else (1 if self.rejected else 0)
         st.level = bytes([level])
         st.message = (f"{self.received} commands run, {self.rejected} dropped, {self.failed} failed"
@@ -276,7 +293,12 @@ class PlantNode(Node):
         return arr
 
     def _publish_diagnostics(self) -> None:
+        self._overlays_changed = False
         self.diag_pub.publish(self.diagnostics())
+
+    def _publish_diagnostics_if_changed(self) -> None:
+        if self._overlays_changed:
+            self._publish_diagnostics()
 
     def _error(self, text: str) -> None:
         self.last_error = text
@@ -377,27 +399,48 @@ class PlantNode(Node):
         command, start_ns, received = job
         with self._cfg_lock:
             cfg = self.cfg                  # the model of this motion (a new overlay: from the next)
+        period = 1.0 / self.markers_rate_hz if self.marker_pub is not None else None
         spare, self._spare = self._spare, None
         try:
             plant = spare[1] if spare is not None and spare[0] is cfg else Plant.from_config(cfg)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             self._failed(exc)
             return
+        # the kinematic analysis computes a 64-sample chunk in ~3 ms: a thread beside the publishing one
+        # keeps up; the linearised and the integrated plant compute in the node's plant process
+        proc = self._process if (self._process is not None and self._process.ready
+                                 and plant.analysis != "kinematic") else None
+        self.last_compute = "process" if proc is not None else "thread"
         try:
-            self._run_with(plant, cfg, command, start_ns, received, stop)
+            if proc is not None:
+                def result(_samples, wall_s):
+                    res = proc.last_result
+                    if res is not None:
+                        res.info["wall_time_s"] = wall_s
+                    return res
+                self._run_with(proc.stream(cfg, command, stop, period), result, cfg, command, start_ns, received,
+                               stop)
+            else:
+                self._run_with(computed_ahead(flag_drawn(plant, plant.stream(command), period), stop),
+                               plant.result, cfg, command, start_ns, received, stop)
         finally:
             self._build_spare()
 
     def _build_spare(self) -> None:
-        """A fresh plant of the current model, built before its command comes (10-15 ms less to the first tick)."""
+        """The next motion's plant, built before its command comes (10-15 ms less to the first tick): here,
+        and in the plant process where the model computes there."""
         with self._cfg_lock:
             cfg = self.cfg
         try:
             self._spare = (cfg, Plant.from_config(cfg))
         except Exception:  # noqa: BLE001 - the run that needs it builds it again and reports the error
             self._spare = None
+            return
+        if self._process is not None and self._spare[1].analysis != "kinematic":
+            self._process.prepare(cfg)
 
-    def _run_with(self, plant, cfg, command, start_ns: int, received: float, stop) -> None:
+    def _run_with(self, rows, result, cfg, command, start_ns: int, received: float, stop) -> None:
+        """Publish the rows of a run (computed ahead, in a process or a thread) paced at real_time_factor."""
         log = self.get_logger()
         # the readers first: each tick then goes out as soon as the plant has computed it
         if stop.is_set() or not wait_for_readers(
@@ -413,10 +456,9 @@ class PlantNode(Node):
         self.tick_lags_s = lags
         self.first_sample_lag_s = float("nan")
         kin = DeltaKinematics(cfg.robot)
-        next_marker = None
         t_first = None
         try:
-            for t, row in computed_ahead(plant.stream(command), stop):
+            for t, row in rows:
                 if t_first is None:
                     t_first = t
                 due = received + (t - t_first) / rtf if rtf > 0 else None
@@ -433,26 +475,31 @@ class PlantNode(Node):
                     self.first_sample_lag_s = now - received
                 lags.append(now - (received if due is None else due))
                 samples.append((t, row))
-                next_marker = self._publish_markers(ticks, plant, cfg, kin, t, stamp_int, row, next_marker)
+                if row.get("draw") and self.marker_pub is not None:
+                    self._publish_pose(ticks, RobotPose.from_row(cfg.robot, row, kin), stamp_int)
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the node lives on
             self._failed(exc, f" after {len(samples)} ticks")
             return
-        self.last_result = plant.result(samples, time.perf_counter() - wall0)
+        if stop.is_set():
+            return
+        self.last_result = result(samples, time.perf_counter() - wall0)
         self.runs_published += 1
         pace = (f"; real time x{rtf:g}: first sample {1e3 * self.first_sample_lag_s:.1f} ms after the command, "
                 f"largest tick lag {1e3 * max(lags):.1f} ms") if rtf > 0 and lags else ""
-        log.info(f"simulated and published {len(samples)} ticks of '{plant.name}' on "
+        log.info(f"simulated ({self.last_compute}) and published {len(samples)} ticks of '{cfg.scenario_name}' on "
                  f"{self.joint_pub.topic_name} and {self.pos_pub.topic_name.rsplit('/', 1)[0]}/ee_* in "
                  f"{time.perf_counter() - wall0:.2f} s{pace}")
+
+    def _publish_pose(self, ticks, pose, stamp_int: int) -> None:
+        ticks.publish(self.marker_pub, marker_array(robot_markers(
+            pose, stamp_int, frame=self.frame_id, deformation_scale=self.deformation_scale)))
+        self.markers_published += 1
 
     def _publish_markers(self, ticks, plant, cfg, kin, t: float, stamp_int: int, row: dict, next_marker):
         """The robot markers of this tick if one is due (every 1 / markers_rate_hz of sim time); the next due time."""
         if self.marker_pub is None or (next_marker is not None and t < next_marker - 1e-9):
             return next_marker
-        pose = RobotPose.from_row(cfg.robot, plant.drawn_bodies(row), kin)
-        ticks.publish(self.marker_pub, marker_array(robot_markers(
-            pose, stamp_int, frame=self.frame_id, deformation_scale=self.deformation_scale)))
-        self.markers_published += 1
+        self._publish_pose(ticks, RobotPose.from_row(cfg.robot, plant.drawn_bodies(row), kin), stamp_int)
         return (t if next_marker is None else next_marker) + 1.0 / self.markers_rate_hz
 
     def _failed(self, exc: Exception, where: str = "") -> None:
@@ -462,6 +509,8 @@ class PlantNode(Node):
 
     def destroy_node(self):
         self._worker.stop()
+        if self._process is not None:
+            self._process.close()
         if self._follow_thread is not None:
             self._follow_stop.set()
             self._follow_wake.set()

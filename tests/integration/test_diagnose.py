@@ -33,7 +33,7 @@ RIGID = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_fr
 TORQUES = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)      # TA, TB, TC: one per arm
 POSITION = VECTOR_CHANNELS[0]                                                 # r_P
 JSON_KEYS = {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected", "verdict",
-             "standing_out"}                                                  # issue 9: added, none renamed
+             "standing_out", "plant_runs"}                                    # issue 9: added, none renamed
 RUNS: dict = {}               # plant runs shared by the diagnoses (same command and stamps)
 
 
@@ -120,7 +120,13 @@ def test_outputs_json_overlay_and_the_error_falls(tmp_path):
     assert len(CHANNELS) == 9
     assert [r["effect"] for r in doc["ranking"]][0] == "motor_viscous_friction" and len(doc["ranking"]) == 4
     for r in doc["ranking"]:
-        assert set(r) == {"effect", "parameters", "uncertainty", "criterion", "residual_rms_after"}
+        assert set(r) == {"effect", "parameters", "uncertainty", "criterion", "residual_rms_after", "plant_runs",
+                          "verified"}
+    # what each candidate cost (issue 9, item 7: runs made, not found in the run cache these tests share): they
+    # add up to at most the diagnosis' (its nominal run besides), and the report's ranking says so
+    assert all(isinstance(r["plant_runs"], int) and r["plant_runs"] >= 0 for r in doc["ranking"])
+    assert sum(r["plant_runs"] for r in doc["ranking"]) <= doc["plant_runs"] == d.runs
+    assert "| plant runs |" in paths["report"].read_text()
     crit = [r["criterion"] for r in doc["ranking"]]
     assert crit == sorted(crit)
     assert doc["selected"] == ["motor_viscous_friction"] and doc["verdict"] == "explained"

@@ -12,6 +12,7 @@ each motion as it ends, in a process of its own, over two candidates to stay che
 - the plant takes the overlay (``overlay_files`` grows by the file it wrote) and runs the second
   pass with it: on every channel the diagnosis explains, the residual RMS of the second pass (from
   /delta/deviation) is at least 80 % lower than the first's;
+- the monitor diagnoses the second pass against the twin the plant ran (its overlays): "nominal";
 - ``overlay_files`` set through the parameter service is refused when the file does not load
   (the running model kept), taken when it does.
 
@@ -128,7 +129,7 @@ def test_diagnosis_on_the_wire(two_passes):
     # /delta/diagnosis: the JSON of diagnosis.json, the same numbers
     doc = json.loads(r.col.msgs[contract.DIAGNOSIS][0].data)
     assert set(doc) == {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected",
-                        "verdict", "standing_out"}
+                        "verdict", "standing_out", "plant_runs"}
     assert doc["verdict"] == "explained" and doc["selected"] == ["payload_mass"]
     assert doc["residual_rms_before"]["TA"] == pytest.approx(float(v["residual_rms_before.TA"]), rel=1e-12)
     # one diagnosis per motion: two passes, two diagnoses
@@ -152,9 +153,11 @@ def test_learning_live_second_pass_residual_falls(two_passes):
     print("residual RMS first -> second pass: " + ", ".join(
         f"{c} {rms[0][c]:.4g} -> {rms[1][c]:.4g} ({100 * (1 - rms[1][c] / rms[0][c]):.1f} % lower)"
         for c in channels))
-    # the second diagnosis: against the nominal model again, the same effect, the same value
+    # the second diagnosis: against the twin the plant ran (the monitor follows the plant's overlays): the
+    # payload is in it now, so nothing is added again and every channel is at its noise floor
+    assert r.monitor.diagnosis_config_files()[-1] == first.overlays[0]
     v2 = _values(_status(r.col.msgs[contract.DIAGNOSTICS][1]))
-    assert v2["verdict"] == "explained" and v2["selected"] == "payload_mass"
+    assert v2["verdict"] == "nominal" and v2["selected"] == "", v2
 
 
 def test_overlay_files_set_at_run_time(two_passes, tmp_path):

@@ -45,7 +45,8 @@ class Diagnosis:
     standing_out: dict = field(default_factory=dict)   # block -> ratios, explained, what its residual looks like
 
     def as_json(self) -> dict:
-        """diagnosis.json: the keys of issue 4 item 8, and ``standing_out`` (issue 9): per channel (and axis)
+        """diagnosis.json: the keys of issue 4 item 8, the plant runs in all and per candidate (``plant_runs``:
+        issue 9 item 7), and ``standing_out`` (issue 9): per channel (and axis)
         whose residual stood out, RMS / noise floor before and after, whether the final model explains
         it, and what its residual looks like (shape, offset, drift, frequency, strongest window, text)."""
         return {
@@ -56,10 +57,13 @@ class Diagnosis:
                          "parameters": {n: float(v) for n, v in zip(c.fitted, c.values)},
                          "uncertainty": {n: float(s) for n, s in zip(c.fitted, c.std)},
                          "criterion": c.criterion,
-                         "residual_rms_after": c.rms_after} for c in self.ranking],
+                         "residual_rms_after": c.rms_after,
+                         "plant_runs": int(c.runs),          # what this candidate cost (0: linearised only)
+                         "verified": not c.predicted} for c in self.ranking],
             "selected": list(self.selected),
             "verdict": self.verdict,
             "standing_out": self.standing_out,
+            "plant_runs": int(self.runs),
         }
 
     def details(self) -> dict:

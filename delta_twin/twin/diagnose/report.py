@@ -92,12 +92,13 @@ def report_markdown(d: Diagnosis, measurement: Measurement, sources: Sequence[st
     elif d.verdict == "nominal":
         lines += ["Nothing selected: every judged channel is within its noise floor (the nominal model suffices).", ""]
     lines += ["## Ranking (each effect alone on the nominal model)", "",
-              "| rank | effect | fitted parameters (1 sigma) | BIC | " + " | ".join(f"{c} after" for c in chans) + " |",
-              "|" + "---|" * (4 + len(chans))]
+              "| rank | effect | fitted parameters (1 sigma) | BIC | plant runs | "
+              + " | ".join(f"{c} after" for c in chans) + " |",
+              "|" + "---|" * (5 + len(chans))]
     for i, c in enumerate(d.ranking):
         par = ", ".join(f"{n} = {v:.4g} +- {s:.2g}" for n, v, s in zip(c.fitted, c.values, c.std))
         star = " (linearised)" if c.predicted else ""
-        lines.append(f"| {i + 1} | {c.name}{star} | {par} | {c.criterion:.1f} | "
+        lines.append(f"| {i + 1} | {c.name}{star} | {par} | {c.criterion:.1f} | {c.runs} | "
                      + " | ".join(f(c.rms_after.get(ch)) for ch in chans) + " |")
     lines += ["", "## Ladder (residual RMS per channel)", "",
               "| model | " + " | ".join(chans) + " |", "|" + "---|" * (1 + len(chans)),
@@ -142,10 +143,10 @@ def write_outputs(d: Diagnosis, measurement: Measurement, cfg: Mapping, out) -> 
 
 def format_summary(d: Diagnosis) -> str:
     """The console summary: the ranking, what was selected, the verdict, the cost."""
-    lines = [f"{'rank':<5}{'effect':<26}{'BIC':>12}  parameters"]
+    lines = [f"{'rank':<5}{'effect':<26}{'BIC':>12}{'runs':>6}  parameters"]
     for i, c in enumerate(d.ranking):
         par = ", ".join(f"{n} = {v:.4g} +- {s:.2g}" for n, v, s in zip(c.fitted, c.values, c.std))
-        lines.append(f"{i + 1:<5}{c.name:<26}{c.criterion:>12.1f}  {par}")
+        lines.append(f"{i + 1:<5}{c.name:<26}{c.criterion:>12.1f}{c.runs:>6}  {par}")
     lines.append(f"selected: {', '.join(d.selected) or 'none'}; verdict: {d.verdict}"
                  + (f" (remaining residual: {d.correlations.get('summary')})" if d.verdict == "unexplained" else ""))
     if d.verdict == "unexplained":
