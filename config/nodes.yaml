@@ -41,8 +41,8 @@ plant:
     angles_topic: ""            # follow the measured motor angles on this JointState topic as they arrive
                                 # (no recorded command), e.g. "/measured/joint_states"; "" = off
     follow_quiet_s: 0.2         # [s] a followed motion ends after this long without a sample
-    compute_in_process: true    # compute each run in a process of its own (no contention with the
-                                # publishing thread for Python's interpreter lock); false: a thread
+    compute_in_process: true    # compute each linearised or integrated run in a process of its own (no
+                                # contention with the publishing thread for Python's lock); false: a thread
 
 plant_measured:                 # the same plant as a stand-in measurement (remapped node name)
   ros__parameters:

@@ -125,6 +125,8 @@ class PlantNode(Node):
         self.real_time_factor = declare(self, "real_time_factor", 0.0, "sim time per wall-clock time of "
                                         "the published ticks (1 = real time); 0 = as fast as possible",
                                         minimum=0.0)
+        if self.real_time_factor > 0:       # ticks paced while other threads compute and receive (following
+            short_thread_switches()         # measured angles, without pacing, was slower with it: 33 vs 25 ms)
         prefix = declare(self, "topic_prefix", "", "prefix for every output topic, e.g. /measured")
         self.publish_clock = declare(self, "publish_clock", True, "publish the sim time on <prefix>/clock")
         self.wait_for_subscribers = declare(self, "wait_for_subscribers", 0, "before publishing a run, "
@@ -145,7 +147,6 @@ class PlantNode(Node):
                                       "without a sample [s] (wall clock)", minimum=1e-3)
 
         self.prefix = prefix
-        short_thread_switches()             # the ticks are paced while other threads compute and receive
         self._cfg_lock = threading.Lock()
         self.cfg = load_config(self.config_files + self.overlay_files)
         self.applied: list[str] = []        # the diagnoses auto_apply took (their diagnosis_id), in order
@@ -179,14 +180,14 @@ class PlantNode(Node):
         self.tick_lags_s: list[float] = []
         self.first_sample_lag_s = float("nan")
         self._worker = Worker("plant-run", self._run, self.get_logger())
-        in_process = declare(self, "compute_in_process", True, "compute each run in a process of its own "
-                             "(plant.ahead: no contention with the publishing thread); false: a thread")
-        self._process = PlantProcess() if in_process else None
-        if self._process is not None and not self._process.wait_ready(PROCESS_START_S):
-            self.get_logger().warning(f"the plant's process did not start within {PROCESS_START_S:g} s: "
-                                      "runs are computed in a thread until it has")
-        self._spare = None                  # (cfg, Plant): the next motion's plant, built ahead (thread mode)
+        self.compute_in_process = declare(self, "compute_in_process", True, "compute each linearised or "
+                                          "integrated run in a process of its own (plant.ahead: no contention "
+                                          "with the publishing thread); false: a thread")
+        self._process = None                # started for the first model that is not kinematic
+        self._starting = True               # at the start: wait for the process (a command comes later)
+        self._spare = None                  # (cfg, Plant): the next motion's plant, built ahead
         self._build_spare()
+        self._starting = False
         self.create_subscription(JointTrajectory, reference, self._on_reference, LATCHED_QOS)
         self._follower = None               # twin.follow.AngleFollower of the motion being followed
         self._never = threading.Event()     # the followed ticks' publisher is never stopped mid-motion
@@ -436,8 +437,14 @@ class PlantNode(Node):
         except Exception:  # noqa: BLE001 - the run that needs it builds it again and reports the error
             self._spare = None
             return
-        if self._process is not None and self._spare[1].analysis != "kinematic":
-            self._process.prepare(cfg)
+        if self._spare[1].analysis == "kinematic" or not self.compute_in_process:
+            return                          # the kinematic analysis keeps up in a thread
+        if self._process is None:
+            self._process = PlantProcess()
+            if self._starting and not self._process.wait_ready(PROCESS_START_S):
+                self.get_logger().warning(f"the plant's process did not start within {PROCESS_START_S:g} s: "
+                                          "runs are computed in a thread until it has")
+        self._process.prepare(cfg)
 
     def _run_with(self, rows, result, cfg, command, start_ns: int, received: float, stop) -> None:
         """Publish the rows of a run (computed ahead, in a process or a thread) paced at real_time_factor."""
