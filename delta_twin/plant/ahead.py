@@ -11,8 +11,9 @@ for jobs: ``stream(cfg, command)`` sends the model and the command, and yields e
 as the process computes it (``Plant.stream``), read by a thread as fast as it comes so the process
 never waits on a full pipe; the run's ``PlantResult`` is ``last_result`` afterwards. Rows due for
 a drawing (every ``draw_period_s`` of sim time, as the node's markers) carry the plant's bodies
-(``Plant.drawn_bodies``: a flexible rod bent) and ``"draw": True``. After each run the process
-builds the next motion's plant ahead (``Plant.from_config``: 10-15 ms). An exception in the process
+(``Plant.drawn_bodies``: a flexible rod bent) and ``"draw": True``. ``prepare(cfg)`` builds the next
+motion's plant ahead (``Plant.from_config``: 10-15 ms; the first time for a model, after one throwaway
+run that warms the process's code). An exception in the process
 is raised where its row would have come. The process ends with :meth:`close`, or when its parent
 dies (its end of the pipe closes).
 """
@@ -134,10 +135,6 @@ def _serve(conn) -> None:
             except Exception:  # noqa: BLE001 - an exception that does not pickle goes as its text
                 exc = SimulationError(f"{type(exc).__name__}: {exc}")
             conn.send(("error", job, exc))
-        try:
-            spare = (key, Plant.from_config(cfg))      # the next motion's plant, built ahead
-        except Exception:  # noqa: BLE001
-            spare = None
 
 
 class PlantProcess:

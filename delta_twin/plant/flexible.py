@@ -766,7 +766,6 @@ class FlexiblePlant:
         ends = sorted({e - e % LINEARISE_EVERY for e in ends if e < n - 1}) + [n - 1]
         step_of = lambda t: int(math.ceil((t - t0) / h - 1e-9))       # the first grid step at or after t
         x, i_out, a_k, n_steps, problems_all = None, 0, 0, 0, []
-        wall0, ready = time.perf_counter(), []
         max_bend = 0.0
         for c, b in enumerate(ends):
             last = b == n - 1
@@ -801,7 +800,6 @@ class FlexiblePlant:
                 if not problems_all:
                     warnings.warn(message + " (results kept: fallback off)", RuntimeWarning, stacklevel=2)
                 problems_all += problems
-            ready.append((float(t_out[i_out]), time.perf_counter() - wall0))
             yield [(float(t_out[i_out + k]), {
                 "tau": out["tau"][k], "p": out["p"][k], "v": out["v"][k], "a": out["a"][k],
                 "q": out["q"][k], "dq": out["dq"][k], "ddq": out["ddq"][k],
@@ -810,8 +808,7 @@ class FlexiblePlant:
                 for k in range(j - i_out)]
             i_out, a_k, x = j, b_k, out.get("state")
         self.last_stream_info = {"n_steps": n_steps, "n_evaluations": len(prep.rows),
-                                 "max_bending_angle_rad": max_bend,
-                                 "chunks_ready_s": ready}       # (first stamp [s], wall time from the start [s])
+                                 "max_bending_angle_rad": max_bend}
 
     # -- the bodies, for drawing (core.drawing): rods bent -----------------------------------------
     def bodies_at(self, q_motor: np.ndarray, bending_rad: np.ndarray) -> dict:
