@@ -376,10 +376,11 @@ class PlantNode(Node):
     def _publish_followed(self, f, rows) -> None:
         ticks = TickPublisher(0.0, self._never, self.context.ok)
         for t, row in rows:
-            stamp_int = f.first_ns + to_ns(t)
-            self._publish_row(ticks, t, stamp_int, row)
-            f.next_marker = self._publish_markers(ticks, f.plant, f.cfg, f.kin, t, stamp_int, row, f.next_marker)
+            self._publish_row(ticks, t, f.first_ns + to_ns(t), row)
             f.samples.append((t, row))
+        for t, row in rows:                 # the drawings after the samples: they never delay one
+            f.next_marker = self._publish_markers(ticks, f.plant, f.cfg, f.kin, t, f.first_ns + to_ns(t), row,
+                                                  f.next_marker)
         if rows:
             f.plant.last_stream_info = {"n_steps": 0, "n_evaluations": f.plant.n_evaluations}
 

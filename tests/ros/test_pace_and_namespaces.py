@@ -151,8 +151,10 @@ def test_two_twins_under_namespaces_keep_to_their_own_topics(harness_factory, pr
     pubs = {cell: talker.create_publisher(JointTrajectory, cell + contract.JOINT_REFERENCE, LATCHED_QOS)
             for cell in cells}
     for cell in cells:
+        # each plant publishes once its three readers of /cellN/joint_states matched on its side too (the
+        # collector, the monitor's twin and measured subscriptions): a volatile sample before that is lost
         processes.start(f"plant{cell[1:]}", "plant", domain, "-r", f"__ns:={cell}", "-p", "diagnostics_rate_hz:=10.0",
-                  "-p", "markers_rate_hz:=0.0")
+                  "-p", "markers_rate_hz:=0.0", "-p", "wait_for_subscribers:=3", "-p", "settle_s:=0.2")
         # each cell's monitor compares its twin with itself (measured_prefix ''): every residual 0
         processes.start(f"monitor{cell[1:]}", "monitor", domain, "-r", f"__ns:={cell}", "-p", 'measured_prefix:=""',
                   "-p", "diagnose:=false", "-p", "markers_rate_hz:=0.0")
