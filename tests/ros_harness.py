@@ -5,6 +5,8 @@ that waits (instead of vanishing in the executor thread). Everything started is 
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import shutil
 import signal
@@ -28,6 +30,19 @@ from rclpy.parameter import Parameter  # noqa: E402
 from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
 
 TIMEOUT_S = 30.0
+
+
+@contextlib.contextmanager
+def no_gc_pauses():
+    """While wall-clock arrivals are measured in this (pytest) process: a collection first, then none. After
+    hundreds of tests a full collection of this process takes ~0.1-0.2 s, which a collector's callbacks
+    would see as the nodes' lag (one CI run: a rigid plant's first sample "226 ms" late)."""
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 def node_executable(exe: str) -> str:

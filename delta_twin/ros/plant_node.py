@@ -39,7 +39,7 @@ Following measured angles (no recorded command): ``angles_topic`` (default '': o
 ``/measured/joint_states``) makes the twin take each measured motor-angle sample as its command as it
 arrives (delta_twin.twin.follow: rates and accelerations from a local fit within 20 ms either side,
 so the twin runs 20 ms behind), solved at once by the kinematic analysis (a rigid model) and
-published on the measured sample's own stamp, and drawn (``/delta/robot_markers``) as a command's run is.
+published on the measured sample's own stamp (not drawn: markers there slowed the following, issue 11).
 A motion ends after ``follow_quiet_s`` without a
 sample (its last 20 ms are then solved), or where the stamps jump back (a replay starts over).
 
@@ -354,7 +354,6 @@ class PlantNode(Node):
                     cfg = self.cfg
                 f = AngleFollower(Plant.from_config(cfg))
                 f.first_ns, f.samples = ns, []
-                f.cfg, f.kin, f.next_marker = cfg, DeltaKinematics(cfg.robot), None
                 self._follower = f
                 self.received += 1
                 self.get_logger().info(f"following the measured angles on {self.resolve_topic_name(self._angles)}")
@@ -378,9 +377,6 @@ class PlantNode(Node):
         for t, row in rows:
             self._publish_row(ticks, t, f.first_ns + to_ns(t), row)
             f.samples.append((t, row))
-        for t, row in rows:                 # the drawings after the samples: they never delay one
-            f.next_marker = self._publish_markers(ticks, f.plant, f.cfg, f.kin, t, f.first_ns + to_ns(t), row,
-                                                  f.next_marker)
         if rows:
             f.plant.last_stream_info = {"n_steps": 0, "n_evaluations": f.plant.n_evaluations}
 
@@ -502,13 +498,6 @@ class PlantNode(Node):
         ticks.publish(self.marker_pub, marker_array(robot_markers(
             pose, stamp_int, frame=self.frame_id, deformation_scale=self.deformation_scale)))
         self.markers_published += 1
-
-    def _publish_markers(self, ticks, plant, cfg, kin, t: float, stamp_int: int, row: dict, next_marker):
-        """The robot markers of this tick if one is due (every 1 / markers_rate_hz of sim time); the next due time."""
-        if self.marker_pub is None or (next_marker is not None and t < next_marker - 1e-9):
-            return next_marker
-        self._publish_pose(ticks, RobotPose.from_row(cfg.robot, plant.drawn_bodies(row), kin), stamp_int)
-        return (t if next_marker is None else next_marker) + 1.0 / self.markers_rate_hz
 
     def _failed(self, exc: Exception, where: str = "") -> None:
         what = "" if isinstance(exc, DeltaTwinError) else f"{type(exc).__name__}: "
