@@ -419,8 +419,10 @@ class PlantNode(Node):
                 self._run_with(proc.stream(cfg, command, stop, period), result, cfg, command, start_ns, received,
                                stop)
             else:
-                self._run_with(computed_ahead(flag_drawn(plant, plant.stream(command), period), stop),
-                               plant.result, cfg, command, start_ns, received, stop)
+                rows = flag_drawn(plant, plant.stream(command), period)
+                if self.real_time_factor > 0:   # paced: computed ahead by a thread (unpaced, as it comes, as before)
+                    rows = computed_ahead(rows, stop)
+                self._run_with(rows, plant.result, cfg, command, start_ns, received, stop)
         finally:
             self._build_spare()
 

@@ -174,7 +174,10 @@ trajectory:
     for proc in (traj, monitor):
         assert proc.poll() is None, "a node died"
 
-    # Ctrl-C ends the recorder cleanly and the bag is complete
+    # Ctrl-C ends the recorder cleanly and the bag is complete: first a writer's heartbeat period (Fast DDS:
+    # 3 s) for the recorder to get what it may have missed in the bursts (one run's bag held 102 of 1001
+    # deviation rows when it was stopped at once)
+    time.sleep(4.0)
     assert procs.stop(recorder) == 0, procs.log("recorder")
     from delta_twin.io.bag import BagReader
 
