@@ -161,11 +161,11 @@ class DeltaKinematics:
         assembled = np.isfinite(pc[0]) & np.isfinite(pc[1]) & np.isfinite(pc[2])
         w = tuple(np.where(assembled, pc[i], 0.0) - c[i] for i in range(3))      # rod vectors (3 arms, N)
         dc = (-self.l1 * sq * self.u[:, 0, None], -self.l1 * sq * self.u[:, 1, None], -self.l1 * cq)
-        norms = np.sqrt(_dot3(w, w))
-        serial = (_dot3(w, dc) / (norms * self.l1)).T                            # (N, 3 arms)
+        norms = np.sqrt(dot3(w, w))
+        serial = (dot3(w, dc) / (norms * self.l1)).T                            # (N, 3 arms)
         unit = tuple(x / norms for x in w)
         w0, w1, w2 = (tuple(x[k] for x in unit) for k in range(3))
-        parallel = np.abs(_dot3(w0, _cross_c(w1, w2)))                           # |det| of the unit rod directions
+        parallel = np.abs(dot3(w0, cross3(w1, w2)))                           # |det| of the unit rod directions
         crossed = np.zeros_like(serial, dtype=bool)
         crossed[1:] = np.sign(serial[1:]) != np.sign(serial[:-1])
         bad_arm = crossed | (np.abs(serial) < SERIAL_MARGIN)
@@ -196,26 +196,26 @@ class DeltaKinematics:
         """The platform centre (three (N,) arrays) from the sphere centres c (``_centres_by_arm``): the
         trilateration of ``forward`` for every sample. ``strict=False``: NaN where there is no assembly."""
         c0, c1, c2 = (tuple(x[k] for x in c) for k in range(3))
-        e1, e2 = _sub3(c1, c0), _sub3(c2, c0)
-        n = _cross_c(e1, e2)
-        norm_n = np.sqrt(_dot3(n, n))
+        e1, e2 = sub3(c1, c0), sub3(c2, c0)
+        n = cross3(e1, e2)
+        norm_n = np.sqrt(dot3(n, n))
         if not strict:
             norm_n = np.where(norm_n < 1e-12, np.nan, norm_n)
         elif np.any(norm_n < 1e-12):
             i = int(np.argmax(norm_n < 1e-12))
             raise KinematicsError(f"forward kinematics: degenerate crank configuration q = {np.degrees(q[i])} deg")
-        b1 = 0.5 * _dot3(e1, _add3(c1, c0))
-        b2 = 0.5 * _dot3(e2, _add3(c2, c0))
+        b1 = 0.5 * dot3(e1, add3(c1, c0))
+        b2 = 0.5 * dot3(e2, add3(c2, c0))
         # the minimum-norm solution of [e1; e2] x = b (what lstsq gives per sample): A^T (A A^T)^-1 b,
         # with the 2 x 2 Gram matrix inverted in closed form (its determinant is |e1 x e2|^2 > 0)
-        g11, g12, g22 = _dot3(e1, e1), _dot3(e1, e2), _dot3(e2, e2)
+        g11, g12, g22 = dot3(e1, e1), dot3(e1, e2), dot3(e2, e2)
         det = g11 * g22 - g12 * g12
         y1, y2 = (g22 * b1 - g12 * b2) / det, (g11 * b2 - g12 * b1) / det
         x0 = tuple(y1 * e1[i] + y2 * e2[i] for i in range(3))
         d = tuple(x / norm_n for x in n)
-        w = _sub3(x0, c0)
-        bq = _dot3(w, d)
-        disc = bq * bq - (_dot3(w, w) - self.L**2)
+        w = sub3(x0, c0)
+        bq = dot3(w, d)
+        disc = bq * bq - (dot3(w, w) - self.L**2)
         if not strict:
             disc = np.where(disc < 0, np.nan, disc)
         elif np.any(disc < 0):
@@ -249,14 +249,14 @@ class DeltaKinematics:
         dc = (-self.l1 * sq * self.u[:, 0, None], -self.l1 * sq * self.u[:, 1, None], -self.l1 * cq)
         ddc = (-self.l1 * cq * self.u[:, 0, None], -self.l1 * cq * self.u[:, 1, None], self.l1 * sq)
         w0, w1, w2 = (tuple(x[k] for x in w) for k in range(3))
-        cols = (_cross_c(w1, w2), _cross_c(w2, w0), _cross_c(w0, w1))
-        inv_det = 1.0 / _dot3(w0, cols[0])
+        cols = (cross3(w1, w2), cross3(w2, w0), cross3(w0, w1))
+        inv_det = 1.0 / dot3(w0, cols[0])
         inv = tuple(np.stack([cols[0][i], cols[1][i], cols[2][i]]) * inv_det for i in range(3))
-        jq = _dot3(w, dc)
+        jq = dot3(w, dc)
         rhs = jq * dqT
         V = tuple((inv[i] * rhs).sum(axis=0) for i in range(3))
         wdot = tuple(V[i] - dc[i] * dqT for i in range(3))
-        rhs = jq * ddqT + _dot3(w, ddc) * (dqT * dqT) - _dot3(wdot, wdot)
+        rhs = jq * ddqT + dot3(w, ddc) * (dqT * dqT) - dot3(wdot, wdot)
         A = tuple((inv[i] * rhs).sum(axis=0) for i in range(3))
         return pc, V, A
 
@@ -268,18 +268,21 @@ class DeltaKinematics:
                 np.stack(A, axis=1))
 
 
-def _dot3(a, b):
+def dot3(a, b):
+    """a . b for vectors given by their components (arrays over the samples)."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _cross_c(a, b):
+def cross3(a, b):
     """a x b for vectors given by their components (arrays over the samples)."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _add3(a, b):
+def add3(a, b):
+    """a + b, by components."""
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-def _sub3(a, b):
+def sub3(a, b):
+    """a - b, by components."""
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])

@@ -37,7 +37,7 @@ import numpy as np
 
 from delta_twin.core.bodies import cylinder_inertia
 from delta_twin.core.errors import SimulationError
-from delta_twin.core.kinematics import DeltaKinematics, arm_frames
+from delta_twin.core.kinematics import DeltaKinematics, add3, arm_frames, cross3, dot3, sub3
 from delta_twin.core.robot import RobotParams
 from delta_twin.effects.base import Effect, RigidMotion
 
@@ -54,20 +54,8 @@ ROD_SIDES = (+1.0, -1.0)
 # run is a few hundred such calls on 2001 samples.)
 
 
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _add(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-
-def _sub(a, b):
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+# the component-wise vector algebra of core.kinematics (the same layout)
+_dot, _cross, _add, _sub = dot3, cross3, add3, sub3
 
 
 def _scale(s, a):
