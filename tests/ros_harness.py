@@ -84,10 +84,18 @@ class MessageCollector(Node):
         self.diagnostics_from = diagnostics_from
         self.msgs = {t: [] for t in [*reliable, *latched]}
         self._lock = threading.Lock()
+        self.subscriptions_by_topic = {}
         for topic, msg_type in reliable.items():
-            self.create_subscription(msg_type, topic, self._keep(topic), SUBSCRIBE_QOS)
+            self.subscriptions_by_topic[topic] = self.create_subscription(msg_type, topic, self._keep(topic),
+                                                                          SUBSCRIBE_QOS)
         for topic, msg_type in latched.items():
-            self.create_subscription(msg_type, topic, self._keep(topic), LATCHED_QOS)
+            self.subscriptions_by_topic[topic] = self.create_subscription(msg_type, topic, self._keep(topic),
+                                                                          LATCHED_QOS)
+
+    def matched(self, topic) -> int:
+        """Publishers this collector's subscription of topic is matched with (a volatile sample
+        published before the match is lost to it)."""
+        return self.subscriptions_by_topic[topic].get_publisher_count()
 
     def _keep(self, topic):
         def cb(msg):

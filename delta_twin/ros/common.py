@@ -3,7 +3,9 @@ runs the core and streams its output (with the start-up handshake of shared/ros2
 and :func:`run_node` behind every ``main()``. All computation lives below, in the core layers."""
 from __future__ import annotations
 
+import faulthandler
 import queue
+import signal
 import sys
 import threading
 import time
@@ -15,6 +17,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from delta_twin.ros.env import confine_dds_to_loopback
 
@@ -135,13 +138,24 @@ class Worker:
             self._thread.join(timeout)
 
 
-def wait_for_readers(publisher, count: int, timeout_s: float, settle_s: float,
-                     stop: threading.Event, logger, topic: str) -> bool:
-    """Block until ``publisher`` has ``count`` matched subscriptions, then ``settle_s`` more.
+#: CHOSEN: how long a publisher's other streams may take to match the subscribers the graph already
+#: knows of, once its first stream has its readers [s]: discovery on loopback matches them within
+#: milliseconds of each other; 2 s is generous and bounds the wait on a reader that never matches
+OTHER_READERS_WAIT_S = 2.0
 
-    A just-matched subscriber can still miss the first messages (shared/ros2-without-apt.md,
-    "Start-up race"); the settle delay cures that. Returns False if stopped; on timeout it
-    logs a warning and returns True (publishing goes ahead).
+
+def wait_for_readers(publisher, count: int, timeout_s: float, settle_s: float,
+                     stop: threading.Event, logger, topic: str, others=(), node=None) -> bool:
+    """Block until ``publisher`` has ``count`` matched subscriptions, then until each of the
+    ``others`` (the node's other stream publishers) is matched with every subscriber of its topic
+    that ``node`` knows of, then ``settle_s`` more.
+
+    A volatile sample published before its reader matched is lost to it: a monitor matched on
+    /joint_states but not yet on /delta/ee_position would get the first joint states and not the
+    first tool points (a CI run's deviation rows went out with NaN there). A just-matched
+    subscriber can still miss the first messages (shared/ros2-without-apt.md, "Start-up race");
+    the settle delay cures that. Returns False if stopped; on timeout it logs a warning and
+    returns True (publishing goes ahead).
     """
     if count <= 0:
         return not stop.is_set()
@@ -152,6 +166,21 @@ def wait_for_readers(publisher, count: int, timeout_s: float, settle_s: float,
         if time.monotonic() > deadline:
             logger.warning(f"{topic}: only {publisher.get_subscription_count()} of {count} "
                            f"subscribers after {timeout_s:.1f} s; publishing anyway")
+            return not stop.wait(settle_s)
+
+    def unmatched():
+        return [p.topic_name for p in others
+                if p is not None and p.get_subscription_count() < node.count_subscribers(p.topic_name)]
+
+    # bounded on its own: a subscriber with an incompatible QoS (a TRANSIENT_LOCAL reader of a volatile
+    # stream) is counted by the graph and never matched
+    deadline = min(deadline, time.monotonic() + OTHER_READERS_WAIT_S)
+    while node is not None and unmatched():
+        if stop.wait(0.01):
+            return False
+        if time.monotonic() > deadline:
+            logger.warning(f"{', '.join(unmatched())}: not matched with every subscriber the graph knows of "
+                           "(an incompatible QoS?); publishing anyway")
             break
     return not stop.wait(settle_s)
 
@@ -260,13 +289,25 @@ class TickPublisher:
 def run_node(factory: Callable[..., object], args=None) -> int:
     """What every executable's ``main`` does: loopback DDS, init, spin, clean shutdown.
 
-    Uses the default context, so rclpy's SIGINT/SIGTERM handlers end the spin; spins until
-    then, or until the node sets ``finished``; then destroys the node (which joins its
-    threads) before ``rclpy.shutdown``. A node that cannot start (bad parameter or config)
-    logs why and gives exit code 1.
+    Uses the default context. SIGINT or SIGTERM ends the spin (a second one interrupts at once);
+    so does the node setting ``finished``. Then the node is destroyed (which joins its threads)
+    and only then is the context shut down: rclpy's own signal handler shuts the context down
+    inside the signal, while the node's subscriptions still live, and a sample arriving in that
+    gap crashed the recorder (SIGSEGV in a DDS thread while it wrote the bag's metadata).
+    A node that cannot start (bad parameter or config) logs why and gives exit code 1.
     """
+    # a crash in a native layer (Fast DDS, rcl) then prints the Python stack of every thread
+    faulthandler.enable()
     confine_dds_to_loopback()
-    rclpy.init(args=args)
+    stopping = threading.Event()
+
+    def on_signal(_signum, _frame):
+        if stopping.is_set():
+            raise KeyboardInterrupt         # asked twice: stop now
+        stopping.set()
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     executor = None
     code = 0
@@ -276,13 +317,13 @@ def run_node(factory: Callable[..., object], args=None) -> int:
         except (KeyboardInterrupt, ExternalShutdownException):
             raise
         except Exception as exc:  # noqa: BLE001 - startup errors: say why, exit 1
-            if not rclpy.ok():  # interrupted while starting
+            if stopping.is_set() or not rclpy.ok():  # interrupted while starting
                 return 0
             rclpy.logging.get_logger("delta_twin").error(f"cannot start: {type(exc).__name__}: {exc}")
             return 1
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "finished", False):
+        while rclpy.ok() and not stopping.is_set() and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -294,4 +335,6 @@ def run_node(factory: Callable[..., object], args=None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code

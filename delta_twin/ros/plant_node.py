@@ -451,7 +451,7 @@ class PlantNode(Node):
         # the readers first: each tick then goes out as soon as the plant has computed it
         if stop.is_set() or not wait_for_readers(
                 self.joint_pub, self.wait_for_subscribers, self.wait_timeout_s, self.settle_s, stop,
-                log, self.joint_pub.topic_name):
+                log, self.joint_pub.topic_name, others=(self.pos_pub, self.vel_pub, self.acc_pub), node=self):
             return
         log.info(f"simulating and publishing {len(command.t)} samples over {command.duration_s:.3f} s")
         wall0 = time.perf_counter()

@@ -112,7 +112,7 @@ class PlayerNode(Node):
         log = self.get_logger()
         if self.wait_pub is not None and not wait_for_readers(
                 self.wait_pub, self.wait_for_subscribers, self.wait_timeout_s, self.settle_s, stop,
-                log, self.wait_pub.topic_name):
+                log, self.wait_pub.topic_name, others=list(self.pubs.values()), node=self):
             return
         ticks = TickPublisher(0.0, stop, self.context.ok)
         t0 = None

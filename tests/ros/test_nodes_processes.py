@@ -150,6 +150,11 @@ trajectory:
                            "/replay/joint_states"], **h.kw()))
     recorder = procs.start("recorder", "recorder", domain, "--params-file", str(params))
     monitor = procs.start("monitor", "monitor", domain, "--params-file", str(params))
+    # nothing waits for the monitor's readers of /delta/deviation (volatile): the plants start once the
+    # collector and the recorder are matched with it (a loaded run lost the first 53 rows to the collector)
+    h.wait_for(lambda: col.matched(contract.DEVIATION) >= 1 and col.count_subscribers(contract.DEVIATION) >= 2,
+               what="the collector and the recorder matched with the monitor's /delta/deviation",
+               on_fail=lambda: f"\n--- monitor\n{procs.log('monitor')}\n--- recorder\n{procs.log('recorder')}")
     for name in ("plant", "plant_measured"):
         procs.start(name, "plant", domain, "--params-file", str(params))
     traj = procs.start("trajectory", "trajectory", domain, "--params-file", str(params))
@@ -163,12 +168,15 @@ trajectory:
         h.wait_for(lambda: _counted(col.last(contract.DIAGNOSTICS), N_TICKS), what="diagnostics over every tick")
     except AssertionError:
         logs = "\n".join(f"--- {n}\n{procs.log(n)[-3000:]}" for n, _p in procs.procs)
+        rows = [m.data[0] for m in col.msgs[contract.DEVIATION]]
+        span = f" (stamps {min(rows):.6f} to {max(rows):.6f} s)" if rows else ""
         raise AssertionError(f"pipeline incomplete: {col.count('/joint_states')} joint states, "
-                             f"{col.count('/delta/deviation')} deviations\n{logs}") from None
+                             f"{col.count('/delta/deviation')} deviations{span}\n{logs}") from None
     time.sleep(0.2)
     assert col.count(contract.JOINT_STATES) == N_TICKS and col.count(contract.EE_POSITION) == N_TICKS
     assert col.count(contract.DEVIATION) == N_TICKS
-    assert all(v == 0.0 for m in col.msgs[contract.DEVIATION] for v in m.data[1:])
+    odd = [(i, list(m.data)) for i, m in enumerate(col.msgs[contract.DEVIATION]) if any(v != 0.0 for v in m.data[1:])]
+    assert not odd, f"{len(odd)} deviation rows not zero (row, [t, residuals]): {odd[:5]}"
     summary = _summary(col.msgs[contract.DIAGNOSTICS][-1])
     assert summary.level == OK, summary.message
     for proc in (traj, monitor):
