@@ -319,7 +319,7 @@ class KinematicAnalysis:
             del lever_F2p
             F1, F2, forces = rod_forces(F2p, S, moment, for_effects=k + 1 < self._passes)
             del F2p
-        del joint_w, extras, M, force_rows, moment_rows, F2p_H     # spent: the outputs need memory of their own
+        del joint_w, extras, M, force_rows, F2p_H     # spent: the outputs need memory of their own
         # each crank about its motor axis: I q'' = T + moments of the rods' reactions and of gravity + effects.
         # About a_k, the reaction F1 at the ball b = tip + side s/2 a_k has the moment l1 F1 . (a_k x radial) =
         # l1 F1 . down for either rod; the universal joint's moment mu n_u and the effects' tau_1 add theirs
