@@ -47,6 +47,14 @@ CASES = {
                         {"motor_viscous_friction", "payload_mass"}),
     "encoder+viscous": (Effects(encoder_offset_rad=(1e-3, 0.0, 0.0), viscous_N_m_s=0.1), Motion(), 109, 0.0,
                         {"encoder_offset", "motor_viscous_friction"}),
+    # issue 9 item 5, the form of the friction law: the engine's Lorentzian Stribeck curve made wide and high
+    # (mu_s / mu_k = 1.9 up to 0.5 rad/s, against our Gaussian's 1.3 to 0.1 rad/s) or sharp (0.01 rad/s, with a
+    # regularisation five times narrower than ours): the lever mu_k r still comes out within 20 % (measured:
+    # 1.06 and 1.00 of the truth)
+    "friction_wide_stribeck": (Effects(friction_r_m=2.5e-3, mu_static=0.16, stribeck_rad_s=0.5,
+                                       regularisation_rad_s=0.05), Motion(), 111, 0.0, {"friction"}),
+    "friction_sharp_stribeck": (Effects(friction_r_m=2.0e-3, mu_static=0.09, stribeck_rad_s=0.01,
+                                        regularisation_rad_s=0.002), Motion(), 112, 0.3, {"friction"}),
     # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
 }
