@@ -273,3 +273,7 @@ def test_clearance_hidden_whole_library(tmp_path):
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[1][1]
     for axis in (f"{POSITION}.{a}" for a in AXES):    # the position offset is reproduced
         assert after[axis] <= 0.2 * before[axis] or after[axis] <= 1.5 * d.noise_lowpass[axis]
+    # and believed: the motor angles (at their noise, an encoder's quantisation constant at rest) do not stand
+    # out low-passed (they did, and the verdict was "unexplained" on the model's own clearance)
+    assert d.verdict == "explained", d.as_json()["standing_out"]
+    assert not any(k.startswith("q_") for k in d.standing_out)

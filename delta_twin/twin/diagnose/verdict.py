@@ -15,7 +15,7 @@ channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor,
 for few samples: ``SPREAD``) the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to
 within that limit. With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
-position offset, slow levels), and on channels where impacts dominate, the level of the
+position offset, slow levels) on the channels whose residual stands out as measured, and on channels where impacts dominate, the level of the
 deviation from the nominal model is: the model's RMS deviation within a factor
 ``LEVEL_FACTOR`` (1.5) of the measured one (less its noise). Otherwise "unexplained", with what
 the remaining residual correlates with: joint position, velocity, acceleration, velocity sign,
@@ -92,6 +92,11 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
     lp_a = obj.lowpass_ratio(r_after) if chaotic else raw_a
     for key in raw_b:
         limit = noise_limit(EXPLAINED_RATIO, sizes[key])
+        if chaotic and raw_b[key] <= limit:
+            # within the noise as measured: its low-passed ratio is no evidence. The low-passed floor is that
+            # of white noise, and an encoder's quantisation error is constant while a motor rests (an offset
+            # that no low-pass lowers): a clearance run's q_b, at 0.97 x its floor, stood out at 1.64 low-passed
+            continue
         floor = lp_noise[key] if chaotic else 1.0
         stood = lp_b[key] > limit * floor                   # a (low-frequency) residual stood out
         impacts = chaotic and raw_b[key] > limit
