@@ -216,7 +216,12 @@ class FitSpec:
     ``fit_grid`` ({name: values}: for a parameter that sets a frequency, whose residual has a minimum
     every few per cent of it (a vibration's phase), so that a linearisation from one start ends in the
     nearest of them: diagnose runs each value, the others at their start, and starts from the best;
-    ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing).
+    ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing; a float, or
+    {name: step} per parameter), ``fit_grid_refine`` ({name: k}: k golden-section runs between the
+    best grid value's neighbours, in log scale, for a valley narrower than a grid affordable in runs)
+    and ``fit_grid_channels`` (the grid runs only when one of these channels' low-passed residual on
+    the nominal model stands out of its noise: an effect that must show there is absent otherwise,
+    and a whole-library diagnosis does not pay for its grid).
     """
 
     parameters: tuple[str, ...]
@@ -228,6 +233,14 @@ class FitSpec:
     rel_step: float = 0.2
     significant: Mapping[str, float] = field(default_factory=dict)
     grid: Mapping[str, tuple] = field(default_factory=dict)
+    #: per-parameter forward-difference steps, relative (overrides rel_step for the names it gives)
+    rel_steps: Mapping[str, float] = field(default_factory=dict)
+    grid_refine: Mapping[str, int] = field(default_factory=dict)
+    grid_channels: tuple[str, ...] = ()
+
+    def step_of(self, name: str) -> float:
+        """The relative forward-difference step of parameter name."""
+        return float(self.rel_steps.get(name, self.rel_step))
 
     def negligible(self, values: Mapping[str, float]) -> bool:
         """Whether fitted values are below the smallest size worth reporting on every parameter that declares one."""
@@ -240,11 +253,16 @@ class FitSpec:
         names = getattr(effect, "fit_parameters", None)
         if names is None:
             names = tuple(p.name for p in effect.parameters if p.choices is None)
+        step = getattr(effect, "fit_rel_step", 0.2)
+        steps = {n: float(v) for n, v in step.items()} if hasattr(step, "items") else {}
         return cls(tuple(names), dict(getattr(effect, "fit_start", None) or {}),
                    dict(getattr(effect, "fit_null", None) or {}), dict(getattr(effect, "fit_simulation", None) or {}),
-                   bool(getattr(effect, "fit_chaotic", False)), float(getattr(effect, "fit_rel_step", 0.2)),
+                   bool(getattr(effect, "fit_chaotic", False)), 0.2 if steps else float(step),
                    significant={n: float(v) for n, v in (getattr(effect, "fit_significant", None) or {}).items()},
-                   grid={n: tuple(float(x) for x in v) for n, v in (getattr(effect, "fit_grid", None) or {}).items()})
+                   grid={n: tuple(float(x) for x in v) for n, v in (getattr(effect, "fit_grid", None) or {}).items()},
+                   rel_steps=steps,
+                   grid_refine={n: int(k) for n, k in (getattr(effect, "fit_grid_refine", None) or {}).items()},
+                   grid_channels=tuple(getattr(effect, "fit_grid_channels", None) or ()))
 
 
 class Effect(abc.ABC):

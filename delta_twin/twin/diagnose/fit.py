@@ -32,6 +32,7 @@ from delta_twin.core.errors import DeltaTwinError
 from delta_twin.effects import FitSpec
 from delta_twin.twin.diagnose.objective import Objective
 from delta_twin.twin.diagnose.runner import Runner, merge_simulation
+from delta_twin.twin.residuals import NOISE_STOP, noise_limit
 
 #: [s] a candidate whose run takes longer is refined with at most EXPENSIVE_REFINE_RUNS runs
 EXPENSIVE_RUN_S = 5.0
@@ -139,29 +140,97 @@ def effects_of(group: Sequence[Candidate], thetas: Sequence[np.ndarray]) -> dict
     return {c.name: c.parameters(th) for c, th in zip(group, thetas)}
 
 
-def grid_start(c: Candidate, runner: Runner, obj: Objective) -> None:
-    """Move theta0 to the best value of each declared grid (one run per value, the others at their start)."""
+def _grid_worthwhile(c: Candidate, obj: Objective, r_base: np.ndarray | None) -> bool:
+    """Whether the grid is worth its runs: no ``grid_channels`` declared, or one of them stands out of its
+    noise in the nominal model's low-passed residual r_base."""
+    if not c.spec.grid_channels or r_base is None:
+        return True
+    sizes, noise = obj.block_sizes(), obj.lowpass_noise()
+    for key, ratio in obj.lowpass_ratio(r_base).items():
+        if key.split(".")[0] in c.spec.grid_channels and ratio > noise_limit(NOISE_STOP, sizes[key]) * noise[key]:
+            return True
+    return False
+
+
+def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | None = None) -> None:
+    """Move theta0 to the best value of each declared grid (one run per value, the others at their start),
+    then, where declared, refine it by golden-section runs between its neighbours (in log scale).
+
+    With another fitted parameter that has a null value (the effect's size, such as the clearance's gap)
+    and the nominal model vector y0, each grid run is scored after the best scaling of its deviation from
+    the nominal model (the size profiled out, as if the deviation were linear in it), and that size's start
+    moves with the best: at a wrong size the raw residual favours the grid value that deviates least
+    (the stiffest preload), not the right one."""
+    r_base = None if y0 is None else obj.data - y0
+    if not _grid_worthwhile(c, obj, r_base):
+        c.note = f"grid not run: none of {', '.join(c.spec.grid_channels)} stands out of its noise"
+        return
     sim = dict(c.spec.simulation)
+    sizes = [i for i, n in enumerate(c.fitted) if n in c.spec.null and n not in c.spec.grid]
+    k_size = sizes[0] if sizes and r_base is not None else None
     for name, values in c.spec.grid.items():
         if name not in c.fitted or not values:
             continue
         j = c.fitted.index(name)
-        best, best_rss = None, math.inf
-        for v in values:
+        tried: dict[float, float] = {}
+        gains: dict[float, float] = {}
+
+        def rss_at(v: float) -> float:
             u = c.theta0.copy()
             u[j] = float(v) / c.scale[j]
-            if not c.bounds[0][j] <= u[j] <= c.bounds[1][j]:
-                continue
             runs0 = runner.runs
-            model, dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: {name} = {v:.4g} (grid)")
+            model, _dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: {name} = {v:.4g} (grid)")
             c.runs += runner.runs - runs0
             r = obj.data - obj.vector(model)
-            rss = float(r @ r)
-            if rss < best_rss:
-                best, best_rss = u[j], rss
-        if best is not None:
-            c.theta0 = c.theta0.copy()
-            c.theta0[j] = best
+            if c.spec.chaotic:          # what its fit sees: the low-passed residual
+                r = obj.lowpass(r)
+            gain = 1.0
+            if k_size is not None:
+                base = obj.lowpass(r_base) if c.spec.chaotic else r_base
+                dev = base - r                           # the run's deviation from the nominal model
+                dd = float(dev @ dev)
+                if dd > 0:
+                    gain = max(float(base @ dev) / dd, 0.0)
+                    r = base - gain * dev
+            tried[float(v)], gains[float(v)] = float(r @ r), gain
+            return tried[float(v)]
+
+        inside = [float(v) for v in values
+                  if c.bounds[0][j] <= float(v) / c.scale[j] <= c.bounds[1][j]]
+        for v in inside:
+            rss_at(v)
+        if not tried:
+            continue
+        best = min(tried, key=tried.get)
+        k = c.spec.grid_refine.get(name, 0)
+        i = inside.index(best)
+        if k and best > 0 and 0 < i < len(inside) - 1:
+            lo = inside[i - 1] if inside[i - 1] > 0 else best / 2
+            best = _golden(rss_at, lo, inside[i + 1], best, tried[best], k)
+            best = min(tried, key=tried.get)
+        c.theta0 = c.theta0.copy()
+        c.theta0[j] = best / c.scale[j]
+        if k_size is not None:                          # the size at the best's scaling, within its bounds
+            null = c.spec.null[c.fitted[k_size]] / c.scale[k_size]
+            size = null + gains[best] * (c.theta0[k_size] - null)
+            lo_b, hi_b = c.bounds[0][k_size], c.bounds[1][k_size]
+            c.theta0[k_size] = float(np.clip(size, lo_b, hi_b)) if size > lo_b else c.theta0[k_size]
+
+
+def _golden(f, a: float, b: float, x: float, fx: float, k: int) -> float:
+    """k golden-section evaluations of f in log scale on [a, b] around the best point x known so far."""
+    la, lb, lx = math.log(a), math.log(b), math.log(x)
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(k):
+        # probe the larger side of the bracket, at the golden ratio from x
+        ly = lx + (1 - g) * (lb - lx) if lb - lx > lx - la else lx - (1 - g) * (lx - la)
+        fy = f(math.exp(ly))
+        if fy < fx:
+            (la, lb) = (lx, lb) if ly > lx else (la, lx)
+            lx, fx = ly, fy
+        else:
+            (la, lb) = (la, ly) if ly > lx else (ly, lb)
+    return math.exp(lx)
 
 
 def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
@@ -171,7 +240,7 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     sim = dict(c.spec.simulation)
     grid_runs = 0
     if c.spec.grid:
-        grid_start(c, runner, obj)
+        grid_start(c, runner, obj, y0)
         grid_runs = c.runs
     runs0 = runner.runs
     model, dt = runner.run({c.name: c.parameters(c.theta0)}, sim, f"{c.name}: start values")
@@ -186,7 +255,18 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     cols = []
     for j, name in enumerate(c.fitted):
         u = c.theta0.copy()
-        h = c.spec.rel_step * (abs(u[j]) if u[j] != 0 else 1.0)
+        if name in c.spec.grid and u[j] == 0 and c.bounds[0][j] >= 0:
+            # the grid chose the bound 0 (clearance: no preload, the balls rattle): the parameter stays
+            # there; a step off it would change the regime, not the value
+            c.bounds = (c.bounds[0].copy(), c.bounds[1].copy())
+            c.bounds[1][j] = c.bounds[0][j] + 1e-12
+            cols.append(np.zeros_like(y_start))
+            continue
+        if name in c.spec.null and u[j] != c.spec.null[name] / c.scale[j]:
+            # the effect vanishes at its null value whatever the others are: the nominal run is the secant's end
+            cols.append(c.offset / (u[j] - c.spec.null[name] / c.scale[j]))
+            continue
+        h = c.spec.step_of(name) * (abs(u[j]) if u[j] != 0 else 1.0)
         if u[j] + h > c.bounds[1][j]:
             h = -h
         u[j] += h
