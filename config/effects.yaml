@@ -27,6 +27,11 @@ effects:
                                            # -0.23 %; n = 3: +0.2 %, +11.8 %); the paper kept two pairs (< 250 Hz)
     compliance_scale: 1.0                  # CHOSEN: the rods as specified: bending stiffness E I / l from E and d
                                            # (Euler-Bernoulli); k scales by 1 / compliance_scale (diagnose fits it)
+    axial_compliance_scale: 0.0            # CHOSEN: axially rigid rods by default (no axial coordinates), so that S2
+                                           # and every result built on it stay as they were (the paper's RFE rods do
+                                           # not stretch either); 1 = the stated steel rods stretch, E A / (c_a l) per
+                                           # element, 30 um under S2's 1.8 kN (effects/flexibility.py). The linearised
+                                           # path does not model it: a run with c_a > 0 is integrated
     damping_ratio: 0.01                    # notes: ADAMS' default modal damping, 1 % below 100 Hz, which the paper's
                                            # 78.7 Hz first rod mode got; applied to the rod's first free-free mode,
                                            # stiffness-proportional (d = beta k), so higher modes get more

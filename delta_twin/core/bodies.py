@@ -17,6 +17,7 @@ class Rod:
     rod: int
     joint_ids: list[int] = field(default_factory=list)       # universal at the crank, then bending joints
     bending_v: list[slice] = field(default_factory=list)     # v-index pairs of the bending joints
+    axial_v: list[int] = field(default_factory=list)         # v-index of each axial (prismatic) joint, if any
     element_lengths_m: list[float] = field(default_factory=list)
 
 
@@ -28,9 +29,14 @@ def cylinder_inertia(mass: float, length: float, radius: float, com_x: float) ->
 
 
 def add_rod_chain(m: pin.Model, parent: int, placement: pin.SE3, lengths: list[float], mass_kg: float,
-                  radius_m: float, tag: str) -> Rod:
+                  radius_m: float, tag: str, axial: bool = False) -> Rod:
     """A rod along local x of ``placement``: a universal joint at its first end, then one rigid
     element per length, consecutive elements joined by two-axis bending joints (local y, z).
+
+    With ``axial``, each element joint also stretches: a prismatic joint along the element's axis
+    (local x, massless: the next element hangs on the bending joint that follows it at the same
+    point), so that the joint is a spring element in bending and in stretching. ``joint_ids`` keeps
+    the universal joints only (the rod's nodes, as drawn); ``axial_v`` lists the prismatic coordinates.
 
     One length gives a rigid rod. The mass is spread in proportion to the element lengths.
     Returns the Rod with its joint ids and the velocity slices of the bending joints.
@@ -43,8 +49,13 @@ def add_rod_chain(m: pin.Model, parent: int, placement: pin.SE3, lengths: list[f
     for e, le in enumerate(lengths):
         m.appendBodyToJoint(jid, cylinder_inertia(mass_kg * le / total, le, radius_m, le / 2), pin.SE3.Identity())
         if e + 1 < len(lengths):
+            at = pin.SE3(np.eye(3), np.array([le, 0, 0]))
+            if axial:
+                jax = m.addJoint(jid, pin.JointModelPX(), at, f"stretch_{tag}_{e}")
+                rod.axial_v.append(m.joints[jax].idx_v)
+                jid, at = jax, pin.SE3.Identity()
             jid = m.addJoint(jid, pin.JointModelUniversal(np.array([0, 1.0, 0]), np.array([0, 0, 1.0])),
-                             pin.SE3(np.eye(3), np.array([le, 0, 0])), f"bend_{tag}_{e}")
+                             at, f"bend_{tag}_{e}")
             rod.joint_ids.append(jid)
             iv = m.joints[jid].idx_v
             rod.bending_v.append(slice(iv, iv + 2))

@@ -71,6 +71,8 @@ class ModelSpec:
     robot: RobotParams
     #: lengths [m] of the rigid elements of each rod, crank end first (one element: rigid rod)
     rod_element_lengths_m: list[float] | None = None
+    #: the rods' element joints also stretch (a prismatic coordinate along the rod at each of them)
+    rod_axial: bool = False
     #: balls free in their sockets (clearance): no loop constraints, translation dofs at the crank
     clearance: bool = False
     #: extra point masses [kg] on the platform (e.g. a payload mass error)

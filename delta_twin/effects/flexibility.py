@@ -107,6 +107,18 @@ def second_moment_of_area(diameter_m: float) -> float:
     return math.pi * diameter_m**4 / 64.0
 
 
+def section_area(diameter_m: float) -> float:
+    """A = pi d^2 / 4 [m^2] of a solid circular section."""
+    return math.pi * diameter_m**2 / 4.0
+
+
+def uniform_bar_axial_free_free(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                                n_modes: int = 1) -> np.ndarray:
+    """Free-free axial frequencies [Hz] of a uniform bar: f_j = j / (2 L) sqrt(E A L / m) (= j / (2 L) sqrt(E / rho))."""
+    j = np.arange(1, n_modes + 1)
+    return j / (2 * length_m) * math.sqrt(youngs_modulus_Pa * section_area(diameter_m) * length_m / mass_kg)
+
+
 def euler_bernoulli_free_free(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
                               n_modes: int = 3) -> np.ndarray:
     """First ``n_modes`` free-free Euler-Bernoulli bending frequencies [Hz] (one per pair of planes).
@@ -120,7 +132,7 @@ def euler_bernoulli_free_free(length_m: float, diameter_m: float, mass_kg: float
     return bl**2 / (2 * math.pi * length_m**2) * math.sqrt(ei / mu)
 
 
-def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int):
+def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int, axial: bool = False):
     """A free rod as the robot builds it: free 6-dof root, then ``add_rod_chain``.
 
     Returns (model, rod, keep): ``keep`` are the velocity indices of the rod's coordinates
@@ -133,7 +145,7 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
     jt = m.addJoint(0, pin.JointModelTranslation(), pin.SE3.Identity(), "root_xyz")
     jr = m.addJoint(jt, pin.JointModelSphericalZYX(), pin.SE3.Identity(), "root_zyx")
     rod = add_rod_chain(m, jr, pin.SE3.Identity(), rfe_element_lengths(length_m, segments), mass_kg,
-                        diameter_m / 2, "free")
+                        diameter_m / 2, "free", axial=axial)
     iv = m.joints[rod.joint_ids[0]].idx_v
     keep = np.setdiff1d(np.arange(m.nv), [iv, iv + 1])
     return m, rod, keep
@@ -149,7 +161,16 @@ def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, yo
     lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs; there are
     2 ``segments`` in all). Damping does not enter: these are the undamped frequencies.
     """
-    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments)
+    f, _ = _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments)
+    return f[:n_modes]
+
+
+def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
+    """Elastic frequencies [Hz] of the free rod as built (6 rigid-body modes dropped) and, per mode, the share of
+    its strain energy in the axial springs (0: bending; with axial_youngs_modulus_Pa the rod stretches,
+    with springs E_a A / l on its prismatic coordinates)."""
+    axial = axial_youngs_modulus_Pa is not None
+    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments, axial)
     data = m.createData()
     M = pin.crba(m, data, pin.neutral(m))
     M = np.triu(M) + np.triu(M, 1).T            # crba fills the upper triangle only
@@ -157,11 +178,26 @@ def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, yo
     K = np.zeros((m.nv, m.nv))
     for sl in rod.bending_v:
         K[sl, sl] = k * np.eye(2)
+    if axial:
+        K[rod.axial_v, rod.axial_v] = axial_youngs_modulus_Pa * section_area(diameter_m) * segments / length_m
     M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
-    w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
-    w2 = np.sort(w2)[6:]                        # the 6 rigid-body modes (x, y, z and three rotations)
-    f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
-    return f[:n_modes]
+    w2, X = scipy.linalg.eigh(K, M)
+    order = np.argsort(w2)[6:]                  # the 6 rigid-body modes (x, y, z and three rotations)
+    f = np.sqrt(np.clip(w2[order], 0.0, None)) / (2 * math.pi)
+    ax = np.isin(keep, rod.axial_v)
+    share = np.array([(x[ax] @ K[np.ix_(ax, ax)] @ x[ax]) / (x @ K @ x) for x in X[:, order].T])
+    return f, share
+
+
+def free_free_axial_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                                segments: int) -> np.ndarray:
+    """Axial (stretching) frequencies [Hz] of a free-free rod discretised exactly as in the robot, stretching with
+    E A / l per spring element (E: the effective modulus, E / c_a): the n modes of n + 1 lumped masses
+    (m / 2n, m / n, ..., m / 2n) on n springs, f_j = (n / pi) sqrt(E A / (m L)) sin(j pi / 2n), which tends to the
+    uniform bar's j / (2 L) sqrt(E A L / m) as n grows (from below). Bending enters with the stated E (it
+    decouples from the stretching about the straight rod at rest)."""
+    f, share = _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, youngs_modulus_Pa)
+    return np.sort(f[share > 0.5])
 
 
 @register
@@ -176,6 +212,9 @@ class RodFlexibility(Effect):
         Parameter("compliance_scale", "-", 0.0, 100.0, lower_inclusive=False,
                   doc="bending compliance relative to Euler-Bernoulli's from E and d: k = (E I / l) / c "
                       "(1: the stated steel rods; 0: rigid; the bending stiffness scales by 1 / c)"),
+        Parameter("axial_compliance_scale", "-", 0.0, 100.0,
+                  doc="axial (stretching) compliance relative to the solid section's: k_a = (E A / l) / c_a "
+                      "(1: the stated steel rods stretch; 0: axially rigid, no axial coordinates)"),
         Parameter("damping_ratio", "-", 0.0, 1.0, lower_inclusive=False,
                   doc="damping ratio of the rod's first free-free bending mode (stiffness-proportional damping)"),
         Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
@@ -221,6 +260,13 @@ class RodFlexibility(Effect):
         omega1 = 2 * math.pi * f[0]
         self.beta = float(2 * self.params["damping_ratio"] / omega1)
         self.d = self.beta * self.k
+        # stretching: E A / (c_a l) per spring element (n in series: E A / (c_a L)), damped with the same beta
+        # (Kelvin-Voigt material damping: one retardation time for bending and stretching alike)
+        ca = float(self.params.get("axial_compliance_scale", 0.0))
+        spec.rod_axial = ca > 0 and n >= 1
+        self.EA = robot.youngs_modulus_Pa / ca * section_area(dia) if ca > 0 else math.inf
+        self.k_axial = self.EA * n / L
+        self.d_axial = self.beta * self.k_axial
         self.stats.update({
             "compliance_scale": float(c),
             "bending_stiffness_N_m_rad": self.k,
@@ -230,18 +276,34 @@ class RodFlexibility(Effect):
             "free_free_frequencies_Hz": [float(x) for x in f[0:4:2]],
             "damping_ratio_highest_rfe_mode": float(self.params["damping_ratio"] * f[-1] / f[0]),
         })
+        if spec.rod_axial:
+            fa = free_free_axial_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa / ca, n)
+            self.stats.update({
+                "axial_compliance_scale": ca,
+                "axial_stiffness_N_m": self.k_axial,
+                "axial_damping_N_s_m": self.d_axial,
+                "rod_axial_stiffness_N_m": self.EA / L,
+                "free_free_axial_frequency_Hz": float(fa[0]),
+                "damping_ratio_first_axial_mode": float(self.beta * math.pi * fa[0]),
+            })
 
     def bind(self, model) -> None:
         super().bind(model)
         idx = [np.arange(sl.start, sl.stop) for rod in model.rods for sl in rod.bending_v]
         self.bending_v = np.concatenate(idx) if idx else np.zeros(0, dtype=int)
         self.stats["bending_coordinates"] = int(len(self.bending_v))
+        self.axial_v = np.array([i for rod in model.rods for i in rod.axial_v], dtype=int)
+        if len(self.axial_v):
+            self.stats["axial_coordinates"] = int(len(self.axial_v))
 
     # -- forces ----------------------------------------------------------------------------
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))
         b = self.bending_v
         f[b] = -self.k * state.q[b] - self.d * state.v[b]
+        a = self.axial_v
+        if len(a):
+            f[a] = -self.k_axial * state.q[a] - self.d_axial * state.v[a]
         return f
 
     # -- start ------------------------------------------------------------------------------
@@ -259,6 +321,7 @@ class RodFlexibility(Effect):
         q[uv] = y0[:nu]
         kb = np.zeros(m.nv)
         kb[self.bending_v] = self.k
+        kb[self.axial_v] = self.k_axial         # and the rods' static stretch under their axial forces
         lwa = pin.LOCAL_WORLD_ALIGNED
         # Newton on  f_el(q) - g(q) + Jc^T lam = 0 (u rows), closure(q) = 0, with the material
         # stiffness as tangent (the geometric stiffness of the micrometre sag is left out, so the
@@ -281,4 +344,6 @@ class RodFlexibility(Effect):
         y = y0.copy()
         y[:nu] = q[uv]
         self.stats["static_sag_max_joint_angle_rad"] = float(np.max(np.abs(q[self.bending_v])))
+        if len(self.axial_v):
+            self.stats["static_stretch_max_element_m"] = float(np.max(np.abs(q[self.axial_v])))
         return y

@@ -152,6 +152,10 @@ def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
     other = [n for n in names if n not in SUPPORTED_EFFECTS]
     if other:
         return False, f"effects {', '.join(other)} are not modelled by the linearised flexible path"
+    flex = next(e for e in effects if e.name == "flexibility")
+    if float(flex.params.get("axial_compliance_scale", 0.0)) > 0:
+        return False, ("the rods stretch (flexibility.axial_compliance_scale > 0): the linearised flexible path's "
+                       "rods keep their chord length to first order")
     return True, ""
 
 

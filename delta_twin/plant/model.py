@@ -107,7 +107,8 @@ class DeltaModel:
                     parent = m.addJoint(parent, pin.JointModelTranslation(), placement, f"gap_{tag}1")
                     translation_v = slice(m.joints[parent].idx_v, m.joints[parent].idx_v + 3)
                     placement = pin.SE3.Identity()
-                rod = add_rod_chain(m, parent, placement, lengths, robot.rod_mass_kg, radius, tag)
+                rod = add_rod_chain(m, parent, placement, lengths, robot.rod_mass_kg, radius, tag,
+                                    axial=spec.rod_axial and len(lengths) > 1)
                 rod.arm, rod.rod = k, j
                 ball1 = m.addFrame(pin.Frame(f"ball_{tag}1", rod.joint_ids[0], pin.SE3.Identity(), pin.FrameType.OP_FRAME))
                 self.spherical.append(SphericalJoint(f"S_{tag}1", k, j, 1, ball1, socket_fid, rod.joint_ids[0],

@@ -199,6 +199,7 @@ def test_very_stiff_rods_reproduce_the_rigid_reference(overlay, s2_run, referenc
 @pytest.mark.parametrize("key,value", [("segments", -2), ("segments", 0), ("segments", 2.5),
                                        ("damping_ratio", 0.0), ("damping_ratio", -0.01),
                                        ("compliance_scale", 0.0), ("compliance_scale", -1.0),
+                                       ("axial_compliance_scale", -1.0),
                                        ("start_in_static_equilibrium", 0.5)])
 def test_invalid_parameters_name_the_key(key, value):
     cls = effect_class("flexibility")
