@@ -6,8 +6,14 @@ What holds, and is asserted here:
 
 * on S2 the two agree in size: torque deviations from the rigid run of the same order and frequency;
   the engine's tool point sits further off, by the rods' quasi-static stretch under their forces
-  (EA / L with the rigid robot's rod forces), which our inextensible rods cannot give; with the
-  engine's stretching stiffened tenfold the torques agree to a few per cent;
+  (EA / L with the rigid robot's rod forces), which our axially rigid rods (the default,
+  ``axial_compliance_scale`` 0) cannot give; with the engine's stretching stiffened tenfold the torques
+  agree to a few per cent;
+* with our rods stretching as stated (``axial_compliance_scale`` 1: a prismatic spring E A / l at every
+  RFE joint, integrated plant) the two agree: torques within 1.1-4.1 N m of deviations of 44-65 N m
+  (bending only: 12-24 N m), P within 0.9-1.3 um of deviations of 61-125 um (bending only: 56-119 um);
+  the stretching is not only the quasi-static offset of P: it shifts the rods' 33 Hz ringing, whence the
+  torques (our own plant: 3-12 N m between c_a = 0 and 1);
 * diagnose (rigid model, flexibility among the candidates) names flexibility and fits the rods'
   stiffness within a few per cent, from a bag and from a CSV; the residual it leaves is the stretch:
   r_P's is the quasi-static stretch estimate, the verdict "unexplained" naming r_P; on the engine
@@ -120,6 +126,31 @@ def test_the_beam_engine_agrees_with_our_flexible_rods_in_size_and_stretches(cfg
     d_s = stiff.tau[i] - rigid_e.tau[i]
     assert np.all(np.abs(d_s - d_o).max(axis=0) < 0.1 * np.abs(d_o).max())       # 2.4-3.7 N m of 56 N m
     assert np.all(np.abs(d_e - d_o).max(axis=0) > 3 * np.abs(d_s - d_o).max(axis=0))   # the rest was stretching
+
+
+def test_our_rods_that_stretch_agree_with_the_beam_engine(cfg, engine, overlay):
+    """S2 with the rods' axial compliance as stated (c_a = 1, integrated): torques and P as the engine's beams."""
+    i = _at(engine(Effects()), T_JOINT)
+    rigid_e, beams = engine(Effects()), engine(BEAMS)
+    rigid_o, bending = _ours(cfg, T_JOINT), _ours(cfg, T_JOINT, "S2")
+    command = JointCommand(T_JOINT, *Motion().at(T_JOINT))
+    plant = Plant.from_config(load_config([config_dir() / "scenarios" / "S2.yaml",
+                                           overlay({"effects": {"flexibility": {"axial_compliance_scale": 1.0}}})]))
+    assert plant.analysis == "dynamic"
+    stretching = plant.run(command, t_out=T_JOINT)
+    d_e, p_e = beams.tau[i] - rigid_e.tau[i], beams.p[i] - rigid_e.p[i]
+    gap = {}
+    for name, run in (("bending only", bending), ("stretching", stretching)):
+        gap[name] = (np.abs(run.tau - rigid_o.tau - d_e).max(axis=0), np.abs(run.p - rigid_o.p - p_e).max(axis=0))
+    print(f"\nagainst the engine's beams (deviations {np.abs(d_e).max(axis=0).round(1).tolist()} N m, "
+          f"{(1e6 * np.abs(p_e).max(axis=0)).round(1).tolist()} um): "
+          + "; ".join(f"{k}: max|dtau| {g[0].round(2).tolist()} N m, max|dP| {(1e6 * g[1]).round(2).tolist()} um"
+                      for k, g in gap.items()))
+    tau_gap, p_gap = gap["stretching"]
+    assert np.all(tau_gap < 0.1 * np.abs(d_e).max())                   # 1.1-4.1 N m of 65 N m
+    assert np.all(tau_gap < gap["bending only"][0] / 4)               # from 12-24 N m
+    assert np.all(p_gap < 2e-6)                                        # 0.9-1.3 um of 61-125 um
+    assert np.all(p_gap < gap["bending only"][1] / 20)                # from 56-119 um
 
 
 def _recording(engine, tmp_path_factory, effects, seed):
