@@ -151,6 +151,19 @@ def test_our_rods_that_stretch_agree_with_the_beam_engine(cfg, engine, overlay):
     assert np.all(tau_gap < gap["bending only"][0] / 4)               # from 12-24 N m
     assert np.all(p_gap < 2e-6)                                        # 0.9-1.3 um of 61-125 um
     assert np.all(p_gap < gap["bending only"][1] / 20)                # from 56-119 um
+    # the axial scale identified from P: what the engine's P adds to our bending is linear in c_a (the rods'
+    # quasi-static stretch), so one sensitivity run (c_a = 1 against 0) gives the least-squares c_a and its
+    # 1-sigma (s^2 (J^T J)^-1); the engine's beams as stated (c_a = 1) and with stretching 10 x stiffer (0.1)
+    J = (stretching.p - bending.p).ravel()
+    for effects, truth in ((BEAMS, 1.0), (STIFF_AXIAL, 1.0 / STIFF_AXIAL.rod_axial_scale)):
+        run = engine(effects)
+        y = ((run.p[i] - rigid_e.p[i]) - (bending.p - rigid_o.p)).ravel()
+        c_a = float(J @ y / (J @ J))
+        std = float(np.sqrt(np.sum((y - c_a * J) ** 2) / (len(y) - 1) / (J @ J)))
+        print(f"engine with axial scale {effects.rod_axial_scale}: c_a fitted from P {c_a:.4f} +- {std:.4f} "
+              f"(truth {truth})")
+        assert c_a == pytest.approx(truth, rel=0.05, abs=0.01)
+        assert std < 0.02
 
 
 def _recording(engine, tmp_path_factory, effects, seed):
