@@ -218,7 +218,10 @@ class FitSpec:
     ``fit_grid`` ({name: values}: for a parameter that sets a frequency, whose residual has a minimum
     every few per cent of it (a vibration's phase), so that a linearisation from one start ends in the
     nearest of them: diagnose runs each value, the others at their start, and starts from the best;
-    ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing).
+    ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing), ``fit_grid_fixed``
+    ({name: value} those parameters keep in the grid's runs, e.g. a part of the effect that moves the
+    grid's minima little and would make each run slow) and ``fit_when_stated`` (names fitted only where
+    their start value is nonzero: a part of the effect that is off unless the model states it).
     """
 
     parameters: tuple[str, ...]
@@ -230,6 +233,8 @@ class FitSpec:
     rel_step: float = 0.2
     significant: Mapping[str, float] = field(default_factory=dict)
     grid: Mapping[str, tuple] = field(default_factory=dict)
+    grid_fixed: Mapping[str, float] = field(default_factory=dict)
+    when_stated: tuple[str, ...] = ()
 
     def negligible(self, values: Mapping[str, float]) -> bool:
         """Whether fitted values are below the smallest size worth reporting on every parameter that declares one."""
@@ -246,7 +251,9 @@ class FitSpec:
                    dict(getattr(effect, "fit_null", None) or {}), dict(getattr(effect, "fit_simulation", None) or {}),
                    bool(getattr(effect, "fit_chaotic", False)), float(getattr(effect, "fit_rel_step", 0.2)),
                    significant={n: float(v) for n, v in (getattr(effect, "fit_significant", None) or {}).items()},
-                   grid={n: tuple(float(x) for x in v) for n, v in (getattr(effect, "fit_grid", None) or {}).items()})
+                   grid={n: tuple(float(x) for x in v) for n, v in (getattr(effect, "fit_grid", None) or {}).items()},
+                   grid_fixed={n: float(v) for n, v in (getattr(effect, "fit_grid_fixed", None) or {}).items()},
+                   when_stated=tuple(getattr(effect, "fit_when_stated", None) or ()))
 
 
 class Effect(abc.ABC):

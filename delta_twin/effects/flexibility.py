@@ -51,13 +51,32 @@ of it, such as the rods' pinned-pinned bending at about 33 Hz, gets the same dam
 Torsion is rigid: the crank-side universal joint locks the rod's spin (an axisymmetric rod's
 spin carries no dynamics), the bending joints are universal joints without a spin axis, and
 the first torsion mode of a 20 mm steel rod (free-free f = (1 / 2L) sqrt(G / rho), about
-1.4 kHz) lies far above the paper's 250 Hz cut-off. Axial stretching is rigid as well (first
-axial mode about 2.3 kHz). That is a limit, not a detail: a rod stretches by N L / (E A) under its
-axial force N (E A / L = 6.0e7 N/m; on S2 the rods carry -1.8 to +1.5 kN, up to 30 um each), which
-moves P by up to 55 / 56 / 118 um (x / y / z) where the bending moves it by 14 um. An independent
-engine whose rods are beams that stretch (tests/engines/exudyn_delta.py, ANCF cables) shows exactly
-that offset, and torques off ours by up to 24 N m (3.7 N m with its stretching made 10 x stiffer);
-tests/integration/test_independent_engine_beams.py keeps the figures.
+1.4 kHz) lies far above the paper's 250 Hz cut-off.
+
+Axial compliance (``axial_compliance_scale``)
+---------------------------------------------
+By default (``axial_compliance_scale`` c_a = 0, CHOSEN in config/effects.yaml: S2 and everything built
+on it stay as they were, and the paper's RFE rods do not stretch either) the rods are axially rigid.
+That is a limit, not a detail: a rod stretches by N L / (E A) under its axial force N (E A / L =
+6.0e7 N/m; on S2 the rods carry -1.8 to +1.5 kN, up to 30 um each), which moves P by up to
+56 / 59 / 119 um (x / y / z) where the bending moves it by 14 um, and shifts the rods' 33 Hz ringing
+(torques 3-12 N m off). With c_a > 0 every RFE joint also stretches: a massless prismatic joint along
+the element before it (``add_rod_chain(axial=True)``) with a spring ``k_a = E A / (c_a l)`` (A = pi d^2 / 4;
+n in series: E A / (c_a L), so a rod under N stretches by N L c_a / (E A) exactly) and a damper
+``beta k_a`` with the bending's beta: Kelvin-Voigt material damping, one retardation time for bending and
+stretching, as the independent engine has it. The rod's axial modes are then those of n + 1 lumped
+masses on n springs, f_j = (n / pi) sqrt(E A / (c_a m L)) sin(j pi / 2n), below the uniform bar's
+j / (2 L) sqrt(E / (c_a rho)) (2279 against 2338 Hz with 4 segments, -2.5 %, converging as 1 / n^2); the
+bending modes are unchanged (they decouple about the straight rod), and beta gives the first axial mode
+a damping ratio of about 0.3. Checked in tests/integration/test_flexibility_axial.py (closed forms) and
+against an independent engine whose rods are beams that stretch (tests/engines/exudyn_delta.py, ANCF
+cables; tests/integration/test_independent_engine_beams.py): with c_a = 1 our torques come within
+1.1-4.1 N m of its deviations of 44-65 N m (axially rigid: 12-24 N m) and P within 0.9-1.3 um (axially
+rigid: 56-119 um). The stretching couples the six rods through the platform to first order, which the
+linearised path (plant/flexible.py) does not model: a run with c_a > 0 is integrated (S2 at 10 kHz:
+7.1 s with RK45, 4.9 s with BDF, against 3.5 s axially rigid integrated and 0.12 s on the linearised path);
+the axial modes' damping makes RK45's step stability-bound, so stiffer stretching costs more (c_a = 0.1:
+80 s with RK45, 8.4 s with BDF). diagnose fits c_a where the model states it (``fit_when_stated``).
 
 Rod mass (a consequence of the paper's inconsistent data)
 ---------------------------------------------------------
@@ -203,8 +222,8 @@ def free_free_axial_frequencies(length_m: float, diameter_m: float, mass_kg: flo
 @register
 class RodFlexibility(Effect):
     name = "flexibility"
-    summary = ("elastic rods 2 and 3: rigid finite elements with bending springs E I / (c l) and "
-               "stiffness-proportional damping")
+    summary = ("elastic rods 2 and 3: rigid finite elements with bending springs E I / (c l) (and, if asked, "
+               "axial springs E A / (c_a l)) and stiffness-proportional damping")
     order = 40                      # a pure state force: before the consumers of joint forces (friction)
     parameters = (
         Parameter("segments", "-", 1.0, 1000.0,
@@ -221,13 +240,22 @@ class RodFlexibility(Effect):
                   doc="1: start with the rods in their static sag under gravity; 0: start straight"),
     )
     # for diagnose: the rods' bending compliance and their damping; RK45 rtol 1e-5 changes the deviations
-    # by < 1e-3 of their size
-    fit_parameters = ("compliance_scale", "damping_ratio")
+    # by < 1e-3 of their size (the method stays the config's: BDF would be faster for stretching rods, 3.7 s
+    # against RK45's 6.0 s on S2 at 1 kHz, but would change every integrated group run, rigid rods' too)
+    fit_parameters = ("compliance_scale", "damping_ratio", "axial_compliance_scale")
+    # the axial compliance is fitted where the model states stretching rods (axial_compliance_scale > 0 in its
+    # effects.flexibility, e.g. with enabled: false): off by default, it makes every run an integrated one
+    fit_when_stated = ("axial_compliance_scale",)
+    # CHOSEN: the grid (below) runs with axially rigid rods, on the linearised path: the rods' stretching as
+    # stated shifts their ringing by ~1.5 % (S2), inside the +-7 % valley the grid has to find, and would make
+    # each of its 38 runs an integrated one (~4 s instead of ~0.1 s)
+    fit_grid_fixed = {"axial_compliance_scale": 0.0}
     fit_simulation = {"rtol": 1e-5, "atol": 1e-8}
     # CHOSEN: rods 20 times stiffer than the stated steel rods (c < 0.05) are physically negligible: their
     # quasi-static bending is 5 % of the steel rods' and their first robot mode above 150 Hz (34 Hz x sqrt(20)).
     # The damping ratio declares none: a small damping ratio is no small flexibility.
-    fit_significant = {"compliance_scale": 0.05}
+    # CHOSEN likewise: rods that stretch 20 times less than the stated steel rods (c_a < 0.05: P moved by < 6 um on S2)
+    fit_significant = {"compliance_scale": 0.05, "axial_compliance_scale": 0.05}
     # CHOSEN: the compliance sets the frequency of the rods' ringing, whose phase over the 0.2 s motion makes
     # the residual's valleys about +-7 % of c wide (S2, 30 % softer rods); a start from c = 1 ends in the
     # nearest one. So diagnose starts from the best of a grid 5 % apart (the true c within 2.5 % of one),

@@ -216,3 +216,30 @@ def test_diagnose_explains_beams_whose_stretching_is_stiffened(cfg, engine, tmp_
     assert fitted["damping_ratio"] == pytest.approx(truth["damping_ratio_f1"], rel=0.2)
     for ch in TORQUES:
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+
+
+@pytest.mark.slow
+def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_stretching_rods(
+        engine, tmp_path_factory, overlay):
+    """The same beams, 30 % softer in bending and stretching, with a model that states stretching rods
+    (effects.flexibility: enabled false, axial_compliance_scale 1: diagnose then fits c_a too, on integrated
+    runs): flexibility named, both stiffnesses and the damping fitted with their uncertainties, every channel
+    that stood out explained, r_P included (with axially rigid rods: 'unexplained', naming r_P, above)."""
+    model = load_config([overlay({"effects": {"flexibility": {"enabled": False, "axial_compliance_scale": 1.0}}})])
+    files = _recording(engine, tmp_path_factory, SOFT, 301)
+    d = diagnose(load_measurement(files["bag"]), model, candidates=["flexibility", "payload_mass", "encoder_offset"],
+                 run_cache=RUNS)
+    print(f"\nstated stretching: selected {d.selected}, verdict {d.verdict}, {d.selected_parameters['flexibility']}, "
+          f"+- {d.selected_uncertainty.get('flexibility')}, torques {[round(d.residual_rms_before[c], 2) for c in TORQUES]}"
+          f" -> {[round(d.residual_rms_final[c], 2) for c in TORQUES]} N m, {d.runs} runs, {d.wall_time_s:.0f} s")
+    assert d.selected == ["flexibility"] and d.verdict == "explained"
+    fitted = d.selected_parameters["flexibility"]
+    assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.02)        # 0.701
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)   # 0.777
+    assert all(block["explained"] for block in d.standing_out.values()), d.standing_out
+    assert all(d.standing_out[f"r_P.{x}"]["ratio_after"] < 1.5 for x in "xyz")
+    for ch in TORQUES:                                                    # 94-96 % of the torque residual
+        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+    std = d.selected_uncertainty["flexibility"]
+    assert set(std) >= {"compliance_scale", "damping_ratio", "axial_compliance_scale"}
+    assert 0 < std["axial_compliance_scale"] < 0.05 * fitted["axial_compliance_scale"]

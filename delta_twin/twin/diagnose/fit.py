@@ -153,7 +153,8 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective) -> None:
             if not c.bounds[0][j] <= u[j] <= c.bounds[1][j]:
                 continue
             runs0 = runner.runs
-            model, dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: {name} = {v:.4g} (grid)")
+            model, dt = runner.run({c.name: {**c.parameters(u), **c.spec.grid_fixed}}, sim,
+                                   f"{c.name}: {name} = {v:.4g} (grid)")
             c.runs += runner.runs - runs0
             r = obj.data - obj.vector(model)
             rss = float(r @ r)

@@ -50,7 +50,8 @@ def make_candidate(n: str, cls, cfg: Mapping, notes: list[str]) -> Candidate | N
     except ConfigError as exc:
         notes.append(f"{n}: skipped, no start values for all parameters ({exc}); declare fit_start")
         return None
-    fitted = tuple(p for p in spec.parameters if p in params)
+    fitted = tuple(p for p in spec.parameters if p in params
+                   and not (p in spec.when_stated and float(params[p]) == 0.0))      # off unless the model states it
     if not fitted:
         notes.append(f"{n}: skipped, no numeric parameter to fit")
         return None
