@@ -247,8 +247,9 @@ class RodFlexibility(Effect):
     # effects.flexibility, e.g. with enabled: false): off by default, it makes every run an integrated one
     fit_when_stated = ("axial_compliance_scale",)
     # CHOSEN: the grid (below) runs with axially rigid rods, on the linearised path: the rods' stretching as
-    # stated shifts their ringing by ~1.5 % (S2), inside the +-7 % valley the grid has to find, and would make
-    # each of its 38 runs an integrated one (~4 s instead of ~0.1 s)
+    # stated shifts their ringing by < 1 % (S2, the torque deviations' spectral peaks: 34.05 / 30.0 / 33.5 Hz
+    # axially rigid, 33.89 / 30.0 / 33.19 Hz with c_a = 1), well inside the +-7 % valley the grid has to find,
+    # and would make each of its 38 runs an integrated one (~5 s instead of ~0.1 s)
     fit_grid_fixed = {"axial_compliance_scale": 0.0}
     fit_simulation = {"rtol": 1e-5, "atol": 1e-8}
     # CHOSEN: rods 20 times stiffer than the stated steel rods (c < 0.05) are physically negligible: their

@@ -59,7 +59,9 @@ bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is l
 
 The plant (``plant.loop.Plant``) takes this path for ``simulation.analysis: linearised``, and for
 ``auto`` where ``flexible_path_applies`` (flexibility on, no clearance, otherwise only friction,
-payload_mass, encoder_offset); where the assumption fails in a run, it warns and runs its dynamic
+payload_mass, encoder_offset; rods axially rigid, ``axial_compliance_scale`` 0, the default: a rod that
+stretches moves the platform, and with it the other rods, to first order, which the six uncoupled
+systems above leave out); where the assumption fails in a run, it warns and runs its dynamic
 analysis instead (``fallback``).
 """
 from __future__ import annotations
