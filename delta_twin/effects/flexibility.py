@@ -108,6 +108,11 @@ from delta_twin.core.bodies import add_rod_chain
 
 from delta_twin.effects.base import Effect, Parameter, register
 
+#: CHOSEN: an axial compliance scale below this keeps the rods axially rigid (no axial coordinates): rods 100
+#: times stiffer axially than the stated steel ones move P by < 1.2 um on S2 (of 119 um at c_a = 1), while an
+#: integrated run's cost grows about as 1 / c_a (the axial modes' damping bounds RK45's step: c_a = 0.1 took
+#: 80 s, c_a = 1 7 s), so a fit that tries c_a -> 0 runs the axially rigid model instead of a very stiff one
+AXIAL_RIGID_BELOW = 0.01
 #: beta_n L of the free-free Euler-Bernoulli beam (roots of cos x cosh x = 1); further roots (2 n + 1) pi / 2
 _FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.995607838, 14.137165491, 17.278759657)
 
@@ -233,7 +238,7 @@ class RodFlexibility(Effect):
                       "(1: the stated steel rods; 0: rigid; the bending stiffness scales by 1 / c)"),
         Parameter("axial_compliance_scale", "-", 0.0, 100.0,
                   doc="axial (stretching) compliance relative to the solid section's: k_a = (E A / l) / c_a "
-                      "(1: the stated steel rods stretch; 0: axially rigid, no axial coordinates)"),
+                      "(1: the stated steel rods stretch; 0, or below 0.01: axially rigid, no axial coordinates)"),
         Parameter("damping_ratio", "-", 0.0, 1.0, lower_inclusive=False,
                   doc="damping ratio of the rod's first free-free bending mode (stiffness-proportional damping)"),
         Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
@@ -292,7 +297,9 @@ class RodFlexibility(Effect):
         # stretching: E A / (c_a l) per spring element (n in series: E A / (c_a L)), damped with the same beta
         # (Kelvin-Voigt material damping: one retardation time for bending and stretching alike)
         ca = float(self.params.get("axial_compliance_scale", 0.0))
-        spec.rod_axial = ca > 0 and n >= 1
+        if ca < AXIAL_RIGID_BELOW:
+            ca = 0.0
+        spec.rod_axial = ca > 0
         self.EA = robot.youngs_modulus_Pa / ca * section_area(dia) if ca > 0 else math.inf
         self.k_axial = self.EA * n / L
         self.d_axial = self.beta * self.k_axial

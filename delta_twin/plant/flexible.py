@@ -85,6 +85,7 @@ from delta_twin.core.settings import Config, SimulationSettings
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory, SampledCommand
 from delta_twin.effects import build_effects
 from delta_twin.effects.base import Effect, ModelSpec
+from delta_twin.effects.flexibility import AXIAL_RIGID_BELOW
 from delta_twin.plant.model import DeltaModel
 
 LWA = pin.LOCAL_WORLD_ALIGNED
@@ -155,7 +156,7 @@ def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
     if other:
         return False, f"effects {', '.join(other)} are not modelled by the linearised flexible path"
     flex = next(e for e in effects if e.name == "flexibility")
-    if float(flex.params.get("axial_compliance_scale", 0.0)) > 0:
+    if float(flex.params.get("axial_compliance_scale", 0.0)) >= AXIAL_RIGID_BELOW:
         return False, ("the rods stretch (flexibility.axial_compliance_scale > 0): the linearised flexible path's "
                        "rods keep their chord length to first order")
     return True, ""

@@ -20,7 +20,7 @@ import pytest
 
 from delta_twin.core.errors import SimulationError
 from delta_twin.core.trajectory import QuinticTrajectory
-from delta_twin.effects.flexibility import (_free_rod_model, _free_rod_modes, free_free_axial_frequencies,
+from delta_twin.effects.flexibility import (AXIAL_RIGID_BELOW, _free_rod_model, _free_rod_modes, free_free_axial_frequencies,
                                             free_free_frequencies, section_area, uniform_bar_axial_free_free)
 from delta_twin.io.config import load_config
 from delta_twin.plant.loop import Plant
@@ -155,6 +155,10 @@ def test_axial_compliance_off_by_default_and_on_only_in_the_integrated_plant(ove
     assert eff.stats["damping_ratio_first_axial_mode"] == pytest.approx(eff.beta * math.pi * f_a)
     assert eff.k_axial == pytest.approx(robot.youngs_modulus_Pa * section_area(robot.rod_diameter_m) * 4
                                         / robot.rod_length_m)
+    # below AXIAL_RIGID_BELOW (0.01) the rods stay axially rigid: the linearised path, no axial coordinate
+    nearly_rigid = _axial_plant(overlay, 0.5 * AXIAL_RIGID_BELOW)
+    assert nearly_rigid.analysis == "linearised"
+    assert len(next(e for e in nearly_rigid.effects if e.name == "flexibility").axial_v) == 0
     with pytest.raises(SimulationError, match="axial_compliance_scale"):
         Plant.from_config(load_config([S2, overlay({"effects": {"flexibility": {"axial_compliance_scale": 1.0}},
                                                     "simulation": {"analysis": "linearised"}})]))
