@@ -1,6 +1,7 @@
 """Flexible rods as real beams (issue 9 item 3, the flexible case of item 6): the independent engine's
 rods are Exudyn ANCF cables (nonlinear beams that bend *and* stretch, Kelvin-Voigt material damping),
-ours are rigid finite elements that bend only (effects/flexibility.py).
+ours are rigid finite elements that bend and, where asked (``axial_compliance_scale`` > 0), stretch
+(effects/flexibility.py).
 
 What holds, and is asserted here:
 
@@ -13,13 +14,17 @@ What holds, and is asserted here:
   RFE joint, integrated plant) the two agree: torques within 1.1-4.1 N m of deviations of 44-65 N m
   (bending only: 12-24 N m), P within 0.9-1.3 um of deviations of 61-125 um (bending only: 56-119 um);
   the stretching is not only the quasi-static offset of P: it shifts the rods' 33 Hz ringing, whence the
-  torques (our own plant: 3-12 N m between c_a = 0 and 1);
+  torques (our own plant: 3-12 N m between c_a = 0 and 1); the axial scale fitted to the engine's P by
+  one sensitivity run: 0.994 for its beams as stated, 0.094 for beams 10 x stiffer axially (0.1);
 * diagnose (rigid model, flexibility among the candidates) names flexibility and fits the rods'
   stiffness within a few per cent, from a bag and from a CSV; the residual it leaves is the stretch:
   r_P's is the quasi-static stretch estimate, the verdict "unexplained" naming r_P; on the engine
   with its stretching stiffened tenfold the same diagnosis explains the torques and r_P (at most the
   platform's acceleration, with a tenth of the stretching left, stands out still), stiffness and
-  damping ratio within 20 %.
+  damping ratio within 20 %;
+* with a model that states stretching rods (``axial_compliance_scale`` 1 in its effects.flexibility),
+  diagnose fits the axial compliance too: on the beams 30 % softer, bending stiffness 0.701 and axial
+  stiffness 0.777 (truth 0.7 for both), verdict "explained", r_P included, from a bag and from a CSV.
 """
 import sys
 from pathlib import Path
@@ -219,15 +224,16 @@ def test_diagnose_explains_beams_whose_stretching_is_stiffened(cfg, engine, tmp_
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("form", ["bag", "csv"])
 def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_stretching_rods(
-        engine, tmp_path_factory, overlay):
+        engine, tmp_path_factory, overlay, form):
     """The same beams, 30 % softer in bending and stretching, with a model that states stretching rods
     (effects.flexibility: enabled false, axial_compliance_scale 1: diagnose then fits c_a too, on integrated
     runs): flexibility named, both stiffnesses and the damping fitted with their uncertainties, every channel
     that stood out explained, r_P included (with axially rigid rods: 'unexplained', naming r_P, above)."""
     model = load_config([overlay({"effects": {"flexibility": {"enabled": False, "axial_compliance_scale": 1.0}}})])
     files = _recording(engine, tmp_path_factory, SOFT, 301)
-    d = diagnose(load_measurement(files["bag"]), model, candidates=["flexibility", "payload_mass", "encoder_offset"],
+    d = diagnose(load_measurement(files[form]), model, candidates=["flexibility", "payload_mass", "encoder_offset"],
                  run_cache=RUNS)
     print(f"\nstated stretching: selected {d.selected}, verdict {d.verdict}, {d.selected_parameters['flexibility']}, "
           f"+- {d.selected_uncertainty.get('flexibility')}, torques {[round(d.residual_rms_before[c], 2) for c in TORQUES]}"
@@ -235,7 +241,9 @@ def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_str
     assert d.selected == ["flexibility"] and d.verdict == "explained"
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.02)        # 0.701
-    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)   # 0.777
+    # 0.777: 11 % stiff (the refinement gets one run: an integrated run takes more than EXPENSIVE_RUN_S; with
+    # more, 0.749); the statistical 1-sigma below (0.3 %) does not cover the two rod models' difference
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
     assert all(block["explained"] for block in d.standing_out.values()), d.standing_out
     assert all(d.standing_out[f"r_P.{x}"]["ratio_after"] < 1.5 for x in "xyz")
     for ch in TORQUES:                                                    # 94-96 % of the torque residual
