@@ -51,7 +51,11 @@ of it, such as the rods' pinned-pinned bending at about 33 Hz, gets the same dam
 Torsion is rigid: the crank-side universal joint locks the rod's spin (an axisymmetric rod's
 spin carries no dynamics), the bending joints are universal joints without a spin axis, and
 the first torsion mode of a 20 mm steel rod (free-free f = (1 / 2L) sqrt(G / rho), about
-1.4 kHz) lies far above the paper's 250 Hz cut-off.
+1.4 kHz) lies far above the paper's 250 Hz cut-off. Shear deformation (a Timoshenko beam) is left out
+too: it lowers the first bending mode by about 1/2 (beta_1 r_g)^2 (1 + E / (kappa G)) = 0.09 % (beta_1 L =
+4.730, radius of gyration r_g = d / 4, kappa = 0.9 for a solid circle, E / G = 2 (1 + nu) = 2.6 for steel,
+nu = 0.3), of the size of the RFE discretisation's own error there (-0.07 % with 4 segments); the
+rotary inertia of the section is in the rigid elements' inertia.
 
 Axial compliance (``axial_compliance_scale``)
 ---------------------------------------------
