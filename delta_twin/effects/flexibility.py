@@ -80,7 +80,8 @@ rigid: 56-119 um). The stretching couples the six rods through the platform to f
 linearised path (plant/flexible.py) does not model: a run with c_a > 0 is integrated (S2 at 10 kHz:
 7.1 s with RK45, 4.9 s with BDF, against 3.5 s axially rigid integrated and 0.12 s on the linearised path);
 the axial modes' damping makes RK45's step stability-bound, so stiffer stretching costs more (c_a = 0.1:
-80 s with RK45, 8.4 s with BDF). diagnose fits c_a where the model states it (``fit_when_stated``).
+80 s with RK45 for S2's motion at 1 kHz outputs, 8.4 s with BDF at 10 kHz; BDF agrees with RK45 to
+3.6e-4 N m on S2 at c_a = 1). diagnose fits c_a where the model states it (``fit_when_stated``).
 
 Rod mass (a consequence of the paper's inconsistent data)
 ---------------------------------------------------------
@@ -114,8 +115,8 @@ from delta_twin.effects.base import Effect, Parameter, register
 
 #: CHOSEN: an axial compliance scale below this keeps the rods axially rigid (no axial coordinates): rods 100
 #: times stiffer axially than the stated steel ones move P by < 1.2 um on S2 (of 119 um at c_a = 1), while an
-#: integrated run's cost grows about as 1 / c_a (the axial modes' damping bounds RK45's step: c_a = 0.1 took
-#: 80 s, c_a = 1 7 s), so a fit that tries c_a -> 0 runs the axially rigid model instead of a very stiff one
+#: integrated run's cost grows about as 1 / c_a (the axial modes' damping bounds RK45's step: S2 with c_a = 0.1
+#: took 80 s, with c_a = 1 7 s), so a fit that tries c_a -> 0 runs the axially rigid model instead of a very stiff one
 AXIAL_RIGID_BELOW = 0.01
 #: beta_n L of the free-free Euler-Bernoulli beam (roots of cos x cosh x = 1); further roots (2 n + 1) pi / 2
 _FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.995607838, 14.137165491, 17.278759657)
