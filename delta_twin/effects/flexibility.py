@@ -190,7 +190,19 @@ def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, yo
     lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs; there are
     2 ``segments`` in all). Damping does not enter: these are the undamped frequencies.
     """
-    f, _ = _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments)
+    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments)
+    data = m.createData()
+    M = pin.crba(m, data, pin.neutral(m))
+    M = np.triu(M) + np.triu(M, 1).T            # crba fills the upper triangle only
+    k = youngs_modulus_Pa * second_moment_of_area(diameter_m) * segments / length_m
+    K = np.zeros((m.nv, m.nv))
+    for sl in rod.bending_v:
+        K[sl, sl] = k * np.eye(2)
+    M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
+    # eigenvalues only (as before axial compliance came: the same damping to the bit; _free_rod_modes has the vectors)
+    w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
+    w2 = np.sort(w2)[6:]                        # the 6 rigid-body modes (x, y, z and three rotations)
+    f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
     return f[:n_modes]
 
 
