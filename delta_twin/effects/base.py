@@ -71,6 +71,8 @@ class ModelSpec:
     robot: RobotParams
     #: lengths [m] of the rigid elements of each rod, crank end first (one element: rigid rod)
     rod_element_lengths_m: list[float] | None = None
+    #: the rods' element joints also stretch (a prismatic coordinate along the rod at each of them)
+    rod_axial: bool = False
     #: balls free in their sockets (clearance): no loop constraints, translation dofs at the crank
     clearance: bool = False
     #: extra point masses [kg] on the platform (e.g. a payload mass error)
@@ -218,10 +220,13 @@ class FitSpec:
     nearest of them: diagnose runs each value, the others at their start, and starts from the best;
     ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing; a float, or
     {name: step} per parameter), ``fit_grid_refine`` ({name: k}: k golden-section runs between the
-    best grid value's neighbours, in log scale, for a valley narrower than a grid affordable in runs)
-    and ``fit_grid_channels`` (the grid runs only when one of these channels' low-passed residual on
+    best grid value's neighbours, in log scale, for a valley narrower than a grid affordable in runs),
+    ``fit_grid_channels`` (the grid runs only when one of these channels' low-passed residual on
     the nominal model stands out of its noise: an effect that must show there is absent otherwise,
-    and a whole-library diagnosis does not pay for its grid).
+    and a whole-library diagnosis does not pay for its grid), ``fit_grid_fixed``
+    ({name: value} those parameters keep in the grid's runs, e.g. a part of the effect that moves the
+    grid's minima little and would make each run slow) and ``fit_when_stated`` (names fitted only where
+    their start value is nonzero: a part of the effect that is off unless the model states it).
     """
 
     parameters: tuple[str, ...]
@@ -233,6 +238,8 @@ class FitSpec:
     rel_step: float = 0.2
     significant: Mapping[str, float] = field(default_factory=dict)
     grid: Mapping[str, tuple] = field(default_factory=dict)
+    grid_fixed: Mapping[str, float] = field(default_factory=dict)
+    when_stated: tuple[str, ...] = ()
     #: per-parameter forward-difference steps, relative (overrides rel_step for the names it gives)
     rel_steps: Mapping[str, float] = field(default_factory=dict)
     grid_refine: Mapping[str, int] = field(default_factory=dict)
@@ -262,7 +269,9 @@ class FitSpec:
                    grid={n: tuple(float(x) for x in v) for n, v in (getattr(effect, "fit_grid", None) or {}).items()},
                    rel_steps=steps,
                    grid_refine={n: int(k) for n, k in (getattr(effect, "fit_grid_refine", None) or {}).items()},
-                   grid_channels=tuple(getattr(effect, "fit_grid_channels", None) or ()))
+                   grid_channels=tuple(getattr(effect, "fit_grid_channels", None) or ()),
+                   grid_fixed={n: float(v) for n, v in (getattr(effect, "fit_grid_fixed", None) or {}).items()},
+                   when_stated=tuple(getattr(effect, "fit_when_stated", None) or ()))
 
 
 class Effect(abc.ABC):

@@ -51,13 +51,37 @@ of it, such as the rods' pinned-pinned bending at about 33 Hz, gets the same dam
 Torsion is rigid: the crank-side universal joint locks the rod's spin (an axisymmetric rod's
 spin carries no dynamics), the bending joints are universal joints without a spin axis, and
 the first torsion mode of a 20 mm steel rod (free-free f = (1 / 2L) sqrt(G / rho), about
-1.4 kHz) lies far above the paper's 250 Hz cut-off. Axial stretching is rigid as well (first
-axial mode about 2.3 kHz). That is a limit, not a detail: a rod stretches by N L / (E A) under its
-axial force N (E A / L = 6.0e7 N/m; on S2 the rods carry -1.8 to +1.5 kN, up to 30 um each), which
-moves P by up to 55 / 56 / 118 um (x / y / z) where the bending moves it by 14 um. An independent
-engine whose rods are beams that stretch (tests/engines/exudyn_delta.py, ANCF cables) shows exactly
-that offset, and torques off ours by up to 24 N m (3.7 N m with its stretching made 10 x stiffer);
-tests/integration/test_independent_engine_beams.py keeps the figures.
+1.4 kHz) lies far above the paper's 250 Hz cut-off. Shear deformation (a Timoshenko beam) is left out
+too: it lowers the first bending mode by about 1/2 (beta_1 r_g)^2 (1 + E / (kappa G)) = 0.09 % (beta_1 L =
+4.730, radius of gyration r_g = d / 4, kappa = 0.9 for a solid circle, E / G = 2 (1 + nu) = 2.6 for steel,
+nu = 0.3), of the size of the RFE discretisation's own error there (-0.07 % with 4 segments); the
+rotary inertia of the section is in the rigid elements' inertia.
+
+Axial compliance (``axial_compliance_scale``)
+---------------------------------------------
+By default (``axial_compliance_scale`` c_a = 0, CHOSEN in config/effects.yaml: S2 and everything built
+on it stay as they were, and the paper's RFE rods do not stretch either) the rods are axially rigid.
+That is a limit, not a detail: a rod stretches by N L / (E A) under its axial force N (E A / L =
+6.0e7 N/m; on S2 the rods carry -1.8 to +1.5 kN, up to 30 um each), which moves P by up to
+56 / 59 / 119 um (x / y / z) where the bending moves it by 14 um, and shifts the rods' 33 Hz ringing
+(torques 3-12 N m off). With c_a > 0 every RFE joint also stretches: a massless prismatic joint along
+the element before it (``add_rod_chain(axial=True)``) with a spring ``k_a = E A / (c_a l)`` (A = pi d^2 / 4;
+n in series: E A / (c_a L), so a rod under N stretches by N L c_a / (E A) exactly) and a damper
+``beta k_a`` with the bending's beta: Kelvin-Voigt material damping, one retardation time for bending and
+stretching, as the independent engine has it. The rod's axial modes are then those of n + 1 lumped
+masses on n springs, f_j = (n / pi) sqrt(E A / (c_a m L)) sin(j pi / 2n), below the uniform bar's
+j / (2 L) sqrt(E / (c_a rho)) (2279 against 2338 Hz with 4 segments, -2.5 %, converging as 1 / n^2); the
+bending modes are unchanged (they decouple about the straight rod), and beta gives the first axial mode
+a damping ratio of about 0.3. Checked in tests/integration/test_flexibility_axial.py (closed forms) and
+against an independent engine whose rods are beams that stretch (tests/engines/exudyn_delta.py, ANCF
+cables; tests/integration/test_independent_engine_beams.py): with c_a = 1 our torques come within
+1.1-4.1 N m of its deviations of 44-65 N m (axially rigid: 12-24 N m) and P within 0.9-1.3 um (axially
+rigid: 56-119 um). The stretching couples the six rods through the platform to first order, which the
+linearised path (plant/flexible.py) does not model: a run with c_a > 0 is integrated (S2 at 10 kHz:
+7.1 s with RK45, 4.9 s with BDF, against 3.5 s axially rigid integrated and 0.12 s on the linearised path);
+the axial modes' damping makes RK45's step stability-bound, so stiffer stretching costs more (c_a = 0.1:
+80 s with RK45 for S2's motion at 1 kHz outputs, 8.4 s with BDF at 10 kHz; BDF agrees with RK45 to
+3.6e-4 N m on S2 at c_a = 1). diagnose fits c_a where the model states it (``fit_when_stated``).
 
 Rod mass (a consequence of the paper's inconsistent data)
 ---------------------------------------------------------
@@ -89,6 +113,11 @@ from delta_twin.core.bodies import add_rod_chain
 
 from delta_twin.effects.base import Effect, Parameter, register
 
+#: CHOSEN: an axial compliance scale below this keeps the rods axially rigid (no axial coordinates): rods 100
+#: times stiffer axially than the stated steel ones move P by < 1.2 um on S2 (of 119 um at c_a = 1), while an
+#: integrated run's cost grows about as 1 / c_a (the axial modes' damping bounds RK45's step: S2 with c_a = 0.1
+#: took 80 s, with c_a = 1 7 s), so a fit that tries c_a -> 0 runs the axially rigid model instead of a very stiff one
+AXIAL_RIGID_BELOW = 0.01
 #: beta_n L of the free-free Euler-Bernoulli beam (roots of cos x cosh x = 1); further roots (2 n + 1) pi / 2
 _FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.995607838, 14.137165491, 17.278759657)
 
@@ -107,6 +136,18 @@ def second_moment_of_area(diameter_m: float) -> float:
     return math.pi * diameter_m**4 / 64.0
 
 
+def section_area(diameter_m: float) -> float:
+    """A = pi d^2 / 4 [m^2] of a solid circular section."""
+    return math.pi * diameter_m**2 / 4.0
+
+
+def uniform_bar_axial_free_free(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                                n_modes: int = 1) -> np.ndarray:
+    """Free-free axial frequencies [Hz] of a uniform bar: f_j = j / (2 L) sqrt(E A L / m) (= j / (2 L) sqrt(E / rho))."""
+    j = np.arange(1, n_modes + 1)
+    return j / (2 * length_m) * math.sqrt(youngs_modulus_Pa * section_area(diameter_m) * length_m / mass_kg)
+
+
 def euler_bernoulli_free_free(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
                               n_modes: int = 3) -> np.ndarray:
     """First ``n_modes`` free-free Euler-Bernoulli bending frequencies [Hz] (one per pair of planes).
@@ -120,7 +161,7 @@ def euler_bernoulli_free_free(length_m: float, diameter_m: float, mass_kg: float
     return bl**2 / (2 * math.pi * length_m**2) * math.sqrt(ei / mu)
 
 
-def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int):
+def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int, axial: bool = False):
     """A free rod as the robot builds it: free 6-dof root, then ``add_rod_chain``.
 
     Returns (model, rod, keep): ``keep`` are the velocity indices of the rod's coordinates
@@ -133,7 +174,7 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
     jt = m.addJoint(0, pin.JointModelTranslation(), pin.SE3.Identity(), "root_xyz")
     jr = m.addJoint(jt, pin.JointModelSphericalZYX(), pin.SE3.Identity(), "root_zyx")
     rod = add_rod_chain(m, jr, pin.SE3.Identity(), rfe_element_lengths(length_m, segments), mass_kg,
-                        diameter_m / 2, "free")
+                        diameter_m / 2, "free", axial=axial)
     iv = m.joints[rod.joint_ids[0]].idx_v
     keep = np.setdiff1d(np.arange(m.nv), [iv, iv + 1])
     return m, rod, keep
@@ -158,17 +199,53 @@ def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, yo
     for sl in rod.bending_v:
         K[sl, sl] = k * np.eye(2)
     M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
+    # eigenvalues only (as before axial compliance came: the same damping to the bit; _free_rod_modes has the vectors)
     w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
     w2 = np.sort(w2)[6:]                        # the 6 rigid-body modes (x, y, z and three rotations)
     f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
     return f[:n_modes]
 
 
+def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
+    """Elastic frequencies [Hz] of the free rod as built (6 rigid-body modes dropped) and, per mode, the share of
+    its strain energy in the axial springs (0: bending; with axial_youngs_modulus_Pa the rod stretches,
+    with springs E_a A / l on its prismatic coordinates)."""
+    axial = axial_youngs_modulus_Pa is not None
+    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments, axial)
+    data = m.createData()
+    M = pin.crba(m, data, pin.neutral(m))
+    M = np.triu(M) + np.triu(M, 1).T            # crba fills the upper triangle only
+    k = youngs_modulus_Pa * second_moment_of_area(diameter_m) * segments / length_m
+    K = np.zeros((m.nv, m.nv))
+    for sl in rod.bending_v:
+        K[sl, sl] = k * np.eye(2)
+    if axial:
+        K[rod.axial_v, rod.axial_v] = axial_youngs_modulus_Pa * section_area(diameter_m) * segments / length_m
+    M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
+    w2, X = scipy.linalg.eigh(K, M)
+    order = np.argsort(w2)[6:]                  # the 6 rigid-body modes (x, y, z and three rotations)
+    f = np.sqrt(np.clip(w2[order], 0.0, None)) / (2 * math.pi)
+    ax = np.isin(keep, rod.axial_v)
+    share = np.array([(x[ax] @ K[np.ix_(ax, ax)] @ x[ax]) / (x @ K @ x) for x in X[:, order].T])
+    return f, share
+
+
+def free_free_axial_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                                segments: int) -> np.ndarray:
+    """Axial (stretching) frequencies [Hz] of a free-free rod discretised exactly as in the robot, stretching with
+    E A / l per spring element (E: the effective modulus, E / c_a): the n modes of n + 1 lumped masses
+    (m / 2n, m / n, ..., m / 2n) on n springs, f_j = (n / pi) sqrt(E A / (m L)) sin(j pi / 2n), which tends to the
+    uniform bar's j / (2 L) sqrt(E A L / m) as n grows (from below). Bending enters with the stated E (it
+    decouples from the stretching about the straight rod at rest)."""
+    f, share = _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, youngs_modulus_Pa)
+    return np.sort(f[share > 0.5])
+
+
 @register
 class RodFlexibility(Effect):
     name = "flexibility"
-    summary = ("elastic rods 2 and 3: rigid finite elements with bending springs E I / (c l) and "
-               "stiffness-proportional damping")
+    summary = ("elastic rods 2 and 3: rigid finite elements with bending springs E I / (c l) (and, if asked, "
+               "axial springs E A / (c_a l)) and stiffness-proportional damping")
     order = 40                      # a pure state force: before the consumers of joint forces (friction)
     parameters = (
         Parameter("segments", "-", 1.0, 1000.0,
@@ -176,19 +253,32 @@ class RodFlexibility(Effect):
         Parameter("compliance_scale", "-", 0.0, 100.0, lower_inclusive=False,
                   doc="bending compliance relative to Euler-Bernoulli's from E and d: k = (E I / l) / c "
                       "(1: the stated steel rods; 0: rigid; the bending stiffness scales by 1 / c)"),
+        Parameter("axial_compliance_scale", "-", 0.0, 100.0,
+                  doc="axial (stretching) compliance relative to the solid section's: k_a = (E A / l) / c_a "
+                      "(1: the stated steel rods stretch; 0, or below 0.01: axially rigid, no axial coordinates)"),
         Parameter("damping_ratio", "-", 0.0, 1.0, lower_inclusive=False,
                   doc="damping ratio of the rod's first free-free bending mode (stiffness-proportional damping)"),
         Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
                   doc="1: start with the rods in their static sag under gravity; 0: start straight"),
     )
     # for diagnose: the rods' bending compliance and their damping; RK45 rtol 1e-5 changes the deviations
-    # by < 1e-3 of their size
-    fit_parameters = ("compliance_scale", "damping_ratio")
+    # by < 1e-3 of their size (the method stays the config's: BDF would be faster for stretching rods, 3.7 s
+    # against RK45's 6.0 s on S2 at 1 kHz, but would change every integrated group run, rigid rods' too)
+    fit_parameters = ("compliance_scale", "damping_ratio", "axial_compliance_scale")
+    # the axial compliance is fitted where the model states stretching rods (axial_compliance_scale > 0 in its
+    # effects.flexibility, e.g. with enabled: false): off by default, it makes every run an integrated one
+    fit_when_stated = ("axial_compliance_scale",)
+    # CHOSEN: the grid (below) runs with axially rigid rods, on the linearised path: the rods' stretching as
+    # stated shifts their ringing by < 1 % (S2, the torque deviations' spectral peaks: 34.05 / 30.0 / 33.5 Hz
+    # axially rigid, 33.89 / 30.0 / 33.19 Hz with c_a = 1), well inside the +-7 % valley the grid has to find,
+    # and would make each of its 38 runs an integrated one (~5 s instead of ~0.1 s)
+    fit_grid_fixed = {"axial_compliance_scale": 0.0}
     fit_simulation = {"rtol": 1e-5, "atol": 1e-8}
     # CHOSEN: rods 20 times stiffer than the stated steel rods (c < 0.05) are physically negligible: their
     # quasi-static bending is 5 % of the steel rods' and their first robot mode above 150 Hz (34 Hz x sqrt(20)).
     # The damping ratio declares none: a small damping ratio is no small flexibility.
-    fit_significant = {"compliance_scale": 0.05}
+    # CHOSEN likewise: rods that stretch 20 times less than the stated steel rods (c_a < 0.05: P moved by < 6 um on S2)
+    fit_significant = {"compliance_scale": 0.05, "axial_compliance_scale": 0.05}
     # CHOSEN: the compliance sets the frequency of the rods' ringing, whose phase over the 0.2 s motion makes
     # the residual's valleys about +-7 % of c wide (S2, 30 % softer rods); a start from c = 1 ends in the
     # nearest one. So diagnose starts from the best of a grid 5 % apart (the true c within 2.5 % of one),
@@ -221,6 +311,15 @@ class RodFlexibility(Effect):
         omega1 = 2 * math.pi * f[0]
         self.beta = float(2 * self.params["damping_ratio"] / omega1)
         self.d = self.beta * self.k
+        # stretching: E A / (c_a l) per spring element (n in series: E A / (c_a L)), damped with the same beta
+        # (Kelvin-Voigt material damping: one retardation time for bending and stretching alike)
+        ca = float(self.params.get("axial_compliance_scale", 0.0))
+        if ca < AXIAL_RIGID_BELOW:
+            ca = 0.0
+        spec.rod_axial = ca > 0
+        self.EA = robot.youngs_modulus_Pa / ca * section_area(dia) if ca > 0 else math.inf
+        self.k_axial = self.EA * n / L
+        self.d_axial = self.beta * self.k_axial
         self.stats.update({
             "compliance_scale": float(c),
             "bending_stiffness_N_m_rad": self.k,
@@ -230,18 +329,34 @@ class RodFlexibility(Effect):
             "free_free_frequencies_Hz": [float(x) for x in f[0:4:2]],
             "damping_ratio_highest_rfe_mode": float(self.params["damping_ratio"] * f[-1] / f[0]),
         })
+        if spec.rod_axial:
+            fa = free_free_axial_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa / ca, n)
+            self.stats.update({
+                "axial_compliance_scale": ca,
+                "axial_stiffness_N_m": self.k_axial,
+                "axial_damping_N_s_m": self.d_axial,
+                "rod_axial_stiffness_N_m": self.EA / L,
+                "free_free_axial_frequency_Hz": float(fa[0]),
+                "damping_ratio_first_axial_mode": float(self.beta * math.pi * fa[0]),
+            })
 
     def bind(self, model) -> None:
         super().bind(model)
         idx = [np.arange(sl.start, sl.stop) for rod in model.rods for sl in rod.bending_v]
         self.bending_v = np.concatenate(idx) if idx else np.zeros(0, dtype=int)
         self.stats["bending_coordinates"] = int(len(self.bending_v))
+        self.axial_v = np.array([i for rod in model.rods for i in rod.axial_v], dtype=int)
+        if len(self.axial_v):
+            self.stats["axial_coordinates"] = int(len(self.axial_v))
 
     # -- forces ----------------------------------------------------------------------------
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))
         b = self.bending_v
         f[b] = -self.k * state.q[b] - self.d * state.v[b]
+        a = self.axial_v
+        if len(a):
+            f[a] = -self.k_axial * state.q[a] - self.d_axial * state.v[a]
         return f
 
     # -- start ------------------------------------------------------------------------------
@@ -259,6 +374,7 @@ class RodFlexibility(Effect):
         q[uv] = y0[:nu]
         kb = np.zeros(m.nv)
         kb[self.bending_v] = self.k
+        kb[self.axial_v] = self.k_axial         # and the rods' static stretch under their axial forces
         lwa = pin.LOCAL_WORLD_ALIGNED
         # Newton on  f_el(q) - g(q) + Jc^T lam = 0 (u rows), closure(q) = 0, with the material
         # stiffness as tangent (the geometric stiffness of the micrometre sag is left out, so the
@@ -281,4 +397,6 @@ class RodFlexibility(Effect):
         y = y0.copy()
         y[:nu] = q[uv]
         self.stats["static_sag_max_joint_angle_rad"] = float(np.max(np.abs(q[self.bending_v])))
+        if len(self.axial_v):
+            self.stats["static_stretch_max_element_m"] = float(np.max(np.abs(q[self.axial_v])))
         return y

@@ -59,7 +59,9 @@ bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is l
 
 The plant (``plant.loop.Plant``) takes this path for ``simulation.analysis: linearised``, and for
 ``auto`` where ``flexible_path_applies`` (flexibility on, no clearance, otherwise only friction,
-payload_mass, encoder_offset); where the assumption fails in a run, it warns and runs its dynamic
+payload_mass, encoder_offset; rods axially rigid, ``axial_compliance_scale`` 0, the default: a rod that
+stretches moves the platform, and with it the other rods, to first order, which the six uncoupled
+systems above leave out); where the assumption fails in a run, it warns and runs its dynamic
 analysis instead (``fallback``).
 """
 from __future__ import annotations
@@ -83,6 +85,7 @@ from delta_twin.core.settings import Config, SimulationSettings
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory, SampledCommand
 from delta_twin.effects import build_effects
 from delta_twin.effects.base import Effect, ModelSpec
+from delta_twin.effects.flexibility import AXIAL_RIGID_BELOW
 from delta_twin.plant.model import DeltaModel
 
 LWA = pin.LOCAL_WORLD_ALIGNED
@@ -152,6 +155,10 @@ def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
     other = [n for n in names if n not in SUPPORTED_EFFECTS]
     if other:
         return False, f"effects {', '.join(other)} are not modelled by the linearised flexible path"
+    flex = next(e for e in effects if e.name == "flexibility")
+    if float(flex.params.get("axial_compliance_scale", 0.0)) >= AXIAL_RIGID_BELOW:
+        return False, ("the rods stretch (flexibility.axial_compliance_scale > 0): the linearised flexible path's "
+                       "rods keep their chord length to first order")
     return True, ""
 
 

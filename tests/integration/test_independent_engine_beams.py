@@ -1,19 +1,30 @@
 """Flexible rods as real beams (issue 9 item 3, the flexible case of item 6): the independent engine's
 rods are Exudyn ANCF cables (nonlinear beams that bend *and* stretch, Kelvin-Voigt material damping),
-ours are rigid finite elements that bend only (effects/flexibility.py).
+ours are rigid finite elements that bend and, where asked (``axial_compliance_scale`` > 0), stretch
+(effects/flexibility.py).
 
 What holds, and is asserted here:
 
 * on S2 the two agree in size: torque deviations from the rigid run of the same order and frequency;
   the engine's tool point sits further off, by the rods' quasi-static stretch under their forces
-  (EA / L with the rigid robot's rod forces), which our inextensible rods cannot give; with the
-  engine's stretching stiffened tenfold the torques agree to a few per cent;
+  (EA / L with the rigid robot's rod forces), which our axially rigid rods (the default,
+  ``axial_compliance_scale`` 0) cannot give; with the engine's stretching stiffened tenfold the torques
+  agree to a few per cent;
+* with our rods stretching as stated (``axial_compliance_scale`` 1: a prismatic spring E A / l at every
+  RFE joint, integrated plant) the two agree: torques within 1.1-4.1 N m of deviations of 44-65 N m
+  (bending only: 12-24 N m), P within 0.9-1.3 um of deviations of 61-125 um (bending only: 56-119 um);
+  the stretching is not only the quasi-static offset of P: it shifts the rods' 33 Hz ringing, whence the
+  torques (our own plant: 3-12 N m between c_a = 0 and 1); the axial scale fitted to the engine's P by
+  one sensitivity run: 0.994 for its beams as stated, 0.094 for beams 10 x stiffer axially (0.1);
 * diagnose (rigid model, flexibility among the candidates) names flexibility and fits the rods'
   stiffness within a few per cent, from a bag and from a CSV; the residual it leaves is the stretch:
   r_P's is the quasi-static stretch estimate, the verdict "unexplained" naming r_P; on the engine
   with its stretching stiffened tenfold the same diagnosis explains the torques and r_P (at most the
   platform's acceleration, with a tenth of the stretching left, stands out still), stiffness and
-  damping ratio within 20 %.
+  damping ratio within 20 %;
+* with a model that states stretching rods (``axial_compliance_scale`` 1 in its effects.flexibility),
+  diagnose fits the axial compliance too: on the beams 30 % softer, bending stiffness 0.701 and axial
+  stiffness 0.777 (truth 0.7 for both), verdict "explained", r_P included, from a bag and from a CSV.
 """
 import sys
 from pathlib import Path
@@ -122,6 +133,44 @@ def test_the_beam_engine_agrees_with_our_flexible_rods_in_size_and_stretches(cfg
     assert np.all(np.abs(d_e - d_o).max(axis=0) > 3 * np.abs(d_s - d_o).max(axis=0))   # the rest was stretching
 
 
+def test_our_rods_that_stretch_agree_with_the_beam_engine(cfg, engine, overlay):
+    """S2 with the rods' axial compliance as stated (c_a = 1, integrated): torques and P as the engine's beams."""
+    i = _at(engine(Effects()), T_JOINT)
+    rigid_e, beams = engine(Effects()), engine(BEAMS)
+    rigid_o, bending = _ours(cfg, T_JOINT), _ours(cfg, T_JOINT, "S2")
+    command = JointCommand(T_JOINT, *Motion().at(T_JOINT))
+    plant = Plant.from_config(load_config([config_dir() / "scenarios" / "S2.yaml",
+                                           overlay({"effects": {"flexibility": {"axial_compliance_scale": 1.0}}})]))
+    assert plant.analysis == "dynamic"
+    stretching = plant.run(command, t_out=T_JOINT)
+    d_e, p_e = beams.tau[i] - rigid_e.tau[i], beams.p[i] - rigid_e.p[i]
+    gap = {}
+    for name, run in (("bending only", bending), ("stretching", stretching)):
+        gap[name] = (np.abs(run.tau - rigid_o.tau - d_e).max(axis=0), np.abs(run.p - rigid_o.p - p_e).max(axis=0))
+    print(f"\nagainst the engine's beams (deviations {np.abs(d_e).max(axis=0).round(1).tolist()} N m, "
+          f"{(1e6 * np.abs(p_e).max(axis=0)).round(1).tolist()} um): "
+          + "; ".join(f"{k}: max|dtau| {g[0].round(2).tolist()} N m, max|dP| {(1e6 * g[1]).round(2).tolist()} um"
+                      for k, g in gap.items()))
+    tau_gap, p_gap = gap["stretching"]
+    assert np.all(tau_gap < 0.1 * np.abs(d_e).max())                   # 1.1-4.1 N m of 65 N m
+    assert np.all(tau_gap < gap["bending only"][0] / 4)               # from 12-24 N m
+    assert np.all(p_gap < 2e-6)                                        # 0.9-1.3 um of 61-125 um
+    assert np.all(p_gap < gap["bending only"][1] / 20)                # from 56-119 um
+    # the axial scale identified from P: what the engine's P adds to our bending is linear in c_a (the rods'
+    # quasi-static stretch), so one sensitivity run (c_a = 1 against 0) gives the least-squares c_a and its
+    # 1-sigma (s^2 (J^T J)^-1); the engine's beams as stated (c_a = 1) and with stretching 10 x stiffer (0.1)
+    J = (stretching.p - bending.p).ravel()
+    for effects, truth in ((BEAMS, 1.0), (STIFF_AXIAL, 1.0 / STIFF_AXIAL.rod_axial_scale)):
+        run = engine(effects)
+        y = ((run.p[i] - rigid_e.p[i]) - (bending.p - rigid_o.p)).ravel()
+        c_a = float(J @ y / (J @ J))
+        std = float(np.sqrt(np.sum((y - c_a * J) ** 2) / (len(y) - 1) / (J @ J)))
+        print(f"engine with axial scale {effects.rod_axial_scale}: c_a fitted from P {c_a:.4f} +- {std:.4f} "
+              f"(truth {truth})")
+        assert c_a == pytest.approx(truth, rel=0.05, abs=0.01)
+        assert std < 0.02
+
+
 def _recording(engine, tmp_path_factory, effects, seed):
     run = engine(effects)
     m = record(run, Motion(), effects, seed=seed)
@@ -172,3 +221,33 @@ def test_diagnose_explains_beams_whose_stretching_is_stiffened(cfg, engine, tmp_
     assert fitted["damping_ratio"] == pytest.approx(truth["damping_ratio_f1"], rel=0.2)
     for ch in TORQUES:
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("form", ["bag", "csv"])
+def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_stretching_rods(
+        engine, tmp_path_factory, overlay, form):
+    """The same beams, 30 % softer in bending and stretching, with a model that states stretching rods
+    (effects.flexibility: enabled false, axial_compliance_scale 1: diagnose then fits c_a too, on integrated
+    runs): flexibility named, both stiffnesses and the damping fitted with their uncertainties, every channel
+    that stood out explained, r_P included (with axially rigid rods: 'unexplained', naming r_P, above)."""
+    model = load_config([overlay({"effects": {"flexibility": {"enabled": False, "axial_compliance_scale": 1.0}}})])
+    files = _recording(engine, tmp_path_factory, SOFT, 301)
+    d = diagnose(load_measurement(files[form]), model, candidates=["flexibility", "payload_mass", "encoder_offset"],
+                 run_cache=RUNS)
+    print(f"\nstated stretching: selected {d.selected}, verdict {d.verdict}, {d.selected_parameters['flexibility']}, "
+          f"+- {d.selected_uncertainty.get('flexibility')}, torques {[round(d.residual_rms_before[c], 2) for c in TORQUES]}"
+          f" -> {[round(d.residual_rms_final[c], 2) for c in TORQUES]} N m, {d.runs} runs, {d.wall_time_s:.0f} s")
+    assert d.selected == ["flexibility"] and d.verdict == "explained"
+    fitted = d.selected_parameters["flexibility"]
+    assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.02)        # 0.701
+    # 0.777: 11 % stiff (the refinement gets one run: an integrated run takes more than EXPENSIVE_RUN_S; with
+    # more, 0.749); the statistical 1-sigma below (0.3 %) does not cover the two rod models' difference
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
+    assert all(block["explained"] for block in d.standing_out.values()), d.standing_out
+    assert all(d.standing_out[f"r_P.{x}"]["ratio_after"] < 1.5 for x in "xyz")
+    for ch in TORQUES:                                                    # 94-96 % of the torque residual
+        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+    std = d.selected_uncertainty["flexibility"]
+    assert set(std) >= {"compliance_scale", "damping_ratio", "axial_compliance_scale"}
+    assert 0 < std["axial_compliance_scale"] < 0.05 * fitted["axial_compliance_scale"]

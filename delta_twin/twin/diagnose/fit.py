@@ -179,7 +179,8 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
             u = c.theta0.copy()
             u[j] = float(v) / c.scale[j]
             runs0 = runner.runs
-            model, _dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: {name} = {v:.4g} (grid)")
+            model, _dt = runner.run({c.name: {**c.parameters(u), **c.spec.grid_fixed}}, sim,
+                                    f"{c.name}: {name} = {v:.4g} (grid)")
             c.runs += runner.runs - runs0
             r = obj.data - obj.vector(model)
             if c.spec.chaotic:          # what its fit sees: the low-passed residual
