@@ -277,3 +277,23 @@ def test_clearance_hidden_whole_library(tmp_path):
     # out low-passed (they did, and the verdict was "unexplained" on the model's own clearance)
     assert d.verdict == "explained", d.as_json()["standing_out"]
     assert not any(k.startswith("q_") for k in d.standing_out)
+
+
+@pytest.mark.slow
+def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
+    """Issue 9: joints held closed by a preload (the balls stay on their walls, the platform rocks in its gaps):
+    the candidate fits the preload with the gap, so it does not rattle where the robot does not. Off the
+    preload grid (700 N between its 500 N and 1 kN) and off the gap's start (0.12 mm against 0.1 mm)."""
+    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.12e-3, "preload_N": 700.0}},
+                   simulation={"rtol": 1e-5, "atol": 1e-8})
+    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    assert d.selected == ["clearance"] and d.verdict == "explained", d.as_json()["standing_out"]
+    fit = d.as_json()["ranking"][0]
+    assert fit["parameters"]["clearance_m"] == pytest.approx(0.12e-3, rel=0.2)
+    assert fit["parameters"]["preload_N"] == pytest.approx(700.0, rel=0.2)      # held: not the rattling 0
+    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
+    for ch in TORQUES:
+        # the torque residual falls (it rose with a rattling fit): low-passed by half at least; as measured by
+        # about a third at least (TB 74 -> 51 N m: the rocking, its preload 8 % off, partly out of phase)
+        assert after[ch] < 0.5 * before[ch], ch
+        assert d.residual_rms_final[ch] < 0.8 * d.residual_rms_before[ch], ch
