@@ -58,18 +58,20 @@ class SphericalJointClearance(Effect):
     # S3_preload's clearance: 2.7 um fitted, verdict "unexplained"); at the true preload it is exact
     # (0.1001 mm, every residual below its floor), 20-40 % off it the platform's rocking in the gaps
     # (62-68 Hz on S3_preload) is out of phase and the fit fails again. So the preload starts from a grid,
-    # 0 (rattling) and 250 N to 8 kN a factor 2 apart, each scored with the gap that fits its run best,
-    # then golden-section runs between the best one's neighbours narrow it to a few per cent before the
-    # linearisation (its difference step CHOSEN at 5 %,
-    # inside that valley); the gap keeps its 20 % step (a rattling run's low-passed offsets are too noisy
-    # for smaller ones). The grid runs only when the low-passed tool point stands out of its noise on the
+    # 0 (rattling) and 250 N to 8 kN a factor 2 apart, each run scored low-passed with the gap that fits it
+    # best (profiled out), then four golden-section runs between the best one's neighbours narrow the
+    # preload to about +-10 % before the linearisation (its difference step CHOSEN at 5 %, inside that
+    # valley; the gap's sensitivity is the secant to the nominal run: a zero gap leaves no effect whatever
+    # the preload). The grid runs only when the low-passed tool point stands out of its noise on the
     # nominal model (a clearance shows there first, as an offset of the order of the gap), so that a
-    # whole-library diagnosis of another effect does not pay for it.
+    # whole-library diagnosis of another effect does not pay for it. Measured: 0.12 mm / 700 N found as
+    # 0.116 mm / 755 N; 0.08 mm / 1400 N as 0.117 mm / 2070 N ("explained", on the ridge of equal rocking
+    # frequency: the contact's stiffness grows with the preload and falls with the gap).
     fit_parameters = ("clearance_m", "preload_N")
     fit_grid = {"preload_N": (0.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0)}
     fit_grid_refine = {"preload_N": 4}
     fit_grid_channels = ("r_P",)
-    fit_rel_step = {"clearance_m": 0.2, "preload_N": 0.05}
+    fit_rel_step = {"preload_N": 0.05}
     fit_null = {"clearance_m": 0.0}
     fit_simulation = {"rtol": 1e-4, "atol": 1e-7}
     fit_chaotic = True
