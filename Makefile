@@ -31,8 +31,13 @@ venv: $(VENV)/.installed
 study: venv
 	$(VENV)/bin/delta-twin study --out $(OUT)
 
+# The ROS tests first, in a pytest process of their own: they time message arrivals against the wall
+# clock. Run after the other 350 tests in one process (a clean clone, 2026-12-20), a rigid twin's ticks
+# came three times later than when they run alone (median 36 ms against 8-12 ms; CI failed on 50.8 ms);
+# the cause was not found (a subset of the heavy tests before them did not reproduce it). Both parts always run.
 test: venv
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q tests/ros; ros=$$?; $(PY) -m pytest -q tests --ignore=tests/ros; rest=$$?; \
+	exit $$(( ros != 0 ? ros : rest ))
 
 benchmark: venv
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m delta_twin.study.benchmark --diagnose --study --sweep
