@@ -180,36 +180,10 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
     return m, rod, keep
 
 
-def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
-                          segments: int, n_modes: int = 6) -> np.ndarray:
-    """Bending frequencies [Hz] of a free-free rod discretised exactly as in the robot.
-
-    Linearised about the straight rod at rest (no gravity): M from Pinocchio's CRBA, K = E I / l
-    on the bending coordinates; the generalized eigenproblem K x = w^2 M x gives 6 rigid-body
-    modes (dropped) and the bending modes, which come in pairs (two bending planes). Returns the
-    lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs; there are
-    2 ``segments`` in all). Damping does not enter: these are the undamped frequencies.
-    """
-    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments)
-    data = m.createData()
-    M = pin.crba(m, data, pin.neutral(m))
-    M = np.triu(M) + np.triu(M, 1).T            # crba fills the upper triangle only
-    k = youngs_modulus_Pa * second_moment_of_area(diameter_m) * segments / length_m
-    K = np.zeros((m.nv, m.nv))
-    for sl in rod.bending_v:
-        K[sl, sl] = k * np.eye(2)
-    M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
-    # eigenvalues only (as before axial compliance came: the same damping to the bit; _free_rod_modes has the vectors)
-    w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
-    w2 = np.sort(w2)[6:]                        # the 6 rigid-body modes (x, y, z and three rotations)
-    f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
-    return f[:n_modes]
-
-
-def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
-    """Elastic frequencies [Hz] of the free rod as built (6 rigid-body modes dropped) and, per mode, the share of
-    its strain energy in the axial springs (0: bending; with axial_youngs_modulus_Pa the rod stretches,
-    with springs E_a A / l on its prismatic coordinates)."""
+def _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
+    """(M, K, rod, keep) of the free rod as built, linearised about the straight rod at rest (no gravity):
+    M from Pinocchio's CRBA, K = E I / l on the bending coordinates (and E_a A / l on the prismatic ones
+    with axial_youngs_modulus_Pa), both on the ``keep`` coordinates of ``_free_rod_model``."""
     axial = axial_youngs_modulus_Pa is not None
     m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments, axial)
     data = m.createData()
@@ -221,7 +195,33 @@ def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, 
         K[sl, sl] = k * np.eye(2)
     if axial:
         K[rod.axial_v, rod.axial_v] = axial_youngs_modulus_Pa * section_area(diameter_m) * segments / length_m
-    M, K = M[np.ix_(keep, keep)], K[np.ix_(keep, keep)]
+    return M[np.ix_(keep, keep)], K[np.ix_(keep, keep)], rod, keep
+
+
+def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
+                          segments: int, n_modes: int = 6) -> np.ndarray:
+    """Bending frequencies [Hz] of a free-free rod discretised exactly as in the robot.
+
+    Linearised about the straight rod at rest (no gravity): M from Pinocchio's CRBA, K = E I / l
+    on the bending coordinates; the generalized eigenproblem K x = w^2 M x gives 6 rigid-body
+    modes (dropped) and the bending modes, which come in pairs (two bending planes). Returns the
+    lowest ``n_modes`` of them, sorted (so n_modes = 4 gives the first two pairs; there are
+    2 ``segments`` in all). Damping does not enter: these are the undamped frequencies.
+    """
+    M, K, _rod, _keep = _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments)
+    # eigenvalues only (as before axial compliance came: the same damping to the bit; _free_rod_modes has the vectors)
+    w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
+    w2 = np.sort(w2)[6:]                        # the 6 rigid-body modes (x, y, z and three rotations)
+    f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
+    return f[:n_modes]
+
+
+def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
+    """Elastic frequencies [Hz] of the free rod as built (6 rigid-body modes dropped) and, per mode, the share of
+    its strain energy in the axial springs (0: bending; with axial_youngs_modulus_Pa the rod stretches,
+    with springs E_a A / l on its prismatic coordinates)."""
+    M, K, rod, keep = _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments,
+                                         axial_youngs_modulus_Pa)
     w2, X = scipy.linalg.eigh(K, M)
     order = np.argsort(w2)[6:]                  # the 6 rigid-body modes (x, y, z and three rotations)
     f = np.sqrt(np.clip(w2[order], 0.0, None)) / (2 * math.pi)
