@@ -4,6 +4,7 @@ and :func:`run_node` behind every ``main()``. All computation lives below, in th
 from __future__ import annotations
 
 import faulthandler
+import gc
 import queue
 import signal
 import sys
@@ -321,6 +322,10 @@ def run_node(factory: Callable[..., object], args=None) -> int:
                 return 0
             rclpy.logging.get_logger("delta_twin").error(f"cannot start: {type(exc).__name__}: {exc}")
             return 1
+        # what start-up made (modules, the robot model, the plant) is kept out of every later garbage
+        # collection: a full collection over it paused a node for tens of milliseconds mid-motion
+        gc.collect()
+        gc.freeze()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not stopping.is_set() and not getattr(node, "finished", False):

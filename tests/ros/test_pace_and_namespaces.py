@@ -225,7 +225,10 @@ def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, t
           f"{1e3 * lag.max():.1f} ms (max) after the measured one")
     # the motion's last 20 ms wait for the end of the recording (a quiet gap): judged up to there
     moving = np.array(stamps) <= stamps[-1] - int(0.05 * NS)
-    assert lag[moving].max() <= MAX_LAG_S, f"{1e3 * lag[moving].max():.1f} ms behind the measured sample"
+    worst = int(np.argmax(np.where(moving, lag, -np.inf)))
+    assert lag[moving].max() <= MAX_LAG_S, (f"{1e3 * lag[moving].max():.1f} ms behind the measured sample (at t = "
+                                            f"{(stamps[worst] - stamps[0]) / NS:.3f} s; the first lags "
+                                            f"{np.round(1e3 * lag[:8], 1).tolist()} ms)")
     twin = np.array([arrivals[contract.JOINT_STATES][s][1].effort for s in stamps])
     meas = np.array([arrivals[measured][s][1].effort for s in stamps])
     t = (np.array(stamps) - stamps[0]) / NS
