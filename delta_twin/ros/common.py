@@ -323,7 +323,7 @@ def run_node(factory: Callable[..., object], args=None) -> int:
             rclpy.logging.get_logger("delta_twin").error(f"cannot start: {type(exc).__name__}: {exc}")
             return 1
         # what start-up made (modules, the robot model, the plant) is kept out of every later garbage
-        # collection: a full collection over it paused a node for tens of milliseconds mid-motion
+        # collection: a full collection over it can pause a node for tens of milliseconds mid-motion
         gc.collect()
         gc.freeze()
         executor = SingleThreadedExecutor()
