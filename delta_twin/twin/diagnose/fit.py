@@ -163,7 +163,6 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
     (the stiffest preload), not the right one."""
     r_base = None if y0 is None else obj.data - y0
     if not _grid_worthwhile(c, obj, r_base):
-        c.note = f"grid not run: none of {', '.join(c.spec.grid_channels)} stands out of its noise"
         return
     sim = dict(c.spec.simulation)
     sizes = [i for i, n in enumerate(c.fitted) if n in c.spec.null and n not in c.spec.grid]
@@ -249,10 +248,6 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     c.offset = y_start - y0
     c.run_s = dt
     c.runs = grid_runs + runner.runs - runs0   # plant runs actually made (an effect on the measurement makes none)
-    if len(c.fitted) == 1 and c.fitted[0] in c.spec.null:
-        u_null = c.spec.null[c.fitted[0]] / c.scale[0]
-        c.J = (c.offset / (c.theta0[0] - u_null))[:, None]
-        return
     cols = []
     for j, name in enumerate(c.fitted):
         u = c.theta0.copy()
