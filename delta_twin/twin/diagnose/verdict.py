@@ -15,8 +15,8 @@ channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor,
 for few samples: ``SPREAD``) the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to
 within that limit. With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
-position offset, slow levels) on the channels whose residual stands out as measured, and on channels where impacts dominate, the level of the
-deviation from the nominal model is: the model's RMS deviation within a factor
+position offset, slow levels) on the channels whose residual stands out as measured, and on
+channels where impacts dominate, the level of the deviation from the nominal model is: the model's RMS deviation within a factor
 ``LEVEL_FACTOR`` (1.5) of the measured one (less its noise). Otherwise "unexplained", with what
 the remaining residual correlates with: joint position, velocity, acceleration, velocity sign,
 one arm, a dominant frequency.
@@ -99,7 +99,7 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
             continue
         floor = lp_noise[key] if chaotic else 1.0
         stood = lp_b[key] > limit * floor                   # a (low-frequency) residual stood out
-        impacts = chaotic and raw_b[key] > limit
+        impacts = chaotic                                   # (it stands out as measured: above)
         if not (stood or impacts):
             continue
         if stood and (lp_a[key] <= (1 - EXPLAINED_FALL) * lp_b[key] or lp_a[key] <= limit * floor):
