@@ -23,11 +23,10 @@ from delta_twin.ros.env import confine_dds_to_loopback
 confine_dds_to_loopback()
 
 import rclpy  # noqa: E402  (after the DDS environment is set)
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS  # noqa: E402
+from delta_twin.ros.common import LATCHED_QOS, SUBSCRIBE_QOS, make_executor  # noqa: E402
 
 TIMEOUT_S = 30.0
 
@@ -116,20 +115,25 @@ class MessageCollector(Node):
 
 
 class RosHarness:
-    """One Context on one domain, one executor spinning in a thread; everything ended in close()."""
+    """One Context on one domain, one executor spinning in a thread (the nodes' own kind: a collector of
+    2 kHz of samples costs a core in the SingleThreadedExecutor); everything ended in close()."""
 
     def __init__(self, domain_id: int):
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(context=self.context)
         self.nodes = []
         self.error: BaseException | None = None
+        self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self):
+        # spun in short turns: the EventsExecutor holds its nodes while it spins, so a node is added
+        # (``add``, from the test's thread) between two turns
         try:
-            self.executor.spin()
+            while not self._stop.is_set() and self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
         except Exception as exc:  # noqa: BLE001 - kept for the test thread (shutdown ends spin too)
             if self.context.ok():
                 self.error = exc
@@ -162,8 +166,9 @@ class RosHarness:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}{on_fail()}")
 
     def close(self):
-        self.executor.shutdown()
+        self._stop.set()
         self._thread.join(10)
+        self.executor.shutdown()
         for node in reversed(self.nodes):
             self.executor.remove_node(node)
             node.destroy_node()

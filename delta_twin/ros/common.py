@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import faulthandler
 import gc
+import os
 import queue
 import signal
 import sys
@@ -287,6 +288,26 @@ class TickPublisher:
                     raise
 
 
+def make_executor(context=None):
+    """The executor every node spins in: rclpy's EventsExecutor where this rclpy has it (Kilted on;
+    the PyPI wheels here), else the SingleThreadedExecutor (Jazzy).
+
+    Why: the SingleThreadedExecutor rebuilds its wait set in Python for every callback. Measured here,
+    a node receiving 1 kHz of JointState spent 510-590 us of CPU per sample with it and 150 us with
+    the EventsExecutor (whose loop is C++): half a core against a seventh, on a 2-core machine where
+    the player, the plant and the monitor share the cores at 1x. ``DELTA_TWIN_EXECUTOR=single``
+    chooses the SingleThreadedExecutor anyway (to compare, or where the experimental one misbehaves).
+    """
+    if os.environ.get("DELTA_TWIN_EXECUTOR", "").strip().lower() != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:                 # Jazzy's rclpy: not there
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
 def run_node(factory: Callable[..., object], args=None) -> int:
     """What every executable's ``main`` does: loopback DDS, init, spin, clean shutdown.
 
@@ -326,7 +347,7 @@ def run_node(factory: Callable[..., object], args=None) -> int:
         # collection: a full collection over it can pause a node for tens of milliseconds mid-motion
         gc.collect()
         gc.freeze()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         while rclpy.ok() and not stopping.is_set() and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)

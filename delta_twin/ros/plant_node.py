@@ -37,11 +37,11 @@ on /joint_states matched, plus ``settle_s``; give up after ``wait_timeout_s``).
 
 Following measured angles (no recorded command): ``angles_topic`` (default '': off; e.g.
 ``/measured/joint_states``) makes the twin take each measured motor-angle sample as its command as it
-arrives (delta_twin.twin.follow: rates and accelerations from a local fit within 20 ms either side,
-so the twin runs 20 ms behind), solved at once by the kinematic analysis (a rigid model) and
+arrives (delta_twin.twin.follow: rates and accelerations from a local fit from 40 ms before to 10 ms
+after each sample, so the twin runs 10 ms behind), solved at once by the kinematic analysis (a rigid model) and
 published on the measured sample's own stamp (not drawn: markers there slowed the following, issue 11).
 A motion ends after ``follow_quiet_s`` without a
-sample (its last 20 ms are then solved), or where the stamps jump back (a replay starts over).
+sample (its last 10 ms are then solved), or where the stamps jump back (a replay starts over).
 
 Learning live, from the next motion on (a run already going keeps its model):
 

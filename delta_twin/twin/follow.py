@@ -3,16 +3,20 @@
 Without a recorded command (a robot that publishes only its joint states, a CSV played back) the
 twin takes the measured motor angles as its command, as ``compare`` does offline. Live, each
 sample's rate and acceleration are estimated as the samples come: a local polynomial of degree
-``DEGREE`` fitted by least squares to the angles within ``half_window_s`` on either side, on the
-samples' own stamps (jitter and gaps are fine). A sample is solved once a sample ``half_window_s``
-after it has arrived, so the twin runs that far behind the robot; at the start of a motion, and
-when it ends (``finish``), the window is one-sided.
+``DEGREE`` fitted by least squares to the angles from ``behind_s`` before the sample to ``ahead_s``
+after it, on the samples' own stamps (jitter and gaps are fine). A sample is solved once a sample
+``ahead_s`` after it has arrived, so the twin runs that far behind the robot; the window reaches
+further back than ahead, because what is behind costs no waiting. At the start of a motion, and when
+it ends (``finish``), the window is one-sided.
 
 What it costs: the angles' noise reaches the estimated acceleration, and no polynomial follows the
 jump of a rest-to-rest command's jerk where the motion starts and stops. With a 19-bit encoder
 (1.2e-5 rad steps) at 1 kHz on the paper's motion, the twin's torques minus the measured ones
 (with the drive's 0.2 N m torque noise) come to about 0.3 N m RMS more than 25 ms from the
-motion's start and stop, but up to about 100 N m on T_A within 20 ms of its stop. A recorded command has neither
+motion's start and stop (as with 20 ms either side and a quartic, which waits twice as long). Near
+the ends they are larger (seed 5, largest on T_A): up to 43 N m in the first 10 ms (a one-sided
+window there), 62-86 N m within 10 ms of the stop, and up to 220 N m in the 25 ms after it, where the
+window behind still reaches over the jerk step (20 ms either side: 6, 53-82 and 13 N m). A recorded command has neither
 (``compare`` offline fits the whole rest-to-rest quintic instead: io/measurement.py).
 
 The rigid models need no state (``Plant``'s kinematic analysis solves each stamp on its own), so
@@ -25,12 +29,15 @@ import numpy as np
 
 from delta_twin.core.errors import SimulationError
 
-#: CHOSEN: a quartic follows a quintic rest-to-rest command within the window (noise-free, the paper's
-#: motion at 1 kHz: under 0.1 N m on the torques away from the motion's ends) and stays well conditioned
-DEGREE = 4
-#: CHOSEN: 20 ms on either side: the twin runs 20 ms behind the robot (40 % of the live twin's 50 ms
-#: budget); a shorter window lets more of the encoder's quantisation into the accelerations
-HALF_WINDOW_S = 0.02
+#: CHOSEN, with the window below: a quintic (the command's own degree) on 40 ms behind and 10 ms ahead
+#: gives the torques of the paper's motion at 1 kHz from 19-bit angles to 0.23-0.30 N m RMS against the
+#: measured ones (0.2 N m of it the drive's noise), what 20 ms either side with a quartic gives; measured
+#: on seeds 5, 9: 10 ms ahead with a quartic 0.33-0.96 N m, 8 ms ahead 0.34-0.44, 5 ms ahead 0.54-1.04
+DEGREE = 5
+#: CHOSEN: the twin runs WINDOW_AHEAD_S behind the robot (10 ms: a fifth of the live twin's 50 ms budget)
+WINDOW_AHEAD_S = 0.01
+#: CHOSEN: 40 ms behind (waits for nothing); shorter lets more of the encoder's quantisation in
+WINDOW_BEHIND_S = 0.04
 
 
 def _fit(t: np.ndarray, q: np.ndarray, t_i: float, lo: int, hi: int, degree: int):
@@ -48,10 +55,12 @@ def _fit(t: np.ndarray, q: np.ndarray, t_i: float, lo: int, hi: int, degree: int
     return coef[0], dq, ddq, variance
 
 
-def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, half_window_s: float, degree: int = DEGREE):
-    """q, dq/dt, d2q/dt2 (3,) at sample i from a polynomial fitted to the samples within +-half_window_s."""
+def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, behind_s: float, ahead_s: float,
+                      degree: int = DEGREE):
+    """q, dq/dt, d2q/dt2 (3,) at sample i from a polynomial fitted to the samples from behind_s before
+    it to ahead_s after it [s]."""
     tau = t - t[i]
-    inside = np.abs(tau) <= half_window_s + 1e-12
+    inside = (tau >= -behind_s - 1e-12) & (tau <= ahead_s + 1e-12)
     tau = tau[inside]
     deg = min(degree, len(tau) - 1)
     scale = max(float(np.max(np.abs(tau))), 1e-12)        # conditioning: fit in tau / scale
@@ -65,13 +74,13 @@ def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, half_window_s: float
 class AngleFollower:
     """Feeds a plant measured motor angles sample by sample; hands back the twin's outputs as they are solved."""
 
-    def __init__(self, plant, half_window_s: float = HALF_WINDOW_S):
+    def __init__(self, plant, behind_s: float = WINDOW_BEHIND_S, ahead_s: float = WINDOW_AHEAD_S):
         if plant.kinematic is None:
             raise SimulationError(f"{plant.name}: following measured angles needs the kinematic analysis (a rigid "
                                   f"model; this one is solved by its {plant.analysis} analysis, which needs the "
                                   "whole command first): record the command, or follow with a rigid model")
         self.plant = plant
-        self.half_window_s = float(half_window_s)
+        self.behind_s, self.ahead_s = float(behind_s), float(ahead_s)
         self.t: list[float] = []
         self.q: list[np.ndarray] = []
         self.solved = 0                     # samples handed back so far
@@ -89,11 +98,11 @@ class AngleFollower:
         self.q.append(np.asarray(q_rad, dtype=float))
 
     def ready(self) -> list[tuple[float, dict]]:
-        """The twin's (t, outputs) of every sample whose window is complete (a sample half_window_s later has
+        """The twin's (t, outputs) of every sample whose window is complete (a sample ahead_s later has
         arrived), solved at once."""
         if not self.t:
             return []
-        ready = int(np.searchsorted(np.asarray(self.t), self.t[-1] - self.half_window_s + 1e-12, side="right"))
+        ready = int(np.searchsorted(np.asarray(self.t), self.t[-1] - self.ahead_s + 1e-12, side="right"))
         return self._solve(ready)
 
     def finish(self) -> list[tuple[float, dict]]:
@@ -104,11 +113,11 @@ class AngleFollower:
         if upto <= self.solved:
             return []
         t, q = np.array(self.t), np.array(self.q)
-        est = [local_derivatives(t, q, i, self.half_window_s) for i in range(self.solved, upto)]
+        est = [local_derivatives(t, q, i, self.behind_s, self.ahead_s) for i in range(self.solved, upto)]
         qs, dqs, ddqs = (np.array([e[k] for e in est]) for k in range(3))
         rows = self.plant.rows_at(t[self.solved:upto], qs, dqs, ddqs)
         # keep only what the next windows reach back to: a long recording costs the same per sample
-        keep = int(np.searchsorted(t, t[upto - 1] - self.half_window_s - 1e-12, side="left")) if upto < len(t) else upto
+        keep = int(np.searchsorted(t, t[upto] - self.behind_s - 1e-12, side="left")) if upto < len(t) else upto
         keep = min(keep, upto)
         del self.t[:keep], self.q[:keep]
         self.solved = upto - keep

@@ -221,10 +221,11 @@ def test_twin_follows_measured_angles_within_50_ms(harness_factory, processes, t
     assert set(arrivals[contract.JOINT_STATES]) == set(arrivals[measured])        # the measured stamps, each once
     stamps = sorted(arrivals[measured])
     lag = np.array([arrivals[contract.JOINT_STATES][s][0] - arrivals[measured][s][0] for s in stamps])
-    print(f"following measured angles at 1x: twin sample {1e3 * np.median(lag):.1f} ms (median), "
-          f"{1e3 * lag.max():.1f} ms (max) after the measured one")
-    # the motion's last 20 ms wait for the end of the recording (a quiet gap): judged up to there
+    # the motion's last WINDOW_AHEAD_S wait for the end of the recording (a quiet gap): judged up to there
     moving = np.array(stamps) <= stamps[-1] - int(0.05 * NS)
+    print(f"following measured angles at 1x: twin sample {1e3 * np.median(lag):.1f} ms (median), "
+          f"{1e3 * lag[moving].max():.1f} ms (max through the motion; {1e3 * lag.max():.1f} ms with the "
+          "recording's end) after the measured one")
     worst = int(np.argmax(np.where(moving, lag, -np.inf)))
     assert lag[moving].max() <= MAX_LAG_S, (f"{1e3 * lag[moving].max():.1f} ms behind the measured sample (at t = "
                                             f"{(stamps[worst] - stamps[0]) / NS:.3f} s; the first lags "
