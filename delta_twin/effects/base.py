@@ -226,7 +226,11 @@ class FitSpec:
     and a whole-library diagnosis does not pay for its grid), ``fit_grid_fixed``
     ({name: value} those parameters keep in the grid's runs, e.g. a part of the effect that moves the
     grid's minima little and would make each run slow) and ``fit_when_stated`` (names fitted only where
-    their start value is nonzero: a part of the effect that is off unless the model states it).
+    their start value is nonzero: a part of the effect that is off unless the model states it), with
+    ``fit_try_stated`` ({name: value}: where the model does not state such a part and the effect, fitted
+    without it, comes first but leaves a channel above its noise, diagnose tries the effect again with
+    the part stated at that value and fitted too, from the first form's fit, and keeps the better form;
+    ``fit_try_stated_simulation``: ``simulation`` overrides for that second form's runs, e.g. a fast analysis).
     """
 
     parameters: tuple[str, ...]
@@ -244,6 +248,8 @@ class FitSpec:
     rel_steps: Mapping[str, float] = field(default_factory=dict)
     grid_refine: Mapping[str, int] = field(default_factory=dict)
     grid_channels: tuple[str, ...] = ()
+    try_stated: Mapping[str, float] = field(default_factory=dict)
+    try_stated_simulation: Mapping[str, object] = field(default_factory=dict)
 
     def step_of(self, name: str) -> float:
         """The relative forward-difference step of parameter name."""
@@ -271,7 +277,9 @@ class FitSpec:
                    grid_refine={n: int(k) for n, k in (getattr(effect, "fit_grid_refine", None) or {}).items()},
                    grid_channels=tuple(getattr(effect, "fit_grid_channels", None) or ()),
                    grid_fixed={n: float(v) for n, v in (getattr(effect, "fit_grid_fixed", None) or {}).items()},
-                   when_stated=tuple(getattr(effect, "fit_when_stated", None) or ()))
+                   when_stated=tuple(getattr(effect, "fit_when_stated", None) or ()),
+                   try_stated={n: float(v) for n, v in (getattr(effect, "fit_try_stated", None) or {}).items()},
+                   try_stated_simulation=dict(getattr(effect, "fit_try_stated_simulation", None) or {}))
 
 
 class Effect(abc.ABC):

@@ -268,6 +268,14 @@ class RodFlexibility(Effect):
     # the axial compliance is fitted where the model states stretching rods (axial_compliance_scale > 0 in its
     # effects.flexibility, e.g. with enabled: false): off by default, it makes every run an integrated one
     fit_when_stated = ("axial_compliance_scale",)
+    # CHOSEN: where it does not, and the axially rigid fit comes first but leaves a channel above its noise
+    # (an independent engine's beams stretch: r_P keeps their quasi-static stretch), the rods are tried again
+    # stretching as stated (1: the solid steel section's E A / l), c_a fitted with the rest, from the first fit
+    fit_try_stated = {"axial_compliance_scale": 1.0}
+    # CHOSEN: that second form runs on the linearised path with the stretch condensed (plant/flexible.py,
+    # AXIAL_ASSUMPTION: ~0.1 s a run against 10-25 s integrated here; on the engine's beams 30 % softer the
+    # integrated form took 239 s and left as much: torques 74-85 % down against 82-87 %, r_P 66 % against 73 %)
+    fit_try_stated_simulation = {"analysis": "linearised"}
     # CHOSEN: the grid (below) runs with axially rigid rods, on the linearised path: the rods' stretching as
     # stated shifts their ringing by < 1 % (S2, the torque deviations' spectral peaks: 34.05 / 30.0 / 33.5 Hz
     # axially rigid, 33.89 / 30.0 / 33.19 Hz with c_a = 1), well inside the +-7 % valley the grid has to find,

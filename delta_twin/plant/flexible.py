@@ -59,10 +59,21 @@ bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is l
 
 The plant (``plant.loop.Plant``) takes this path for ``simulation.analysis: linearised``, and for
 ``auto`` where ``flexible_path_applies`` (flexibility on, no clearance, otherwise only friction,
-payload_mass, encoder_offset; rods axially rigid, ``axial_compliance_scale`` 0, the default: a rod that
-stretches moves the platform, and with it the other rods, to first order, which the six uncoupled
-systems above leave out); where the assumption fails in a run, it warns and runs its dynamic
+payload_mass, encoder_offset); where the assumption fails in a run, it warns and runs its dynamic
 analysis instead (``fallback``).
+
+Rods that stretch (``axial_compliance_scale`` c_a > 0; 0, axially rigid, is the default) move the
+platform, and with it the other rods, to first order, which the six uncoupled systems above leave out.
+Their axial modes (the stated steel rods: 2.3 kHz free-free, 70 times the robot's lowest elastic
+mode) are condensed out instead (``AXIAL_ASSUMPTION``): each rod's chord is longer by its tension over
+E A / (c_a L), put onto the platform, P and the motors' inertial loads as the chord shortening is
+(rates by differences on the output stamps). What that leaves out, the stretch's coupling into the
+bending (the rods' ringing shifts by < 1 %, and its phase drifts over a motion), is measured against
+the dynamic analysis (prismatic axial coordinates, integrated) in tests/integration/test_flexibility_axial.py:
+S2 at c_a = 1, P within 2-10 um of the stretch's 56-119 um, torques 12-27 N m off (the stretch itself
+changes them by 12-25 N m): a fast model for a fit, not a reference. So ``auto`` runs such rods in the
+dynamic analysis; this path runs them where ``analysis: linearised`` asks (diagnose's second try of
+flexibility: effects/flexibility.py ``fit_try_stated``).
 """
 from __future__ import annotations
 
@@ -142,6 +153,23 @@ ASSUMPTION = (
     "the bending, plus the chord shortening (second order) for the platform and P; valid while the rods "
     f"bend by less than {MAX_BENDING_RAD} rad and their modes stay above the motion's content; "
     "friction (S4) evaluated on that motion, its effect on the bending left out")
+#: what a run whose rods stretch (flexibility.axial_compliance_scale > 0) adds to ASSUMPTION
+AXIAL_ASSUMPTION = (
+    "; the rods' stretching quasi-static: their axial modes (above 1 kHz) condensed out, each rod's chord "
+    "longer by its tension / (E A / (c_a L)), which moves the platform and P and loads the motors as the "
+    "chord shortening does; its coupling into the bending (a shift of the rods' ringing by < 1 %) left out")
+#: CHOSEN: the quasi-static stretch holds while the rods' first free-free axial mode is at least this many
+#: times the lowest elastic frequency of the robot (the stated steel rods: 2.3 kHz against 33 Hz, 70 times;
+#: a response at 1/10 of a mode is amplified by 1 %)
+MIN_AXIAL_FREQUENCY_RATIO = 10.0
+
+
+def stretching_rods(effects) -> bool:
+    """Whether the flexibility among effects has rods that stretch (axial_compliance_scale at or above
+    AXIAL_RIGID_BELOW): the linearised path then condenses the stretch (AXIAL_ASSUMPTION), so ``auto``
+    runs the dynamic analysis and the linearised path runs where asked (``analysis: linearised``)."""
+    flex = next((e for e in effects if e.name == "flexibility"), None)
+    return flex is not None and float(flex.params.get("axial_compliance_scale", 0.0)) >= AXIAL_RIGID_BELOW
 
 
 def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
@@ -155,10 +183,6 @@ def flexible_path_applies(cfg_or_effects) -> tuple[bool, str]:
     other = [n for n in names if n not in SUPPORTED_EFFECTS]
     if other:
         return False, f"effects {', '.join(other)} are not modelled by the linearised flexible path"
-    flex = next(e for e in effects if e.name == "flexibility")
-    if float(flex.params.get("axial_compliance_scale", 0.0)) >= AXIAL_RIGID_BELOW:
-        return False, ("the rods stretch (flexibility.axial_compliance_scale > 0): the linearised flexible path's "
-                       "rods keep their chord length to first order")
     return True, ""
 
 
@@ -297,19 +321,19 @@ def _bundle(nodes, arrays: dict, t, derivatives=(0,)) -> list[dict]:
 
 def _quintic_hermite(p0, v0, a0, p1, v1, a1, s, h):
     """Value, first and second time derivative of the quintic through (p, p', p'') at both ends of a step h."""
-    s = s.reshape((len(s),) + (1,) * (p0.ndim - 1))
     s2, s3, s4, s5 = s * s, s**3, s**4, s**5
+    one, zero = np.ones_like(s), np.zeros_like(s)
     H = (1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
          10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * s3 - s4 + 0.5 * s5)
-    dH = (-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, s - 4.5 * s2 + 6 * s3 - 2.5 * s4,
+    dH = (-30 * s2 + 60 * s3 - 30 * s4, one - 18 * s2 + 32 * s3 - 15 * s4, s - 4.5 * s2 + 6 * s3 - 2.5 * s4,
           30 * s2 - 60 * s3 + 30 * s4, -12 * s2 + 28 * s3 - 15 * s4, 1.5 * s2 - 4 * s3 + 2.5 * s4)
-    ddH = (-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, 1 - 9 * s + 18 * s2 - 10 * s3,
-           60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 3 * s - 12 * s2 + 10 * s3)
-    terms = (p0, h * v0, h * h * a0, p1, h * v1, h * h * a1)
-    value = sum(c * t for c, t in zip(H, terms))
-    rate = sum(c * t for c, t in zip(dH, terms)) / h
-    acc = sum(c * t for c, t in zip(ddH, terms)) / (h * h)
-    return value, rate, acc
+    ddH = (-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, one - 9 * s + 18 * s2 - 10 * s3,
+           60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 3 * s - 12 * s2 + 10 * s3 + zero)
+    # the three derivatives of every point as one batched product: (N, 3, 6) basis by (N, 6, values) ends
+    basis = np.stack([np.stack(H, axis=1), np.stack(dH, axis=1) / h, np.stack(ddH, axis=1) / (h * h)], axis=1)
+    ends = np.stack([p0, h * v0, h * h * a0, p1, h * v1, h * h * a1], axis=1).reshape(len(s), 6, -1)
+    out = basis @ ends
+    return tuple(out[:, i].reshape(p0.shape) for i in range(3))
 
 
 def _const_apply(Mk: np.ndarray, spec: str, k: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -400,6 +424,11 @@ class FlexiblePlant:
             effect.configure(spec)
         if spec.clearance:
             raise SimulationError(f"{name}: the linearised flexible path does not model clearance")
+        # rods that stretch: their axial modes are condensed out (AXIAL_ASSUMPTION), so the model has no axial
+        # coordinates; each rod's whole axial stiffness E A / (c_a L) [N/m] stretches its chord in _solve
+        flex = next(e for e in self.effects if e.name == "flexibility")
+        self.rod_axial_stiffness_N_m = flex.EA / robot.rod_length_m if spec.rod_axial else math.inf
+        spec.rod_axial = False
         self.dm = DeltaModel(spec)
         for effect in self.effects:
             effect.bind(self.dm)
@@ -586,6 +615,7 @@ class FlexiblePlant:
                "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
                "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err,
+               "rod_dir": np.array([U[3 * i:3 * i + 3, i] for i in range(n_rod)]),
                "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
                "v_r": v_r, "a_r": a_r, "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
                "p_mom": Mfull @ v_r, "grav": g_tau, "rnea_r": w @ parts_tau}
@@ -1063,6 +1093,20 @@ class FlexiblePlant:
                  + np.einsum("nrxi,nri->nrx", o2["Jloc"], b))
         fc = (np.einsum("nc,ncrx->nrx", wo, o["fc_parts"]) + self.rod_mass[None, :, None] * dacom - dlam)
         forces = self._joint_forces(fc, lam3)
+        stretch = None
+        if math.isfinite(self.rod_axial_stiffness_N_m):
+            # each rod's chord stretched quasi-statically by its tension (the mean of its two ends' pulls along
+            # it), rates by differences on the output stamps; onto P and the motors as the chord shortening
+            u = lin(stack("rod_dir"))                                         # (N, 6, 3) crank -> platform
+            tension = 0.5 * (np.einsum("nrx,nrx->nr", lam3, u) - np.einsum("nrx,nrx->nr", fc, u))
+            dLs = tension / self.rod_axial_stiffness_N_m
+            dLsd = np.gradient(dLs, t_out, axis=0) if N > 2 else np.zeros_like(dLs)
+            dLsdd = np.gradient(dLsd, t_out, axis=0) if N > 2 else np.zeros_like(dLs)
+            p = p + mv_(GP, dLs)
+            v = v + mv_(GPd, dLs) + mv_(GP, dLsd)
+            a = a + mv_(GPdd, dLs) + 2 * mv_(GPd, dLsd) + mv_(GP, dLsdd)
+            tau = tau + mv_(o["Ha"], dLsdd) + mv_(o["Hv"], dLsd) + mv_(o["Hq"], dLs)
+            stretch = dLs
         fric_info = {}
         if self.friction is not None:
             tau, forces, fric_info = self._friction(rows, (ko, so), spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
@@ -1083,6 +1127,13 @@ class FlexiblePlant:
             problems.append(f"the bending moves the platform to first order ({pc:.3g} m/rad)")
         if coupling > 1e-9:
             problems.append(f"the rods' elastic systems are coupled (relative {coupling:.3g})")
+        axial = {}
+        if stretch is not None:
+            f_axial = float(self.flex.stats["free_free_axial_frequency_Hz"])
+            if f_axial < MIN_AXIAL_FREQUENCY_RATIO * f_low:
+                problems.append(f"the rods' axial modes ({f_axial:.3g} Hz) are not far above the robot's elastic "
+                                f"ones ({f_low:.3g} Hz): their stretching is not quasi-static")
+            axial = {"max_stretch_m": float(np.max(np.abs(stretch))), "free_free_axial_frequency_Hz": f_axial}
         info = {
             "n_steps": int(n_steps),
             "n_evaluations": int(len(rows)),
@@ -1092,7 +1143,7 @@ class FlexiblePlant:
             "energy_J": energy,
             "joint_forces_N": forces,
             "effects": {e.name: e.report() for e in self.effects},
-            "assumption": ASSUMPTION,
+            "assumption": ASSUMPTION + (AXIAL_ASSUMPTION if stretch is not None else ""),
             "flexible": {
                 "problems": problems,
                 "max_bending_angle_rad": max_bend,
@@ -1101,6 +1152,7 @@ class FlexiblePlant:
                 "node_spacing_s": float(nodes[1] - nodes[0]),
                 "step_s": float(h),
                 "platform_coupling_m_rad": pc,
+                **axial,
                 **fric_info,
             },
         }

@@ -44,7 +44,7 @@ from delta_twin.core.settings import Config, SimulationSettings
 from delta_twin.effects.base import Effect, ModelSpec, PlantState, StartContext
 from delta_twin.core.errors import SimulationError
 from delta_twin.core.kinematics import DeltaKinematics
-from delta_twin.plant.flexible import FlexiblePlant, build_effects_like, flexible_path_applies
+from delta_twin.plant.flexible import FlexiblePlant, build_effects_like, flexible_path_applies, stretching_rods
 from delta_twin.plant.kinematic import KinematicAnalysis
 from delta_twin.plant.model import DeltaModel
 from delta_twin.core.results import PlantResult
@@ -130,6 +130,8 @@ class Plant:
             raise SimulationError(f"{self.name}: simulation.analysis 'linearised' cannot solve this plant: {why}; "
                                   "use 'auto' or 'dynamic'")
         if wanted == "auto":
+            if flexible_ok and stretching_rods(self.effects):
+                return "dynamic"        # the linearised path condenses the stretch (an approximation): asked, not chosen
             return "kinematic" if not obstacle else ("linearised" if flexible_ok else "dynamic")
         return wanted
 

@@ -18,7 +18,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_twin.core.errors import SimulationError
 from delta_twin.core.trajectory import QuinticTrajectory
 from delta_twin.effects.flexibility import (AXIAL_RIGID_BELOW, _free_rod_model, _free_rod_modes, free_free_axial_frequencies,
                                             free_free_frequencies, section_area, uniform_bar_axial_free_free)
@@ -95,8 +94,10 @@ def test_a_rod_under_a_known_axial_force_stretches_by_NL_over_EA():
     np.testing.assert_allclose(dq[rod.axial_v], N * L / n / (E * section_area(D)), rtol=1e-12)
 
 
-def _axial_plant(overlay, c_a=1.0, **extra):
-    return Plant.from_config(load_config([S2, overlay({"effects": {"flexibility": {"axial_compliance_scale": c_a, **extra}}})]))
+def _axial_plant(overlay, c_a=1.0, analysis="dynamic", **extra):
+    """S2 with the rods' axial compliance c_a; by default the full model (the dynamic analysis)."""
+    return Plant.from_config(load_config([S2, overlay({"effects": {"flexibility": {"axial_compliance_scale": c_a, **extra}},
+                                                       "simulation": {"analysis": analysis}})]))
 
 
 def test_the_robots_rods_in_static_equilibrium_stretch_by_their_force(overlay):
@@ -132,10 +133,11 @@ def test_the_robots_rods_in_static_equilibrium_stretch_by_their_force(overlay):
     assert eff.stats["static_stretch_max_element_m"] == pytest.approx(max(np.abs(q[eff.axial_v])))
 
 
-def test_axial_compliance_off_by_default_and_on_only_in_the_integrated_plant(overlay):
+def test_axial_compliance_off_by_default_and_on_as_coordinates_or_condensed(overlay):
     """c_a = 0 (config/effects.yaml's default): no axial coordinate, the linearised path as before; c_a > 0: the
-    prismatic coordinates, the first axial mode and its damping in the effect's report, and the integrated plant
-    (the linearised path refuses it, naming the parameter)."""
+    dynamic analysis has the prismatic coordinates, the first axial mode and its damping in the effect's report,
+    and ``auto`` runs it; the linearised path runs it where asked, the axial modes condensed (plant/flexible.py),
+    saying so."""
     default = Plant.from_config(load_config([S2]))
     assert default.analysis == "linearised"
     flex = next(e for e in default.effects if e.name == "flexibility")
@@ -156,9 +158,13 @@ def test_axial_compliance_off_by_default_and_on_only_in_the_integrated_plant(ove
     assert eff.k_axial == pytest.approx(robot.youngs_modulus_Pa * section_area(robot.rod_diameter_m) * 4
                                         / robot.rod_length_m)
     # below AXIAL_RIGID_BELOW (0.01) the rods stay axially rigid: the linearised path, no axial coordinate
-    nearly_rigid = _axial_plant(overlay, 0.5 * AXIAL_RIGID_BELOW)
+    nearly_rigid = _axial_plant(overlay, 0.5 * AXIAL_RIGID_BELOW, analysis="auto")
     assert nearly_rigid.analysis == "linearised"
     assert len(next(e for e in nearly_rigid.effects if e.name == "flexibility").axial_v) == 0
-    with pytest.raises(SimulationError, match="axial_compliance_scale"):
-        Plant.from_config(load_config([S2, overlay({"effects": {"flexibility": {"axial_compliance_scale": 1.0}},
-                                                    "simulation": {"analysis": "linearised"}})]))
+    assert _axial_plant(overlay, 1.0, analysis="auto").analysis == "dynamic"     # the full model unless asked
+    condensed = _axial_plant(overlay, 1.0, analysis="linearised")
+    assert condensed.analysis == "linearised"
+    res = condensed.run(QuinticTrajectory.from_config(load_config([S2])), t_out=np.linspace(0.0, 0.2, 201))
+    assert "stretching quasi-static" in res.info["assumption"]
+    assert res.info["flexible"]["problems"] == []
+    assert 20e-6 < res.info["flexible"]["max_stretch_m"] < 200e-6     # the rods' N L / (E A) under ~1 kN

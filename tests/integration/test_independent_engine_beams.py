@@ -41,7 +41,6 @@ from delta_twin.io.config import config_dir, load_config  # noqa: E402
 from delta_twin.io.measurement import load_measurement  # noqa: E402
 from delta_twin.plant.loop import Plant  # noqa: E402
 from delta_twin.testing.synthetic import write_bag, write_csv  # noqa: E402
-from delta_twin.twin.compare import residuals  # noqa: E402
 from delta_twin.twin.diagnose import diagnose  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
@@ -180,26 +179,28 @@ def _recording(engine, tmp_path_factory, effects, seed):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("form", ["bag", "csv"])
-def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_leaves_their_stretch(
+def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_tries_them_stretching(
         cfg, engine, tmp_path_factory, form):
-    """Rods 30 % softer than stated, beams that stretch: flexibility named, its stiffness fitted; the rest is
-    the stretch our rods lack: r_P's residual is the quasi-static stretch, and the verdict says unexplained."""
+    """Rods 30 % softer than stated, beams that stretch, a model whose rods do not: flexibility named, its
+    stiffness fitted; r_P left above its noise, so flexibility is tried again with the rods stretching as
+    stated (``fit_try_stated``: the stretch condensed on the linearised path) and kept so. Of the torque
+    residual that removes 74-85 % (axially rigid: 65 %), of r_P's 66 % (axially rigid: none; the rest was
+    the rods' quasi-static stretch). The verdict stays "unexplained", naming r_P: the condensed stretch
+    leaves out its coupling into the rods' ringing, and the axial scale lands 35 % low (0.92 of 1.43)."""
     files = _recording(engine, tmp_path_factory, SOFT, 301)
     m = load_measurement(files[form])
     d = diagnose(m, cfg, candidates=CANDIDATES, run_cache=RUNS)
     assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
+    assert "then with it" in d.ranking[0].note                          # the second form, kept
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.05)
+    assert 0.5 < fitted["axial_compliance_scale"] < 1 / SOFT.rod_stiffness_scale
     for ch in TORQUES:       # most of the torque residual explained, not all of it
-        assert d.residual_rms_final[ch] < 0.35 * d.residual_rms_before[ch], ch
+        assert d.residual_rms_final[ch] < 0.3 * d.residual_rms_before[ch], ch
         assert d.residual_rms_final[ch] > 3 * d.noise_floor[ch], ch
+    assert d.residual_rms_final["r_P"] < 0.45 * d.residual_rms_before["r_P"]
     assert d.verdict == "unexplained"
     assert not d.standing_out["r_P.z"]["explained"]
-    # what is left of r_P is the rods' stretch under their forces (E x 0.7: the stretch / 0.7)
-    res = residuals(m, d.final_model, windows=False)["r_P"]
-    stretch = rod_stretch_offset(cfg, res.t) / SOFT.rod_stiffness_scale
-    assert np.all(_rms(res.residual - stretch) < 0.5 * _rms(res.residual))
-    assert np.all(_rms(res.residual - stretch) < 2.0 * np.array(list(res.axis_noise_floor.values())))
 
 
 @pytest.mark.slow

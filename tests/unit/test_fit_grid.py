@@ -36,3 +36,21 @@ def test_the_clearance_fits_its_preload_from_a_grid_that_includes_rattling():
     assert spec.grid_channels == ("r_P",)
     assert spec.step_of("preload_N") == 0.05 and spec.step_of("clearance_m") == 0.2
     assert FitSpec.of(effect_class("flexibility")).step_of("compliance_scale") == pytest.approx(0.02)
+
+
+def test_flexibility_declares_its_stated_form_and_groups_keep_an_analysis_only_when_all_ask_for_it():
+    """The second form (twin.diagnose.search.try_stated_forms): flexibility tries its rods stretching as stated,
+    on the linearised path; a group's runs take an analysis only where every effect of it asks for the same."""
+    from delta_twin.twin.diagnose.runner import merge_simulation
+
+    flex = FitSpec.of(effect_class("flexibility"))
+    assert flex.try_stated == {"axial_compliance_scale": 1.0}
+    assert set(flex.try_stated) <= set(flex.when_stated)
+    assert flex.try_stated_simulation == {"analysis": "linearised"}
+    second = FitSpec(flex.parameters, simulation={**flex.simulation, **flex.try_stated_simulation})
+    clearance = FitSpec.of(effect_class("clearance"))
+    assert merge_simulation([second])["analysis"] == "linearised"
+    assert "analysis" not in merge_simulation([second, clearance])        # the linearised path has no clearance
+    assert merge_simulation([second, second])["analysis"] == "linearised"
+    assert merge_simulation([second, clearance])["rtol"] == max(flex.simulation["rtol"],
+                                                                clearance.simulation.get("rtol", 0.0))

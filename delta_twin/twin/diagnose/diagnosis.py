@@ -16,7 +16,7 @@ from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
 from delta_twin.twin.diagnose.fit import Candidate, parameter_std
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
-from delta_twin.twin.diagnose.search import linearised_pass, rank, select
+from delta_twin.twin.diagnose.search import linearised_pass, rank, select, try_stated_forms
 from delta_twin.twin.diagnose.verdict import correlations, describe, deviation_levels, judge, judged_blocks
 
 
@@ -136,6 +136,7 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     cands = linearised_pass(names, library, cfg, runner, obj, y0, notes)
     bic0 = obj.bic(r_base, 0)
     cands = rank(cands, runner, obj, bic0, refine_runs, rms_of)
+    cands = try_stated_forms(cands, library, runner, obj, y0, refine_runs, rms_of, notes)
     sel = select(cands, runner, obj, base, y0, max_effects, refine_runs, rms_of, notes)
 
     chaotic = any(c.spec.chaotic for c in sel.selected)

@@ -81,9 +81,12 @@ class Runner:
 
 
 def merge_simulation(specs: Sequence[FitSpec]) -> dict:
-    """The loosest tolerances any of the effects asks for (the slowest effect sets the pace)."""
+    """The loosest tolerances any of the effects asks for (the slowest effect sets the pace); an analysis only
+    where every effect of the group asks for the same one (one effect's fast path may not model another's)."""
     out: dict = {}
     for s in specs:
         for k, v in s.simulation.items():
             out[k] = max(out.get(k, v), v) if isinstance(v, (int, float)) else v
+    if len({s.simulation.get("analysis") for s in specs}) != 1:
+        out.pop("analysis", None)
     return out

@@ -7,6 +7,9 @@
    keeps the linearised values (marked so in the report) and costs no further run.
 2. *Refinement.* The best candidate (and any within MIN_BIC_DROP of its criterion) is refined
    on real plant runs (``fit.refine``).
+   *Second form* (``try_stated_forms``): where the best candidate leaves a part off that the model
+   does not state (``FitSpec.try_stated``: the rods' stretching) and a channel above its noise, it is
+   fitted once more with that part stated and fitted too, from the first fit; the better form is kept.
 3. *Greedy selection.* After the first effect, each remaining candidate is added in the
    linearisation (its sensitivities from step 1, the selected effects' parameters free too:
    no runs); the best prediction, if significant, is verified with a real run and refined
@@ -23,7 +26,7 @@ always uses the raw residual, so that candidates compare on the same data.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -113,6 +116,46 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
             c.std = parameter_std(c.J, c.residual, c.scale)
     cands.sort(key=lambda c: c.criterion)
     return cands
+
+
+def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
+                     refine_runs: int, rms_of: Callable[[np.ndarray], dict], notes: list[str]) -> list[Candidate]:
+    """The best candidate again with the parts of it the model leaves off (``FitSpec.try_stated``) stated and
+    fitted too, where it leaves a channel above its noise without them; the better form is kept."""
+    c = cands[0]
+    extra = {p: v for p, v in c.spec.try_stated.items() if p in c.spec.when_stated and p not in c.fitted}
+    if not extra or c.predicted or at_noise_floor(obj, c.residual):
+        return cands
+    params = {**c.parameters(), **extra}
+    fitted = c.fitted + tuple(extra)
+    theta0 = np.array([float(params[p]) for p in fitted])
+    scale = np.array([abs(v) if v != 0 else 1.0 for v in theta0])
+    # from the first form's fit: its grid has found the valley, not run again; on the effect's fast analysis
+    # where it declares one for the stated form (flexibility: the stretch condensed on the linearised path)
+    sim = {**c.spec.simulation, **c.spec.try_stated_simulation}
+    c2 = Candidate(c.name, replace(c.spec, grid={}, simulation=sim), params, fitted, scale,
+                   bounds(library[c.name], fitted, scale), theta0 / scale)
+    stated = ", ".join(f"{p} = {v:g}" for p, v in extra.items())
+    try:
+        linearise(c2, runner, obj, y0)
+        c2.theta = linear_step(obj.data - y0 - c2.offset, c2.J, c2.theta0, c2.bounds)
+        verify(c2, runner, obj)
+        refine([c2], runner, obj, refine_runs)
+    except DeltaTwinError as exc:
+        notes.append(f"{c.name}: tried with {stated}: its plant run failed ({exc}); kept without")
+        return cands
+    c2.runs += c.runs
+    c2.rms_after = rms_of(c2.residual)
+    if c2.criterion < c.criterion - MIN_BIC_DROP:
+        c2.note = (f"fitted without {', '.join(extra)} first (criterion {c.criterion:.1f}), then with it "
+                   f"(from {stated}: {c2.criterion:.1f}), kept")
+        notes.append(f"{c.name}: {c2.note}")
+        cands = [c2] + cands[1:]
+    else:
+        c.runs = c2.runs
+        notes.append(f"{c.name}: tried with {stated} (criterion {c2.criterion:.1f} against {c.criterion:.1f}); "
+                     "kept without")
+    return sorted(cands, key=lambda x: x.criterion)
 
 
 def next_effect(cands, selected, sel_params, current_res, runner, obj, refine_runs):
