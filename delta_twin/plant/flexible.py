@@ -133,14 +133,15 @@ FRICTION_PASSES = 2
 #: CHOSEN: the finite-difference linearisation at every 2nd node (20 ms), linear in between; the rigid
 #: loads stay at every node (they carry the motion). Every node instead moves r_P by < 0.05 um
 LINEARISE_EVERY = 2
-#: CHOSEN: ``stream``'s chunks, in node intervals (10 ms each): four of 20 ms, then 40 ms each. A chunk
-#: costs ~8 ms whatever its length plus ~1.5 ms per node built (measured, S2 at 1 kHz): the first (5 nodes
-#: with its margin) is ready after ~15 ms, each later one before its first sample is due at 1x (20 ms
-#: chunks cost about half their duration, 40 ms ones a third); a first chunk of 40 ms came after ~21 ms,
-#: and a 40 ms third chunk just after its time. The nodes' splines see 2 nodes beyond each end (a
-#: spline's end effect decays by ~4x per node: the chunked run agrees with the whole run to ~0.2 % of
+#: CHOSEN: ``stream``'s chunks, in node intervals (10 ms each): one of 20 ms, then 40 ms each. A chunk
+#: costs a fixed part plus a part per node built: on 2026-12-14's machine ~8 ms plus ~1.5 ms a node (S2 at
+#: 1 kHz), on 2026-12-20's (about 2x slower) a 20 ms chunk took 21-27 ms, a 40 ms one ~26 ms: there 20 ms
+#: chunks fall behind 1x and 40 ms ones keep ahead. Worst lag of a chunk's first sample behind its time
+#: at 1x, in-process, 5 runs on the slower machine: 30-37 ms with (2, 4) then 4; 25-104 ms with four of
+#: 20 ms first (the earlier choice); 33-80 ms with (1, 3). The nodes' splines see 2 nodes beyond each end
+#: (a spline's end effect decays by ~4x per node: the chunked run agrees with the whole run to ~0.2 % of
 #: the rods' torque deviation, tests/integration/test_flexible_fast.py)
-STREAM_FIRST_CHUNKS = (2, 2, 2, 2)
+STREAM_FIRST_CHUNKS = (2, 4)
 STREAM_CHUNK_NODES = 4
 STREAM_MARGIN_NODES = 2
 #: effects this path models (anything else: use Plant)
