@@ -158,31 +158,39 @@ def trajectory_to_command(msg: JointTrajectory, expected: Sequence[str] = MOTOR_
     n = len(msg.points)
     if n < 2:
         raise MessageError(f"JointTrajectory.points: {n} point(s), need at least two")
-    t = np.empty(n)
-    arrays = {"positions": np.empty((n, 3)), "velocities": np.empty((n, 3)),
-              "accelerations": np.empty((n, 3))}
-    present = {"velocities": 0, "accelerations": 0}
+    points = msg.points
+    # whole columns at once (a point at a time in Python took ~9 ms for the paper's 201 points: the
+    # plant's first tick waits for it); the errors still name the first point that is wrong
+    t = np.array([stamp_s(pt.time_from_start) for pt in points])
+    late = np.flatnonzero(~(t[1:] > t[:-1]))
+    if len(late):
+        i = int(late[0]) + 1
+        raise MessageError(f"JointTrajectory.points[{i}].time_from_start = {t[i]:.9f} s is not "
+                           f"after points[{i - 1}] ({t[i - 1]:.9f} s): times must increase")
     width = len(msg.joint_names)
-    for i, pt in enumerate(msg.points):
-        t[i] = stamp_s(pt.time_from_start)
-        if i and not t[i] > t[i - 1]:
-            raise MessageError(f"JointTrajectory.points[{i}].time_from_start = {t[i]:.9f} s is not "
-                               f"after points[{i - 1}] ({t[i - 1]:.9f} s): times must increase")
-        for field, arr in arrays.items():
-            values = list(getattr(pt, field))
-            if not values:
-                if field == "positions":
-                    raise MessageError(f"JointTrajectory.points[{i}].positions is missing (empty)")
-                continue
-            if len(values) != width:
-                raise MessageError(f"JointTrajectory.points[{i}].{field} has {len(values)} values "
-                                   f"for {width} joint names")
-            row = np.asarray(values, dtype=float)[order]
-            if not np.all(np.isfinite(row)):
-                raise MessageError(f"JointTrajectory.points[{i}].{field} holds a non-finite value")
-            arr[i] = row
-            if field in present:
-                present[field] += 1
+    arrays, present = {}, {"velocities": 0, "accelerations": 0}
+    for field in ("positions", "velocities", "accelerations"):
+        columns = [getattr(pt, field) for pt in points]
+        lengths = np.array([len(c) for c in columns])
+        given = lengths > 0
+        if field == "positions" and not given.all():
+            raise MessageError(f"JointTrajectory.points[{int(np.argmin(given))}].positions is missing (empty)")
+        wrong = np.flatnonzero(given & (lengths != width))
+        if len(wrong):
+            i = int(wrong[0])
+            raise MessageError(f"JointTrajectory.points[{i}].{field} has {lengths[i]} values "
+                               f"for {width} joint names")
+        arr = np.zeros((n, 3))
+        if given.any():
+            values = np.array([c for c, g in zip(columns, given) if g], dtype=float)[:, order]
+            bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+            if len(bad):
+                raise MessageError(f"JointTrajectory.points[{int(np.flatnonzero(given)[bad[0]])}].{field} "
+                                   "holds a non-finite value")
+            arr[given] = values
+        arrays[field] = arr
+        if field in present:
+            present[field] = int(given.sum())
     for field, count in present.items():
         if 0 < count < n:
             raise MessageError(f"JointTrajectory.points: {field} given on {count} of {n} points "
