@@ -142,6 +142,13 @@ def test_our_rods_that_stretch_agree_with_the_beam_engine(cfg, engine, overlay):
                                            overlay({"effects": {"flexibility": {"axial_compliance_scale": 1.0}}})]))
     assert plant.analysis == "dynamic"
     stretching = plant.run(command, t_out=T_JOINT)
+    # the linearised path's condensed stretch (plant/flexible.py, AXIAL_ASSUMPTION) against this full model:
+    # P within 2-10 um (the stretch moves it by 56-119 um); the torques not (its coupling into the ringing)
+    condensed = Plant.from_config(load_config([config_dir() / "scenarios" / "S2.yaml", overlay(
+        {"effects": {"flexibility": {"axial_compliance_scale": 1.0}}, "simulation": {"analysis": "linearised"}})])
+    ).run(command, t_out=T_JOINT)
+    off = np.abs(condensed.p - stretching.p).max(axis=0)
+    assert np.all(off < 12e-6) and np.all(off < 0.15 * np.abs(bending.p - stretching.p).max(axis=0))
     d_e, p_e = beams.tau[i] - rigid_e.tau[i], beams.p[i] - rigid_e.p[i]
     gap = {}
     for name, run in (("bending only", bending), ("stretching", stretching)):
