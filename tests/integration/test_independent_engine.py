@@ -55,6 +55,13 @@ CASES = {
                                        regularisation_rad_s=0.05), Motion(), 111, 0.0, {"friction"}),
     "friction_sharp_stribeck": (Effects(friction_r_m=2.0e-3, mu_static=0.09, stribeck_rad_s=0.01,
                                         regularisation_rad_s=0.002), Motion(), 112, 0.3, {"friction"}),
+    # smaller and other sizes and pairs than the above (a probe of unseen cases on 2026-12-20 found all of them
+    # named, parameters within 1 %)
+    "friction_light": (Effects(friction_r_m=1.0e-3), Motion(), 113, 0.0, {"friction"}),
+    "payload_small": (Effects(payload_error_kg=0.05), Motion(), 114, 0.3, {"payload_mass"}),
+    "encoder_B": (Effects(encoder_offset_rad=(0.0, 6e-4, 0.0)), OTHER_MOTION, 115, 0.0, {"encoder_offset"}),
+    "friction+viscous": (Effects(friction_r_m=2.5e-3, viscous_N_m_s=0.2), Motion(), 116, 0.0,
+                         {"friction", "motor_viscous_friction"}),
     # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
 }
