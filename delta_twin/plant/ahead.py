@@ -19,6 +19,7 @@ dies (its end of the pipe closes).
 """
 from __future__ import annotations
 
+import gc
 import itertools
 import multiprocessing
 import os
@@ -96,6 +97,12 @@ def _serve(conn) -> None:
             try:
                 if key not in warmed:           # a first run in the process: its code paths warm
                     _warm_up(Plant, cfg)
+                    if not warmed:
+                        # what the imports and the first run made is kept out of later collections (as in
+                        # every node: common.run_node): a full collection over it pauses a run mid-motion.
+                        # Once only: a plant frozen and later dropped would never be freed
+                        gc.collect()
+                        gc.freeze()
                     warmed.add(key)
                 spare = (key, Plant.from_config(cfg))
             except Exception:  # noqa: BLE001 - the run that needs it builds it again and reports the error
