@@ -69,7 +69,7 @@ mode) are condensed out instead (``AXIAL_ASSUMPTION``): each rod's chord is long
 E A / (c_a L), put onto the platform, P and the motors' inertial loads as the chord shortening is
 (rates by differences on the output stamps). What that leaves out, the stretch's coupling into the
 bending (the rods' ringing shifts by < 1 %, and its phase drifts over a motion), is measured against
-the dynamic analysis (prismatic axial coordinates, integrated) in tests/integration/test_flexibility_axial.py:
+the dynamic analysis (prismatic axial coordinates, integrated) in tests/integration/test_independent_engine_beams.py:
 S2 at c_a = 1, P within 2-10 um of the stretch's 56-119 um, torques 12-27 N m off (the stretch itself
 changes them by 12-25 N m): a fast model for a fit, not a reference. So ``auto`` runs such rods in the
 dynamic analysis; this path runs them where ``analysis: linearised`` asks (diagnose's second try of
@@ -323,13 +323,12 @@ def _bundle(nodes, arrays: dict, t, derivatives=(0,)) -> list[dict]:
 def _quintic_hermite(p0, v0, a0, p1, v1, a1, s, h):
     """Value, first and second time derivative of the quintic through (p, p', p'') at both ends of a step h."""
     s2, s3, s4, s5 = s * s, s**3, s**4, s**5
-    one, zero = np.ones_like(s), np.zeros_like(s)
     H = (1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
          10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * s3 - s4 + 0.5 * s5)
-    dH = (-30 * s2 + 60 * s3 - 30 * s4, one - 18 * s2 + 32 * s3 - 15 * s4, s - 4.5 * s2 + 6 * s3 - 2.5 * s4,
+    dH = (-30 * s2 + 60 * s3 - 30 * s4, 1 - 18 * s2 + 32 * s3 - 15 * s4, s - 4.5 * s2 + 6 * s3 - 2.5 * s4,
           30 * s2 - 60 * s3 + 30 * s4, -12 * s2 + 28 * s3 - 15 * s4, 1.5 * s2 - 4 * s3 + 2.5 * s4)
-    ddH = (-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, one - 9 * s + 18 * s2 - 10 * s3,
-           60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 3 * s - 12 * s2 + 10 * s3 + zero)
+    ddH = (-60 * s + 180 * s2 - 120 * s3, -36 * s + 96 * s2 - 60 * s3, 1 - 9 * s + 18 * s2 - 10 * s3,
+           60 * s - 180 * s2 + 120 * s3, -24 * s + 84 * s2 - 60 * s3, 3 * s - 12 * s2 + 10 * s3)
     # the three derivatives of every point as one batched product: (N, 3, 6) basis by (N, 6, values) ends
     basis = np.stack([np.stack(H, axis=1), np.stack(dH, axis=1) / h, np.stack(ddH, axis=1) / (h * h)], axis=1)
     ends = np.stack([p0, h * v0, h * h * a0, p1, h * v1, h * h * a1], axis=1).reshape(len(s), 6, -1)
@@ -427,13 +426,12 @@ class FlexiblePlant:
             raise SimulationError(f"{name}: the linearised flexible path does not model clearance")
         # rods that stretch: their axial modes are condensed out (AXIAL_ASSUMPTION), so the model has no axial
         # coordinates; each rod's whole axial stiffness E A / (c_a L) [N/m] stretches its chord in _solve
-        flex = next(e for e in self.effects if e.name == "flexibility")
-        self.rod_axial_stiffness_N_m = flex.EA / robot.rod_length_m if spec.rod_axial else math.inf
+        self.flex = next(e for e in self.effects if e.name == "flexibility")
+        self.rod_axial_stiffness_N_m = self.flex.EA / robot.rod_length_m if spec.rod_axial else math.inf
         spec.rod_axial = False
         self.dm = DeltaModel(spec)
         for effect in self.effects:
             effect.bind(self.dm)
-        self.flex = next(e for e in self.effects if e.name == "flexibility")
         self.friction = next((e for e in self.effects if e.name == "friction"), None)
         self._prepare_indices()
 

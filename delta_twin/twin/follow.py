@@ -40,21 +40,6 @@ WINDOW_AHEAD_S = 0.01
 WINDOW_BEHIND_S = 0.04
 
 
-def _fit(t: np.ndarray, q: np.ndarray, t_i: float, lo: int, hi: int, degree: int):
-    """(q, dq, ddq at t_i, residual variance per degree of freedom) of a polynomial fit to samples lo..hi-1."""
-    tau = t[lo:hi] - t_i
-    deg = min(degree, hi - lo - 1)
-    scale = max(float(np.max(np.abs(tau))), 1e-12)        # conditioning: fit in tau / scale
-    V = np.vander(tau / scale, deg + 1, increasing=True)
-    coef, res, *_ = np.linalg.lstsq(V, q[lo:hi], rcond=None)   # (deg + 1, 3)
-    dof = hi - lo - deg - 1
-    variance = float(np.sum(res)) / dof if dof > 0 and len(res) else np.inf
-    zero = np.zeros(3)
-    dq = coef[1] / scale if deg >= 1 else zero
-    ddq = 2.0 * coef[2] / scale**2 if deg >= 2 else zero
-    return coef[0], dq, ddq, variance
-
-
 def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, behind_s: float, ahead_s: float,
                       degree: int = DEGREE):
     """q, dq/dt, d2q/dt2 (3,) at sample i from a polynomial fitted to the samples from behind_s before
