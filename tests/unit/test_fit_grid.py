@@ -54,3 +54,24 @@ def test_flexibility_declares_its_stated_form_and_groups_keep_an_analysis_only_w
     assert merge_simulation([second, second])["analysis"] == "linearised"
     assert merge_simulation([second, clearance])["rtol"] == max(flex.simulation["rtol"],
                                                                 clearance.simulation.get("rtol", 0.0))
+
+
+def test_a_second_form_starts_from_the_first_fit_with_the_stated_part_scaled_by_its_own_start(reference_cfg):
+    """search.candidate_at serves both forms: the first from config's start values (the stretch left off, not
+    fitted), the second from the first form's fitted values plus the stated part, each scaled by its start."""
+    from delta_twin.twin.diagnose.search import candidate_at, make_candidate
+
+    cls = effect_class("flexibility")
+    notes = []
+    first = make_candidate("flexibility", cls, reference_cfg, notes)
+    assert first is not None and "axial_compliance_scale" not in first.fitted
+    assert first.theta0 == pytest.approx(1.0)                 # every start value is its own scale
+    first.theta = first.theta0 * 1.3                          # as if fitted 30 % above the start values
+    extra = FitSpec.of(cls).try_stated
+    second = candidate_at("flexibility", cls, first.spec, {**first.parameters(), **extra},
+                          first.fitted + tuple(extra))
+    assert second.fitted[-1] == "axial_compliance_scale"
+    assert second.theta0 == pytest.approx(1.0)
+    assert second.scale[:-1] == pytest.approx(first.scale * 1.3)
+    assert second.scale[-1] == extra["axial_compliance_scale"]
+    assert first.params["axial_compliance_scale"] == 0.0      # the first form's own parameters untouched

@@ -58,9 +58,15 @@ def make_candidate(n: str, cls, cfg: Mapping, notes: list[str]) -> Candidate | N
     if not fitted:
         notes.append(f"{n}: skipped, no numeric parameter to fit")
         return None
+    return candidate_at(n, cls, spec, params, fitted)
+
+
+def candidate_at(n: str, cls, spec: FitSpec, params: Mapping, fitted: tuple[str, ...]) -> Candidate:
+    """The candidate of effect n (class cls) starting from params, with the parameters ``fitted`` free: each
+    scaled by its start value (1 where that is zero), within the class's bounds."""
     theta0 = np.array([float(params[p]) for p in fitted])
     scale = np.array([abs(v) if v != 0 else 1.0 for v in theta0])
-    return Candidate(n, spec, params, fitted, scale, bounds(cls, fitted, scale), theta0 / scale)
+    return Candidate(n, spec, dict(params), fitted, scale, bounds(cls, fitted, scale), theta0 / scale)
 
 
 def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner: Runner, obj: Objective,
@@ -126,15 +132,11 @@ def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, o
     extra = {p: v for p, v in c.spec.try_stated.items() if p in c.spec.when_stated and p not in c.fitted}
     if not extra or c.predicted or at_noise_floor(obj, c.residual):
         return cands
-    params = {**c.parameters(), **extra}
-    fitted = c.fitted + tuple(extra)
-    theta0 = np.array([float(params[p]) for p in fitted])
-    scale = np.array([abs(v) if v != 0 else 1.0 for v in theta0])
     # from the first form's fit: its grid has found the valley, not run again; on the effect's fast analysis
     # where it declares one for the stated form (flexibility: the stretch condensed on the linearised path)
     sim = {**c.spec.simulation, **c.spec.try_stated_simulation}
-    c2 = Candidate(c.name, replace(c.spec, grid={}, simulation=sim), params, fitted, scale,
-                   bounds(library[c.name], fitted, scale), theta0 / scale)
+    c2 = candidate_at(c.name, library[c.name], replace(c.spec, grid={}, simulation=sim),
+                      {**c.parameters(), **extra}, c.fitted + tuple(extra))
     stated = ", ".join(f"{p} = {v:g}" for p, v in extra.items())
     try:
         linearise(c2, runner, obj, y0)
