@@ -90,6 +90,8 @@ class SphericalJointClearance(Effect):
         if not self.stiffness > 0:
             raise ConfigError("effects.clearance: the contact stiffness is not positive (check the material)")
         self.stats["hertz_stiffness_N_m1_5"] = float(self.stiffness)
+        # Hunt-Crossley: the damping term per m/s of penetration rate, 3/2 (1 - e) / v_ref [s/m]
+        self._damping_per_m_s = 1.5 * (1.0 - self.params["restitution"]) / self.params["reference_impact_velocity_m_s"]
 
     def bind(self, model) -> None:
         super().bind(model)
@@ -99,7 +101,9 @@ class SphericalJointClearance(Effect):
         self._pair_index = (np.array([a for a, _ in self.pairs]), np.array([b for _, b in self.pairs]))
 
     def contact_force(self, penetration_m, rate_m_s):
-        """Normal force [N] for a penetration [m] growing at rate [m/s]; never pulling."""
+        """Normal force [N] for a penetration [m] growing at rate [m/s]; never pulling, zero inside the gap."""
+        if not penetration_m > 0.0:
+            return 0.0
         p = self.params
         if p["contact_law"] == "adams_impact":
             x = min(penetration_m / p["impact_penetration_m"], 1.0)
@@ -119,7 +123,8 @@ class SphericalJointClearance(Effect):
         return (force_N / self.stiffness) ** (2.0 / 3.0)
 
     def contact_forces(self, penetration_m: np.ndarray, rate_m_s: np.ndarray) -> np.ndarray:
-        """Vectorised ``contact_force`` over the joints (zero where there is no contact)."""
+        """Vectorised ``contact_force`` over the joints (zero where there is no contact: a penetration clipped
+        at zero gives a zero force in both laws)."""
         p = self.params
         pen = np.maximum(penetration_m, 0.0)
         if p["contact_law"] == "adams_impact":
@@ -127,26 +132,28 @@ class SphericalJointClearance(Effect):
             force = p["impact_stiffness_N_m_e"] * pen ** p["impact_exponent"] + \
                 x * x * (3.0 - 2.0 * x) * p["impact_damping_N_s_m"] * rate_m_s
         else:
-            force = self.stiffness * pen**1.5 * (1.0 + 1.5 * (1.0 - p["restitution"]) * rate_m_s
-                                                 / p["reference_impact_velocity_m_s"])
-        return np.where(penetration_m > 0.0, np.maximum(force, 0.0), 0.0)
+            force = self.stiffness * (pen * np.sqrt(pen)) * (1.0 + self._damping_per_m_s * rate_m_s)
+        return np.maximum(force, 0.0)
 
     def generalized_force(self, state) -> np.ndarray:
+        # every joint at once, with the sums over joints as one matrix product each: this runs at every
+        # evaluation of the equations of motion (tens of thousands per run), so numpy calls are what it costs
         c = self.params["clearance_m"]
         J_rel = state.relative_jacobians()[:, :3]                     # (12, 3, nv)
+        nv = J_rel.shape[-1]
         d = state.p_ball - state.p_socket
-        dist = np.linalg.norm(d, axis=1)
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
         n = d / np.maximum(dist, 1e-300)[:, None]
         rate = np.einsum("ij,ij->i", n, J_rel @ state.v)
         on_ball = -self.contact_forces(dist - c, rate)[:, None] * n
         state.joint_forces = on_ball
-        f = np.einsum("ijk,ij->k", J_rel, on_ball)
+        f = on_ball.reshape(-1) @ J_rel.reshape(-1, nv)
         preload = self.params["preload_N"]
-        if preload > 0.0:
+        if preload > 0.0:           # each spring pulls its rod-2 ball towards its rod-3 ball, and back
             i2, i3 = self._pair_index
             u = state.p_ball[i3] - state.p_ball[i2]
-            u *= preload / np.linalg.norm(u, axis=1)[:, None]
-            f += np.einsum("ijk,ij->k", state.J_ball[i2, :3], u) - np.einsum("ijk,ij->k", state.J_ball[i3, :3], u)
+            u *= (preload / np.sqrt(np.einsum("ij,ij->i", u, u)))[:, None]
+            f += u.reshape(-1) @ (state.J_ball[i2, :3] - state.J_ball[i3, :3]).reshape(-1, nv)
         return f
 
     def initial_state(self, y0: np.ndarray, start) -> np.ndarray:

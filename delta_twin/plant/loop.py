@@ -178,6 +178,7 @@ class Plant:
         frames = [sj.ball_frame for sj in dm.spherical] + [sj.socket_frame for sj in dm.spherical]
         self._lower = np.tril_indices(m.nv, -1)
         self._frames = frames
+        self._frames_index = np.array(frames, dtype=int)
         self._closure_idx = np.array([dm.spherical.index(c) for c in dm.closures], dtype=int)
         self._closure_frames = [c.ball_frame for c in dm.closures]
         self._closure_parents = [m.frames[c.ball_frame].parentJoint for c in dm.closures]
@@ -188,7 +189,9 @@ class Plant:
     def _frame_jacobians(self, d) -> tuple[np.ndarray, np.ndarray]:
         """Positions (n, 3) and LOCAL_WORLD_ALIGNED Jacobians (n, 6, nv) of the ball and socket frames."""
         m = self.dm.model
-        pos = np.array([d.oMf[f].translation for f in self._frames])
+        # every frame's translation, then the 24 picked: indexing d.oMf frame by frame costs more (measured:
+        # 61 against 75 us for both arrays; building the Jacobians from data.J instead saved nothing)
+        pos = np.array([placement.translation for placement in d.oMf])[self._frames_index]
         J = np.array([pin.getFrameJacobian(m, d, f, LWA) for f in self._frames])
         return pos, J
 
@@ -250,7 +253,7 @@ class Plant:
                 a_u, lam = lapack.dpotrs(chol, rhs_u, lower=0)[0], None
         self.n_evaluations += 1
         dy = np.concatenate([y[nu:], a_u])
-        if not np.all(np.isfinite(dy)):
+        if not np.isfinite(dy.sum()):           # a NaN or an infinity anywhere makes the sum one
             bad = int(np.argmax(~np.isfinite(dy)))
             raise SimulationError(f"{self.name}: the equations of motion gave a non-finite value at t = {t:.6f} s "
                                   f"(state index {bad}); the run diverged")

@@ -66,6 +66,23 @@ def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
 
 
 @pytest.mark.slow
+def test_preloaded_clearance_at_its_scenario_tolerance_equals_the_tight_run(overlay):
+    """S3_preload's rtol 1e-4 (its scenario file: smooth, stability-limited) against robot.yaml's 1e-7, the
+    reference solution: issue 8's tolerances for a smooth model (torque maxima 0.5 %, P 1 um, v_P and a_P
+    maxima 0.5 %) hold with a margin of orders of magnitude, in fewer evaluations."""
+    loose = simulate(_cfg("S3_preload", overlay))
+    tight = simulate(_cfg("S3_preload", overlay, rtol=1.0e-7, atol=1.0e-9))
+    assert loose.info["rtol"] == 1.0e-4 and tight.info["rtol"] == 1.0e-7
+    assert loose.info["n_evaluations"] < 0.5 * tight.info["n_evaluations"]
+    peak = lambda x: np.abs(x).max(axis=0)      # noqa: E731
+    assert np.all(np.abs(peak(loose.tau) / peak(tight.tau) - 1.0) < 1e-4)          # 0.5 % asked
+    assert np.abs(loose.p - tight.p).max() < 1e-8                                  # 1 um asked
+    for ch in ("v", "a"):
+        assert np.all(np.abs(peak(getattr(loose, ch)) / peak(getattr(tight, ch)) - 1.0) < 1e-3)
+    assert np.abs(loose.tau - tight.tau).max() < 0.05                              # N m, of peaks near 1000
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["S7_preload"])
 def test_s7_maxima_converge_when_the_tolerance_is_tightened_tenfold(overlay, reference_2k, name):
     coarse = simulate(_cfg(name, overlay, rtol=1e-5, atol=1e-8))
