@@ -297,3 +297,25 @@ def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
         # about a third at least (TB 74 -> 51 N m: the rocking, its preload 8 % off, partly out of phase)
         assert after[ch] < 0.5 * before[ch], ch
         assert d.residual_rms_final[ch] < 0.8 * d.residual_rms_before[ch], ch
+
+
+@pytest.mark.slow
+def test_preloaded_clearance_of_another_contact_law_is_found_with_its_gap_and_preload(tmp_path):
+    """Issue 9 item 5, a contact law other than the candidate's: the robot's balls press on their walls by
+    ADAMS' IMPACT law (exponent 2.2, a damping that ramps in over 0.1 mm; its stiffness CHOSEN to carry 1 kN
+    at the same 3.5 um as the steel Hertz law, so that only the form differs), the candidate has Hertz with
+    Hunt-Crossley damping (exponent 1.5). Measured 2026-12-20: 0.105 mm and 603 N for 0.12 mm and 700 N, the
+    low-passed tool point down 83-88 %; the torques' rocking (60-110 Hz) is out of phase, their residual does
+    not fall (TA 183 -> 251 N m as measured), which the verdict reads by the level of the deviation (chaotic
+    judgement, verdict.py). With exponent 2.0 instead: 0.115 mm and 742 N, the torques down 21-61 %."""
+    law = {"clearance_m": 0.12e-3, "preload_N": 700.0, "contact_law": "adams_impact",
+           "impact_stiffness_N_m_e": 1.0e15, "impact_exponent": 2.2}
+    m, _ = measure(tmp_path, {"clearance": law}, simulation={"rtol": 1e-5, "atol": 1e-8})
+    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    assert d.selected == ["clearance"]
+    fit = d.as_json()["ranking"][0]
+    assert fit["parameters"]["clearance_m"] == pytest.approx(0.12e-3, rel=0.2)
+    assert fit["parameters"]["preload_N"] == pytest.approx(700.0, rel=0.2)
+    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
+    for axis in (f"{POSITION}.{a}" for a in AXES):
+        assert after[axis] <= 0.2 * before[axis], axis
