@@ -14,8 +14,8 @@ effects:
 simulation:
   # CHOSEN: held on their walls, the balls never impact, so the run is smooth and the integrator's step is
   # held by stability (the platform rocking on its steel contacts near 13 kHz), not by accuracy: at rtol 1e-4
-  # every output of S3/S5/S6/S7_preload stays within 1e-5 of its value at robot.yaml's 1e-7 (torque maxima
-  # within 1e-6 relative, P within 1e-11 m; measured 2026-12-20), in 2.3-3.9x less time.
+  # every maximum of S3/S5/S6/S7_preload stays within 2e-5 of its value at robot.yaml's 1e-7 (torque maxima
+  # within 1e-6 relative, a_P's within 1.2e-5, P within 5e-10 m; measured 2026-12-20), in 2.3-3.9x less time.
   # tests/integration/test_clearance.py compares the two on S3_preload.
   rtol: 1.0e-4
   atol: 1.0e-7
