@@ -111,8 +111,7 @@ class SphericalJointClearance(Effect):
             force = p["impact_stiffness_N_m_e"] * penetration_m ** p["impact_exponent"] + \
                 step * p["impact_damping_N_s_m"] * rate_m_s
         else:
-            force = self.stiffness * penetration_m**1.5 * (1.0 + 1.5 * (1.0 - p["restitution"]) * rate_m_s
-                                                          / p["reference_impact_velocity_m_s"])
+            force = self.stiffness * penetration_m**1.5 * (1.0 + self._damping_per_m_s * rate_m_s)
         return max(force, 0.0)
 
     def static_penetration(self, force_N: float) -> float:

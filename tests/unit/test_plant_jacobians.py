@@ -1,8 +1,9 @@
 """The dynamic plant's fast paths against Pinocchio's own calls and against the scalar laws they vectorise.
 
 ``Plant._frame_jacobians`` picks the 24 ball and socket centres out of every frame's placement at once (not
-frame by frame); the clearance's ``contact_forces`` is the vectorised ``contact_force``. Both run at every evaluation of the equations of motion, so they must equal what they
-replace, in every configuration (Hypothesis draws them)."""
+frame by frame); the clearance's ``contact_forces`` is the vectorised ``contact_force``. Both run at every
+evaluation of the equations of motion, so they must equal what they replace, in every configuration
+(Hypothesis draws them)."""
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -10,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from delta_twin.effects import effect_class
+from delta_twin.effects.base import ModelSpec
 from delta_twin.plant.loop import Plant
 from delta_twin.study.scenarios import scenario_config
 
@@ -45,7 +47,7 @@ def test_frame_positions_and_jacobians_are_pinocchio_s_for_the_same_frames(plant
 def test_vectorised_contact_forces_equal_the_scalar_law(reference_cfg, law, pen, rate):
     cls = effect_class("clearance")
     effect = cls({**reference_cfg.effect_parameters("clearance"), "contact_law": law})
-    effect.configure(type("Spec", (), {"robot": reference_cfg.robot, "clearance": False})())
+    effect.configure(ModelSpec(reference_cfg.robot))
     many = effect.contact_forces(np.array(pen), np.array(rate))
     one = np.array([effect.contact_force(p, r) for p, r in zip(pen, rate)])
     assert np.allclose(many, one, rtol=1e-12, atol=0.0)
