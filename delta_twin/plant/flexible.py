@@ -496,6 +496,29 @@ class FlexiblePlant:
         self.rod_rows = [np.concatenate([[arm_motor[rod.arm]], self.rod_coords[i]]) for i, rod in enumerate(self.rods)]
         self.rod_coords_in_T = self.rod_coords        # rows of T that a rod's columns touch
         self.fd_groups = [[i for i, rod in enumerate(self.rods) if rod.rod == j] for j in sorted({r.rod for r in self.rods})]
+        self._closure_frames = [(c.ball_frame, c.socket_frame) for c in dm.closures]
+        self._accel_frames = [f for pair in self._closure_frames for f in pair]
+        n_rod = len(self.rods)
+        self._u_rows = np.arange(3 * n_rod)
+        self._u_cols = np.repeat(np.arange(n_rod), 3)
+        # the finite differences' perturbations: per group (its rods on different arms) and coordinate, the
+        # coordinates moved at once; each rod's column of KqR/DvR takes its rows (rod_rows) of that perturbation
+        nc = len(self.rod_coords[0])
+        self._fd_perturb, self._fd_group_of, self._fd_group_rods = [], [], []
+        fd_rows, fd_cols, fd_src = [], [], []
+        for group in self.fd_groups:
+            for c_ in range(nc):
+                k = len(self._fd_perturb)
+                self._fd_perturb.append(np.array([self.rod_coords[i][c_] for i in group]))
+                self._fd_group_of.append((np.array(group), c_))
+                self._fd_group_rods.append(list(group))
+                for i in group:
+                    rows = self.rod_rows[i]
+                    fd_rows.append(rows)
+                    fd_cols.append(np.full(len(rows), i * nc + c_))
+                    fd_src.append(np.full(len(rows), k))
+        self._fd_rows, self._fd_cols, self._fd_src = (np.concatenate(fd_rows), np.concatenate(fd_cols),
+                                                       np.concatenate(fd_src))
         self._grav_parts = np.zeros((10, len(self.rods), 3))
         self._grav_parts[0] = -self.rod_mass[:, None] * m.gravity.linear[None, :]
 
@@ -519,9 +542,11 @@ class FlexiblePlant:
         """(6, 3 force components, 3 motors, 8): a rod's torque sensitivity on the three motors."""
         return Gtau_node
 
-    def _rod_momentum_rate(self, d) -> np.ndarray:
-        """(6, 3) m a_com of every rod [N], world frame, after pin.centerOfMass (acom of a subtree is in its joint's frame)."""
-        return np.array([self.rod_mass[i] * (d.oMi[j].rotation @ d.acom[j]) for i, j in enumerate(self.univ_joint)])
+    def _rod_momentum_rate(self, d, R_univ: np.ndarray) -> np.ndarray:
+        """(6, 3) m a_com of every rod [N], world frame, after pin.centerOfMass (acom of a subtree is in its joint's
+        frame, R_univ (6, 3, 3): the rods' first joints' rotations)."""
+        acom = np.array([d.acom[j] for j in self.univ_joint])
+        return self.rod_mass[:, None] * (R_univ @ acom[:, :, None])[:, :, 0]
 
     # -- one node: the rigid motion's loads and the linear system ------------------------------
     def _node(self, q: np.ndarray, dqm: np.ndarray, ddqm: np.ndarray, linearise: bool = True) -> dict:
@@ -532,16 +557,20 @@ class FlexiblePlant:
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         Phi = np.empty((3 * n_rod, nv))
-        err = 0.0
         U = np.zeros((3 * n_rod, n_rod))
         L = self.robot.rod_length_m
         Jb0 = []
-        for i, c in enumerate(dm.closures):
-            Jb0.append(pin.getFrameJacobian(m, d, c.ball_frame, LWA)[:3].copy())
-            Phi[3 * i:3 * i + 3] = Jb0[i] - pin.getFrameJacobian(m, d, c.socket_frame, LWA)[:3]
-            socket = d.oMf[c.socket_frame].translation
-            err = max(err, float(np.max(np.abs(d.oMf[c.ball_frame].translation - socket))))
-            U[3 * i:3 * i + 3, i] = (socket - d.oMi[self.univ_joint[i]].translation) / L
+        for i, (ball, socket) in enumerate(self._closure_frames):
+            Jb0.append(pin.getFrameJacobian(m, d, ball, LWA)[:3].copy())
+            Phi[3 * i:3 * i + 3] = Jb0[i] - pin.getFrameJacobian(m, d, socket, LWA)[:3]
+        oMf, oMi = d.oMf, d.oMi
+        balls = np.array([oMf[b].translation for b, _s in self._closure_frames])
+        sockets = np.array([oMf[s_].translation for _b, s_ in self._closure_frames])
+        err = float(np.max(np.abs(balls - sockets)))
+        rod_dir = (sockets - np.array([oMi[j].translation for j in self.univ_joint])) / L      # (6, 3)
+        U[self._u_rows, self._u_cols] = rod_dir.ravel()
+        R_univ = np.array([oMi[j].rotation for j in self.univ_joint])      # the rods' frames (same for every v)
+        Jb0_arr = np.array(Jb0)
         Pinv = np.linalg.inv(Phi[:, dv])      # (18, 18): one inverse, then products (no multi-RHS solves)
         Tm = np.zeros((nv, 3))
         Tm[mv] = self._eye3
@@ -567,14 +596,13 @@ class FlexiblePlant:
         for c_, v3 in enumerate(self._basis_v):
             v = Tm @ v3
             pin.forwardKinematics(m, d, q, v, zeros)
-            gamma = np.concatenate([
-                pin.getFrameClassicalAcceleration(m, d, c.ball_frame, LWA).linear
-                - pin.getFrameClassicalAcceleration(m, d, c.socket_frame, LWA).linear for c in dm.closures])
+            acc = np.array([pin.getFrameClassicalAcceleration(m, d, f, LWA).linear for f in self._accel_frames])
+            gamma = (acc[0::2] - acc[1::2]).ravel()                       # ball minus socket, closure by closure
             a = parts_a[4 + c_]
             a[dv] = -Pinv @ gamma
             parts_tau[4 + c_] = pin.rnea(m, d, q, v, a) - g_tau
             pin.centerOfMass(m, d, q, v, a, True)
-            parts_mom[4 + c_] = self._rod_momentum_rate(d)
+            parts_mom[4 + c_] = self._rod_momentum_rate(d, R_univ)
         for lst in (parts_tau, parts_mom, parts_a):      # polarisation: q0 q1, q0 q2, q1 q2 cross terms
             lst[7] -= lst[4] + lst[5]
             lst[8] -= lst[4] + lst[6]
@@ -614,7 +642,7 @@ class FlexiblePlant:
                "F_parts": -parts_tau @ T, "tau_parts": parts_tau @ Tm, "lam_parts": lam_parts,
                "fc_parts": parts_mom - lam_parts.reshape(10, -1, 3) + self._grav_parts,
                "GP": JP @ TL, "Jloc": Jloc, "W": W, "err": err,
-               "rod_dir": np.array([U[3 * i:3 * i + 3, i] for i in range(n_rod)]),
+               "rod_dir": rod_dir,
                "platform_coupling": float(np.max(np.abs(T[self.plat_v]))),
                "v_r": v_r, "a_r": a_r, "Mm": Tm.T @ Mfull @ Tm, "Vg": float(d.potential_energy),
                "p_mom": Mfull @ v_r, "grav": g_tau, "rnea_r": w @ parts_tau}
@@ -624,19 +652,18 @@ class FlexiblePlant:
         DvR = np.zeros((nv, n_rod * nc))
         eps = FD_STEP_RAD
         R0 = pin.rnea(m, d, q, v_r, a_r, fext).copy()
-        for group in self.fd_groups:
-            for c_ in range(nc):
-                idx = [self.rod_coords[i][c_] for i in group]
-                qp = q.copy()
-                qp[idx] += eps
-                dR = (pin.rnea(m, d, qp, v_r, a_r, fext) - R0) / eps
-                vp = v_r.copy()
-                vp[idx] += FD_STEP_V
-                dD = (pin.rnea(m, d, q, vp, a_r, fext) - R0) / FD_STEP_V
-                for i in group:
-                    rows = self.rod_rows[i]
-                    KqR[rows, i * nc + c_] = dR[rows]
-                    DvR[rows, i * nc + c_] = dD[rows]
+        dRs = np.empty((len(self._fd_perturb), nv))
+        dDs = np.empty((len(self._fd_perturb), nv))
+        for k, idx in enumerate(self._fd_perturb):
+            qp = q.copy()
+            qp[idx] += eps
+            dRs[k] = (pin.rnea(m, d, qp, v_r, a_r, fext) - R0) / eps
+            vp = v_r.copy()
+            vp[idx] += FD_STEP_V
+            dDs[k] = (pin.rnea(m, d, q, vp, a_r, fext) - R0) / FD_STEP_V
+        # a perturbation of a group moves its rods' rows only: each rod's column takes its rows of it
+        KqR[self._fd_rows, self._fd_cols] = dRs[self._fd_src, self._fd_rows]
+        DvR[self._fd_rows, self._fd_cols] = dDs[self._fd_src, self._fd_rows]
         DvP = np.zeros((nv, len(self.plat_v)))
         for c_, iv in enumerate(self.plat_v):
             vp = v_r.copy()
@@ -652,13 +679,13 @@ class FlexiblePlant:
         # geometric stiffness of a unit world-fixed force at each rod's platform-side ball (x, y, z): the
         # elastic part of the loop forces (second pass of _solve) acting on the bent rods
         Gq = np.zeros((n_rod, 3, nv, nc))
-        for group in self.fd_groups:
-            for c_ in range(nc):
-                qp = q.copy()
-                qp[[self.rod_coords[i][c_] for i in group]] += eps
-                pin.computeJointJacobians(m, d, qp)
-                for i in group:
-                    Gq[i, :, :, c_] = (pin.getFrameJacobian(m, d, dm.closures[i].ball_frame, LWA)[:3] - Jb0[i]) / eps
+        for k, idx in enumerate(self._fd_perturb):
+            group, c_ = self._fd_group_of[k]
+            qp = q.copy()
+            qp[idx] += eps
+            pin.computeJointJacobians(m, d, qp)
+            Gq[group, :, :, c_] = (np.array([pin.getFrameJacobian(m, d, self._closure_frames[i][0], LWA)[:3]
+                                             for i in self._fd_group_rods[k]]) - Jb0_arr[group]) / eps
         row.update({"KqR": KqR, "DvR": DvR, "DvP": DvP, "Gq": Gq})
         return row
 
