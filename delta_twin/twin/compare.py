@@ -79,6 +79,7 @@ def evaluate_model(cfg: Mapping, measurement: Measurement, progress: Callable | 
         arr = getattr(result, attr)[rows]
         values[name] = arr if col is None else arr[:, col]
     info = {"wall_time_s": result.info.get("wall_time_s"), "n_steps": result.info.get("n_steps"),
+            "n_evaluations": result.info.get("n_evaluations"),
             "effects": result.info.get("effects", {}), "n_stamps": len(t_all)}
     return as_measured(ModelSamples(values, index, info), plant.effects)
 

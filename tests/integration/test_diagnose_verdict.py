@@ -15,7 +15,8 @@ from delta_twin.effects.encoder_offset import OFFSET_PARAMETERS
 from delta_twin.io.measurement import load_measurement
 from delta_twin.testing.synthetic import Noise, config_with, make_measurement, write_bag, write_csv
 from delta_twin.twin.compare import evaluate_model
-from delta_twin.twin.diagnose import diagnose, format_summary, report_markdown, write_outputs
+from delta_twin.twin.diagnose import (EXPENSIVE_RUN_EVALUATIONS, diagnose, format_summary, report_markdown,
+                                      write_outputs)
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, fitted_channels
 from delta_twin.twin.residuals import NOISE_STOP, noise_limit
 
@@ -66,6 +67,10 @@ def test_a_statistically_strong_but_physically_negligible_effect_is_not_selected
     assert d.verdict != "explained"                           # nothing selected: never "explained"
     assert any(n.startswith("payload_mass: not selected, found negligible") for n in d.notes)
     assert "negligible" in d.details()["ranking_notes"]["payload_mass"]["note"]
+    # the cost that decides a refinement's runs is counted, not timed (the same on any machine): a rigid-joint
+    # run evaluates its kinematic analysis once per stamp
+    evaluations = d.details()["ranking_notes"]["payload_mass"]["run_evaluations"]
+    assert 0 < evaluations < EXPENSIVE_RUN_EVALUATIONS and evaluations == len(m.command.t)
 
 
 def test_an_encoder_offset_is_recorded_as_the_model_applies_it(tmp_path):

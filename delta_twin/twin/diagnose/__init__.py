@@ -29,7 +29,7 @@ Each module's docstring gives its part of the method.
 """
 from delta_twin.effects import FitSpec
 from delta_twin.twin.diagnose.diagnosis import Diagnosis, diagnose
-from delta_twin.twin.diagnose.fit import EXPENSIVE_REFINE_RUNS, EXPENSIVE_RUN_S, Candidate
+from delta_twin.twin.diagnose.fit import EXPENSIVE_REFINE_RUNS, EXPENSIVE_RUN_EVALUATIONS, EXPENSIVE_RUN_S, Candidate
 from delta_twin.twin.diagnose.objective import FIT_CHANNELS, LOWPASS_HZ, Objective
 from delta_twin.twin.diagnose.report import (format_summary, overlay_document, plot_ladder, report_markdown,
                                              write_outputs, write_overlay)
@@ -38,7 +38,7 @@ from delta_twin.twin.diagnose.search import VERIFY_MARGIN
 from delta_twin.twin.diagnose.verdict import (EXPLAINED_FALL, EXPLAINED_RATIO, LEVEL_FACTOR, MIN_BIC_DROP,
                                               MIN_EXCESS_FRACTION, NOISE_STOP)
 
-__all__ = ["Candidate", "Diagnosis", "EXPENSIVE_REFINE_RUNS", "EXPENSIVE_RUN_S", "EXPLAINED_FALL", "EXPLAINED_RATIO",
+__all__ = ["Candidate", "Diagnosis", "EXPENSIVE_REFINE_RUNS", "EXPENSIVE_RUN_EVALUATIONS", "EXPENSIVE_RUN_S", "EXPLAINED_FALL", "EXPLAINED_RATIO",
            "FIT_CHANNELS", "FitSpec", "LEVEL_FACTOR", "LOWPASS_HZ", "MIN_BIC_DROP", "MIN_EXCESS_FRACTION",
            "NOISE_STOP", "Objective", "VERIFY_MARGIN", "diagnose", "format_summary", "overlay_document",
            "plot_ladder", "report_markdown", "run_diagnose", "write_outputs", "write_overlay"]

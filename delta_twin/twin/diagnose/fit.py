@@ -13,7 +13,8 @@ What is fitted is what the effect class declares (``delta_twin.effects.FitSpec``
   ``Parameter`` ranges).
 * ``verify``: one run at the fitted values: the true residual after and the criterion.
 * ``refine``: ``scipy.optimize.least_squares`` on real plant runs, at most ``max_runs`` of them
-  (one for an effect whose run takes more than EXPENSIVE_RUN_S = 5 s: clearance), with the
+  (one for an effect whose run evaluates its equations of motion more than EXPENSIVE_RUN_EVALUATIONS =
+  10 000 times: clearance, stretching rods), with the
   Jacobian kept up to date by Broyden rank-one updates (no further difference runs).
 
 Uncertainty: cov = s^2 (J^T J)^-1 with J the (Broyden-updated) weighted Jacobian at the solution
@@ -34,9 +35,20 @@ from delta_twin.twin.diagnose.objective import Objective
 from delta_twin.twin.diagnose.runner import Runner, merge_simulation
 from delta_twin.twin.residuals import NOISE_STOP, noise_limit
 
-#: [s] a candidate whose run takes longer is refined with at most EXPENSIVE_REFINE_RUNS runs
-EXPENSIVE_RUN_S = 5.0
+#: a candidate whose run evaluates its equations of motion more often is refined with at most
+#: EXPENSIVE_REFINE_RUNS runs. CHOSEN: a count, not a wall time, so that a diagnosis does not depend on the
+#: machine or its load; measured on the 0.22 s record at 1 kHz: rigid joints (kinematic) ~200, the linearised
+#: rods 21, rods integrated ~3 700 (axially rigid) and ~18 000 (stretching), clearance 32 000-64 000
+EXPENSIVE_RUN_EVALUATIONS = 10_000
 EXPENSIVE_REFINE_RUNS = 1
+#: [s] what EXPENSIVE_RUN_EVALUATIONS came to on this project's 2-core machine (the rule's earlier form, a wall
+#: time; kept for scripts that read it)
+EXPENSIVE_RUN_S = 5.0
+
+
+def evaluations(model) -> int:
+    """How often a run evaluated its equations of motion (its ModelSamples' info; 0 where not reported)."""
+    return int((getattr(model, "info", None) or {}).get("n_evaluations") or 0)
 
 
 @dataclass
@@ -58,6 +70,7 @@ class Candidate:
     criterion: float = math.inf
     rms_after: dict = field(default_factory=dict)
     run_s: float = 0.0
+    run_evaluations: int = 0           # of the equations of motion, in the costliest of its start/sensitivity runs
     runs: int = 0
     predicted: bool = False
     note: str = ""
@@ -247,6 +260,7 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     y_start = obj.vector(model)
     c.offset = y_start - y0
     c.run_s = dt
+    c.run_evaluations = evaluations(model)
     c.runs = grid_runs + runner.runs - runs0   # plant runs actually made (an effect on the measurement makes none)
     cols = []
     for j, name in enumerate(c.fitted):
@@ -269,6 +283,7 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
         runs0 = runner.runs
         m, dt = runner.run({c.name: c.parameters(u)}, sim, f"{c.name}: sensitivity to {name}")
         c.run_s = max(c.run_s, dt)
+        c.run_evaluations = max(c.run_evaluations, evaluations(m))
         c.runs += runner.runs - runs0
         cols.append((obj.vector(m) - y_start) / h)
     c.J = np.column_stack(cols)
@@ -299,7 +314,7 @@ def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int
     u0 = np.clip(u0, lo, hi)
     sim = merge_simulation([c.spec for c in group])
     chaotic = any(c.spec.chaotic for c in group)
-    if max(c.run_s for c in group) > EXPENSIVE_RUN_S:
+    if max(c.run_evaluations for c in group) > EXPENSIVE_RUN_EVALUATIONS:
         max_runs = min(max_runs, EXPENSIVE_REFINE_RUNS)
     J = np.column_stack([c.J for c in group]) if J is None else J
     Jw = lowpassed_columns(obj, J) if chaotic else J
