@@ -230,7 +230,11 @@ class FitSpec:
     ``fit_try_stated`` ({name: value}: where the model does not state such a part and the effect, fitted
     without it, comes first but leaves a channel above its noise, diagnose tries the effect again with
     the part stated at that value and fitted too, from the first form's fit, and keeps the better form;
-    ``fit_try_stated_simulation``: ``simulation`` overrides for that second form's runs, e.g. a fast analysis).
+    ``fit_try_stated_simulation``: ``simulation`` overrides for that second form's runs, e.g. a fast analysis,
+    and ``fit_try_stated_keep``: the parameters that fast fit gets right, from which that form is fitted again
+    on the effect's own analysis where it leaves a channel above its noise, the others from their start;
+    ``fit_try_stated_polish_from`` ({name: value}: only where the fast fit puts one of these at or above it,
+    e.g. where the stretch is large enough for the fast analysis' error to matter)).
     """
 
     parameters: tuple[str, ...]
@@ -250,6 +254,8 @@ class FitSpec:
     grid_channels: tuple[str, ...] = ()
     try_stated: Mapping[str, float] = field(default_factory=dict)
     try_stated_simulation: Mapping[str, object] = field(default_factory=dict)
+    try_stated_keep: tuple[str, ...] = ()
+    try_stated_polish_from: Mapping[str, float] = field(default_factory=dict)
 
     def step_of(self, name: str) -> float:
         """The relative forward-difference step of parameter name."""
@@ -279,7 +285,10 @@ class FitSpec:
                    grid_fixed={n: float(v) for n, v in (getattr(effect, "fit_grid_fixed", None) or {}).items()},
                    when_stated=tuple(getattr(effect, "fit_when_stated", None) or ()),
                    try_stated={n: float(v) for n, v in (getattr(effect, "fit_try_stated", None) or {}).items()},
-                   try_stated_simulation=dict(getattr(effect, "fit_try_stated_simulation", None) or {}))
+                   try_stated_simulation=dict(getattr(effect, "fit_try_stated_simulation", None) or {}),
+                   try_stated_keep=tuple(getattr(effect, "fit_try_stated_keep", None) or ()),
+                   try_stated_polish_from={n: float(v) for n, v in
+                                           (getattr(effect, "fit_try_stated_polish_from", None) or {}).items()})
 
 
 class Effect(abc.ABC):

@@ -276,6 +276,18 @@ class RodFlexibility(Effect):
     # AXIAL_ASSUMPTION: ~0.1 s a run against 10-25 s integrated here; on the engine's beams 30 % softer the
     # integrated form took 239 s and left as much: torques 74-85 % down against 82-87 %, r_P 66 % against 73 %)
     fit_try_stated_simulation = {"analysis": "linearised"}
+    # CHOSEN: that condensed stretch leaves out the stretch's coupling into the rods' ringing (and their axial
+    # modes), so the fit bends the damping to make up for it (0.0047 against the beams' 0.011) and lands the
+    # axial scale 35 % low; where it leaves a channel above its noise, the form is fitted again on the full
+    # (integrated) model from its compliances and the start damping: on the engine's beams 30 % softer, two
+    # Gauss-Newton steps there gave stiffness 0.701, axial 0.73 (truth 0.7 for both), every channel explained
+    # (search.polish_stated_form; ~160 s here, against ~7 s for the condensed form alone)
+    fit_try_stated_keep = ("compliance_scale", "axial_compliance_scale")
+    # CHOSEN: only where the condensed fit finds the rods stretching at least half as much as stated: the condensed
+    # form's error grows with the stretch (at c_a = 1 the torques 12-27 N m off), while rods that stretch ten times
+    # less (the probe of test_independent_engine_beams.py) are left nearly as well by it, and their integrated
+    # runs cost several times more (axial modes sqrt(10) higher: a refit there ran past 20 minutes)
+    fit_try_stated_polish_from = {"axial_compliance_scale": 0.5}
     # CHOSEN: the grid (below) runs with axially rigid rods, on the linearised path: the rods' stretching as
     # stated shifts their ringing by < 1 % (S2, the torque deviations' spectral peaks: 34.05 / 30.0 / 33.5 Hz
     # axially rigid, 33.89 / 30.0 / 33.19 Hz with c_a = 1), well inside the +-7 % valley the grid has to find,

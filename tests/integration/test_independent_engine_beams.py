@@ -17,8 +17,9 @@ What holds, and is asserted here:
   torques (our own plant: 3-12 N m between c_a = 0 and 1); the axial scale fitted to the engine's P by
   one sensitivity run: 0.994 for its beams as stated, 0.094 for beams 10 x stiffer axially (0.1);
 * diagnose (rigid model, flexibility among the candidates) names flexibility and fits the rods'
-  stiffness within a few per cent, from a bag and from a CSV; the residual it leaves is the stretch:
-  r_P's is the quasi-static stretch estimate, the verdict "unexplained" naming r_P; on the engine
+  stiffness within a few per cent, from a bag and from a CSV; the residual that leaves is the stretch (r_P's
+  is the quasi-static stretch estimate), so it tries the rods stretching as stated, first on the condensed
+  linearised path, then on the integrated model: both stiffnesses within 6 %, every channel explained; on the engine
   with its stretching stiffened tenfold the same diagnosis explains the torques and r_P (at most the
   platform's acceleration, with a tenth of the stretching left, stands out still), stiffness and
   damping ratio within 20 %;
@@ -190,24 +191,26 @@ def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_tries_them_st
         cfg, engine, tmp_path_factory, form):
     """Rods 30 % softer than stated, beams that stretch, a model whose rods do not: flexibility named, its
     stiffness fitted; r_P left above its noise, so flexibility is tried again with the rods stretching as
-    stated (``fit_try_stated``: the stretch condensed on the linearised path) and kept so. Of the torque
-    residual that removes 74-85 % (axially rigid: 65 %), of r_P's 66 % (axially rigid: none; the rest was
-    the rods' quasi-static stretch). The verdict stays "unexplained", naming r_P: the condensed stretch
-    leaves out its coupling into the rods' ringing, and the axial scale lands 35 % low (0.92 of 1.43)."""
+    stated (``fit_try_stated``: the stretch condensed on the linearised path, which lands the axial scale 35 %
+    low and the damping 2x low) and kept so; that form leaves r_P above its noise still, so it is fitted again
+    on the integrated model (``search.polish_stated_form``) from its compliances and the start damping. Measured
+    2026-12-20: bending stiffness 0.701, axial 0.739 (bag) / 0.740 (CSV) for 0.7 and 0.7, the torque residual
+    down 96 %, every channel explained (r_P at 1.0-1.2 x its floor), 76-80 plant runs, 4-5 minutes here."""
     files = _recording(engine, tmp_path_factory, SOFT, 301)
     m = load_measurement(files[form])
     d = diagnose(m, cfg, candidates=CANDIDATES, run_cache=RUNS)
+    print(f"\nbeams, axially rigid model ({form}): {d.selected_parameters.get('flexibility')}, verdict {d.verdict}, "
+          f"{d.runs} runs, {d.wall_time_s:.0f} s")
     assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
-    assert "then with it" in d.ranking[0].note                          # the second form, kept
+    note = d.ranking[0].note
+    assert "then with it" in note and "fitted again on its full analysis" in note and note.endswith("kept"), note
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.05)
-    assert 0.5 < fitted["axial_compliance_scale"] < 1 / SOFT.rod_stiffness_scale
-    for ch in TORQUES:       # most of the torque residual explained, not all of it
-        assert d.residual_rms_final[ch] < 0.3 * d.residual_rms_before[ch], ch
-        assert d.residual_rms_final[ch] > 3 * d.noise_floor[ch], ch
-    assert d.residual_rms_final["r_P"] < 0.45 * d.residual_rms_before["r_P"]
-    assert d.verdict == "unexplained"
-    assert not d.standing_out["r_P.z"]["explained"]
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
+    for ch in TORQUES:
+        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+    assert d.verdict == "explained", d.standing_out
+    assert all(d.standing_out[f"r_P.{x}"]["explained"] for x in "xyz")
 
 
 @pytest.mark.slow
@@ -249,7 +252,8 @@ def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_str
     assert d.selected == ["flexibility"] and d.verdict == "explained"
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.02)        # 0.701
-    # 0.777: 11 % stiff (the refinement gets one run: an integrated run takes more than EXPENSIVE_RUN_S; with
+    # 0.777: 11 % stiff (the refinement gets one run: an integrated run of stretching rods evaluates
+    # its equations more than EXPENSIVE_RUN_EVALUATIONS times; with
     # more, 0.749); the statistical 1-sigma below (0.3 %) does not cover the two rod models' difference
     assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
     assert all(block["explained"] for block in d.standing_out.values()), d.standing_out

@@ -2,6 +2,8 @@
 the per-parameter settings an effect declares (FitSpec)."""
 import math
 
+import numpy as np
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -75,3 +77,23 @@ def test_a_second_form_starts_from_the_first_fit_with_the_stated_part_scaled_by_
     assert second.scale[:-1] == pytest.approx(first.scale * 1.3)
     assert second.scale[-1] == extra["axial_compliance_scale"]
     assert first.params["axial_compliance_scale"] == 0.0      # the first form's own parameters untouched
+
+
+def test_a_second_form_fitted_again_on_its_full_analysis_restarts_what_the_fast_fit_bends(reference_cfg):
+    """search.restart_values: the fast (condensed) fit's compliances are kept, the damping it bent to make up for
+    what it leaves out restarts from the first form's start value."""
+    from delta_twin.twin.diagnose.search import candidate_at, make_candidate, restart_values
+
+    cls = effect_class("flexibility")
+    first = make_candidate("flexibility", cls, reference_cfg, [])
+    first.theta = first.theta0.copy()                         # the first form's fit, at its start
+    spec = FitSpec.of(cls)
+    assert spec.try_stated_keep == ("compliance_scale", "axial_compliance_scale")
+    second = candidate_at("flexibility", cls, first.spec, {**first.parameters(), **spec.try_stated},
+                          first.fitted + tuple(spec.try_stated))
+    second.theta = second.theta0 * np.array([1.4 if n != "damping_ratio" else 0.4 for n in second.fitted])
+    values = restart_values(first, second)
+    fitted = second.parameters()
+    assert values["compliance_scale"] == fitted["compliance_scale"] == pytest.approx(1.4 * first.params["compliance_scale"])
+    assert values["axial_compliance_scale"] == pytest.approx(1.4 * spec.try_stated["axial_compliance_scale"])
+    assert values["damping_ratio"] == first.params["damping_ratio"] != fitted["damping_ratio"]

@@ -10,6 +10,8 @@
    *Second form* (``try_stated_forms``): where the best candidate leaves a part off that the model
    does not state (``FitSpec.try_stated``: the rods' stretching) and a channel above its noise, it is
    fitted once more with that part stated and fitted too, from the first fit; the better form is kept.
+   Where that form ran on a fast analysis (``FitSpec.try_stated_simulation``), it is fitted again on the
+   effect's own (``polish_stated_form``), from the parameters ``FitSpec.try_stated_keep`` names.
 3. *Greedy selection.* After the first effect, each remaining candidate is added in the
    linearisation (its sensitivities from step 1, the selected effects' parameters free too:
    no runs); the best prediction, if significant, is verified with a real run and refined
@@ -42,6 +44,12 @@ from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, exces
 
 #: a candidate predicted more than this behind the best is not verified with a run
 VERIFY_MARGIN = 50.0
+#: CHOSEN: at most this many Gauss-Newton steps (fresh sensitivities each) of a second form fitted again on its
+#: full analysis (``polish_stated_form``), stopping when one lowers the criterion by less than MIN_BIC_DROP. On
+#: the independent engine's beams 30 % softer (tests/integration/test_independent_engine_beams.py) the criterion
+#: fell 7999 -> 5885 -> 3040 -> 3002 -> 3000 from a bag (stopped after 4) and 4343 -> 4054 -> 3517 -> 2154 ->
+#: 1969 -> 1948 from a CSV (5): two steps left the CSV's r_P at 1.8 x its floor, the axial scale 24 % low
+POLISH_MAX_PASSES = 5
 
 
 def make_candidate(n: str, cls, cfg: Mapping, notes: list[str]) -> Candidate | None:
@@ -151,6 +159,7 @@ def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, o
     if c2.criterion < c.criterion - MIN_BIC_DROP:
         c2.note = (f"fitted without {', '.join(extra)} first (criterion {c.criterion:.1f}), then with it "
                    f"(from {stated}: {c2.criterion:.1f}), kept")
+        c2 = polish_stated_form(c, c2, library, runner, obj, y0, refine_runs, rms_of)
         notes.append(f"{c.name}: {c2.note}")
         cands = [c2] + cands[1:]
     else:
@@ -158,6 +167,60 @@ def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, o
         notes.append(f"{c.name}: tried with {stated} (criterion {c2.criterion:.1f} against {c.criterion:.1f}); "
                      "kept without")
     return sorted(cands, key=lambda x: x.criterion)
+
+
+def restart_values(c: Candidate, c2: Candidate) -> dict:
+    """Where ``polish_stated_form`` starts: the second form's fitted values of the parameters its effect's
+    ``try_stated_keep`` names, the other fitted ones at the first form's start values."""
+    keep = c.spec.try_stated_keep
+    return {**c2.parameters(), **{n: c.params[n] for n in c2.fitted if n not in keep and n in c.params}}
+
+
+def polish_stated_form(c: Candidate, c2: Candidate, library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
+                       refine_runs: int, rms_of: Callable[[np.ndarray], dict]) -> Candidate:
+    """The second form, fitted on a fast analysis (``try_stated_simulation``), fitted again on the effect's own
+    where it declares ``try_stated_keep`` and leaves a channel above its noise (and, where it declares
+    ``try_stated_polish_from``, puts one of those parameters at or above its value): from the fast fit's values of
+    those parameters and the other fitted ones' start values (the fast form bends these to make up for what it
+    leaves out: the rods' damping, for the stretch's coupling into their ringing), Gauss-Newton steps
+    (sensitivities at each) while they lower the criterion by MIN_BIC_DROP (at most POLISH_MAX_PASSES), then
+    ``refine``. Kept if its criterion is lower, with a note."""
+    keep = c.spec.try_stated_keep
+    if not keep or not c.spec.try_stated_simulation or at_noise_floor(obj, c2.residual):
+        return c2
+    fast = c2.parameters()
+    if c.spec.try_stated_polish_from and not any(float(fast[n]) >= v for n, v in c.spec.try_stated_polish_from.items()
+                                                  if n in fast):
+        return c2
+    values = restart_values(c, c2)
+    spec = replace(c.spec, grid={})
+    runs = 0
+    try:
+        best = None
+        for _ in range(POLISH_MAX_PASSES):
+            c3 = candidate_at(c.name, library[c.name], spec, values, c2.fitted)
+            linearise(c3, runner, obj, y0)
+            c3.theta = linear_step(obj.data - y0 - c3.offset, c3.J, c3.theta0, c3.bounds)
+            verify(c3, runner, obj)
+            runs += c3.runs
+            if best is not None and c3.criterion > best.criterion - MIN_BIC_DROP:
+                c3 = best if best.criterion < c3.criterion else c3
+                break
+            best, values = c3, c3.parameters()
+        before = c3.runs
+        refine([c3], runner, obj, refine_runs)
+        runs += c3.runs - before
+    except DeltaTwinError as exc:
+        c2.note += f"; on its full analysis its plant run failed ({exc}): the fast form kept"
+        return c2
+    c3.runs = runs + c2.runs
+    c3.rms_after = rms_of(c3.residual)
+    if c3.criterion < c2.criterion:
+        c3.note = f"{c2.note}; fitted again on its full analysis (criterion {c3.criterion:.1f}), kept"
+        return c3
+    c2.note += f"; fitted again on its full analysis (criterion {c3.criterion:.1f}), the fast form kept"
+    c2.runs += runs
+    return c2
 
 
 def next_effect(cands, selected, sel_params, current_res, runner, obj, refine_runs):
