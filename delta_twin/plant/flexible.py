@@ -504,14 +504,13 @@ class FlexiblePlant:
         # the finite differences' perturbations: per group (its rods on different arms) and coordinate, the
         # coordinates moved at once; each rod's column of KqR/DvR takes its rows (rod_rows) of that perturbation
         nc = len(self.rod_coords[0])
-        self._fd_perturb, self._fd_group_of, self._fd_group_rods = [], [], []
+        self._fd_perturb, self._fd_group_of = [], []
         fd_rows, fd_cols, fd_src = [], [], []
         for group in self.fd_groups:
             for c_ in range(nc):
                 k = len(self._fd_perturb)
                 self._fd_perturb.append(np.array([self.rod_coords[i][c_] for i in group]))
                 self._fd_group_of.append((np.array(group), c_))
-                self._fd_group_rods.append(list(group))
                 for i in group:
                     rows = self.rod_rows[i]
                     fd_rows.append(rows)
@@ -654,9 +653,11 @@ class FlexiblePlant:
         R0 = pin.rnea(m, d, q, v_r, a_r, fext).copy()
         dRs = np.empty((len(self._fd_perturb), nv))
         dDs = np.empty((len(self._fd_perturb), nv))
+        qps = []                                        # the perturbed configurations (the Gq loop below too)
         for k, idx in enumerate(self._fd_perturb):
             qp = q.copy()
             qp[idx] += eps
+            qps.append(qp)
             dRs[k] = (pin.rnea(m, d, qp, v_r, a_r, fext) - R0) / eps
             vp = v_r.copy()
             vp[idx] += FD_STEP_V
@@ -679,13 +680,10 @@ class FlexiblePlant:
         # geometric stiffness of a unit world-fixed force at each rod's platform-side ball (x, y, z): the
         # elastic part of the loop forces (second pass of _solve) acting on the bent rods
         Gq = np.zeros((n_rod, 3, nv, nc))
-        for k, idx in enumerate(self._fd_perturb):
-            group, c_ = self._fd_group_of[k]
-            qp = q.copy()
-            qp[idx] += eps
+        for (group, c_), qp in zip(self._fd_group_of, qps):
             pin.computeJointJacobians(m, d, qp)
             Gq[group, :, :, c_] = (np.array([pin.getFrameJacobian(m, d, self._closure_frames[i][0], LWA)[:3]
-                                             for i in self._fd_group_rods[k]]) - Jb0_arr[group]) / eps
+                                             for i in group]) - Jb0_arr[group]) / eps
         row.update({"KqR": KqR, "DvR": DvR, "DvP": DvP, "Gq": Gq})
         return row
 

@@ -132,6 +132,13 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
     return cands
 
 
+def gauss_newton_step(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
+    """From c's start: its sensitivities (``linearise``), the bounded linear step, one run there (``verify``)."""
+    linearise(c, runner, obj, y0)
+    c.theta = linear_step(obj.data - y0 - c.offset, c.J, c.theta0, c.bounds)
+    verify(c, runner, obj)
+
+
 def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
                      refine_runs: int, rms_of: Callable[[np.ndarray], dict], notes: list[str]) -> list[Candidate]:
     """The best candidate again with the parts of it the model leaves off (``FitSpec.try_stated``) stated and
@@ -147,9 +154,7 @@ def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, o
                       {**c.parameters(), **extra}, c.fitted + tuple(extra))
     stated = ", ".join(f"{p} = {v:g}" for p, v in extra.items())
     try:
-        linearise(c2, runner, obj, y0)
-        c2.theta = linear_step(obj.data - y0 - c2.offset, c2.J, c2.theta0, c2.bounds)
-        verify(c2, runner, obj)
+        gauss_newton_step(c2, runner, obj, y0)
         refine([c2], runner, obj, refine_runs)
     except DeltaTwinError as exc:
         notes.append(f"{c.name}: tried with {stated}: its plant run failed ({exc}); kept without")
@@ -199,9 +204,7 @@ def polish_stated_form(c: Candidate, c2: Candidate, library: Mapping, runner: Ru
         best = None
         for _ in range(POLISH_MAX_PASSES):
             c3 = candidate_at(c.name, library[c.name], spec, values, c2.fitted)
-            linearise(c3, runner, obj, y0)
-            c3.theta = linear_step(obj.data - y0 - c3.offset, c3.J, c3.theta0, c3.bounds)
-            verify(c3, runner, obj)
+            gauss_newton_step(c3, runner, obj, y0)
             runs += c3.runs
             if best is not None and c3.criterion > best.criterion - MIN_BIC_DROP:
                 c3 = best if best.criterion < c3.criterion else c3
