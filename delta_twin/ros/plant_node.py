@@ -39,9 +39,9 @@ Following measured angles (no recorded command): ``angles_topic`` (default '': o
 ``/measured/joint_states``) makes the twin take each measured motor-angle sample as its command as it
 arrives (delta_twin.twin.follow: rates and accelerations from a local fit from 40 ms before to 10 ms
 after each sample, so the twin runs 10 ms behind), solved at once by the kinematic analysis (a rigid model) and
-published on the measured sample's own stamp (not drawn: markers there slowed the following, issue 11).
-A motion ends after ``follow_quiet_s`` without a
-sample (its last 10 ms are then solved), or where the stamps jump back (a replay starts over).
+published on the measured sample's own stamp (not drawn: markers there slowed the following, issue 11);
+what arrived is solved together, at most every ``follow_batch_s`` (5 ms). A motion ends after
+``follow_quiet_s`` without a sample (its last 10 ms are then solved), or where the stamps jump back (a replay starts over).
 
 Learning live, from the next motion on (a run already going keeps its model):
 
@@ -68,6 +68,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -84,7 +85,7 @@ from delta_twin.io.config import load_config
 from delta_twin.core.errors import DeltaTwinError
 from delta_twin.plant.ahead import PlantProcess, flag_drawn
 from delta_twin.plant.loop import Plant
-from delta_twin.twin.follow import AngleFollower
+from delta_twin.twin.follow import FOLLOW_BATCH_S, AngleFollower
 from delta_twin.core import contract
 from delta_twin.core.drawing import DEFAULT_DEFORMATION_SCALE, DEFAULT_MARKER_RATE_HZ, RobotPose, robot_markers
 from delta_twin.core.kinematics import DeltaKinematics
@@ -145,6 +146,9 @@ class PlantNode(Node):
                          "as they arrive (no recorded command); '' = off")
         self.follow_quiet_s = declare(self, "follow_quiet_s", 0.2, "a followed motion ends after this long "
                                       "without a sample [s] (wall clock)", minimum=1e-3)
+        self.follow_batch_s = declare(self, "follow_batch_s", FOLLOW_BATCH_S, "solve the followed samples at "
+                                      "most this often [s] (wall clock): what arrived meanwhile at once",
+                                      minimum=0.0)
 
         self.prefix = prefix
         self._cfg_lock = threading.Lock()
@@ -331,8 +335,15 @@ class PlantNode(Node):
         self._follow_wake.set()
 
     def _follow_loop(self) -> None:
+        last = -np.inf
         while not self._follow_stop.is_set():
             self._follow_wake.wait(0.05)
+            # a solve costs ~1 ms of the process however few samples it takes: solving each as it came
+            # would keep this thread (and the GIL) busy all the time on a slow machine
+            wait = last + self.follow_batch_s - time.monotonic()
+            if wait > 0 and self._follow_stop.wait(wait):
+                return
+            last = time.monotonic()
             self._follow_wake.clear()
             with self._follow_lock:
                 queued, self._follow_queue = self._follow_queue, []

@@ -38,6 +38,11 @@ DEGREE = 5
 WINDOW_AHEAD_S = 0.01
 #: CHOSEN: 40 ms behind (waits for nothing); shorter lets more of the encoder's quantisation in
 WINDOW_BEHIND_S = 0.04
+#: CHOSEN: live, the samples that arrived are solved together at most every FOLLOW_BATCH_S [s] (wall clock).
+#: A kinematic solve costs ~1 ms here however few samples it takes, so solving whatever came as soon as
+#: the last solve ended kept the follower busy all the time at 1 kHz (a batch of ~2 samples per solve) and
+#: behind the robot on a loaded 2-core machine; 5 ms batches cost at most 5 ms more lag
+FOLLOW_BATCH_S = 0.005
 
 
 def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, behind_s: float, ahead_s: float,
@@ -54,6 +59,45 @@ def local_derivatives(t: np.ndarray, q: np.ndarray, i: int, behind_s: float, ahe
     dq = coef[1] / scale if deg >= 1 else zero
     ddq = 2.0 * coef[2] / scale**2 if deg >= 2 else zero
     return coef[0], dq, ddq
+
+
+def local_derivatives_many(t: np.ndarray, q: np.ndarray, indices, behind_s: float, ahead_s: float,
+                           degree: int = DEGREE):
+    """``local_derivatives`` at each sample of ``indices`` at once: q, dq/dt, d2q/dt2, each (len(indices), 3).
+
+    The same least-squares fits, stacked: each sample's window as rows of one (n_samples, n_window, degree + 1)
+    Vandermonde array with the rows outside its window zeroed (a zero row leaves a least-squares solution
+    as it is), solved by one batched QR. Live, one fit per sample cost ~0.1 ms of Python and LAPACK
+    overhead, a tenth of the 1 ms between samples at 1 kHz; stacked, a few microseconds each. A sample
+    whose window holds too few samples for the full degree (the first of a motion) is fitted alone."""
+    indices = np.asarray(indices, dtype=int)
+    t, q = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
+    out = np.empty((3, len(indices), q.shape[1]))
+    if len(indices) == 0:
+        return out[0], out[1], out[2]
+    lo = np.searchsorted(t, t[indices] - behind_s - 1e-12, side="left")
+    hi = np.searchsorted(t, t[indices] + ahead_s + 1e-12, side="right")
+    full = hi - lo >= degree + 1
+    for j in np.flatnonzero(~full):
+        out[:, j] = local_derivatives(t, q, int(indices[j]), behind_s, ahead_s, degree)
+    if np.any(full):
+        idx, lo, hi = indices[full], lo[full], hi[full]
+        width = int(np.max(hi - lo))
+        rows = np.minimum(lo[:, None] + np.arange(width), len(t) - 1)       # (n, width) sample indices
+        inside = np.arange(width) < (hi - lo)[:, None]
+        tau = np.where(inside, t[rows] - t[idx][:, None], 0.0)
+        scale = np.maximum(np.max(np.abs(tau), axis=1), 1e-12)              # conditioning: fit in tau / scale
+        x = tau / scale[:, None]
+        V = np.empty(x.shape + (degree + 1,))
+        V[..., 0] = inside                                                  # zero rows outside the window
+        for k in range(1, degree + 1):
+            np.multiply(V[..., k - 1], x, out=V[..., k])
+        Q, R = np.linalg.qr(V)
+        coef = np.linalg.solve(R, np.swapaxes(Q, 1, 2) @ (q[rows] * V[..., :1]))
+        out[0, full] = coef[:, 0]
+        out[1, full] = coef[:, 1] / scale[:, None]
+        out[2, full] = 2.0 * coef[:, 2] / scale[:, None] ** 2
+    return out[0], out[1], out[2]
 
 
 class AngleFollower:
@@ -98,8 +142,7 @@ class AngleFollower:
         if upto <= self.solved:
             return []
         t, q = np.array(self.t), np.array(self.q)
-        est = [local_derivatives(t, q, i, self.behind_s, self.ahead_s) for i in range(self.solved, upto)]
-        qs, dqs, ddqs = (np.array([e[k] for e in est]) for k in range(3))
+        qs, dqs, ddqs = local_derivatives_many(t, q, np.arange(self.solved, upto), self.behind_s, self.ahead_s)
         rows = self.plant.rows_at(t[self.solved:upto], qs, dqs, ddqs)
         # keep only what the next windows reach back to: a long recording costs the same per sample
         keep = int(np.searchsorted(t, t[upto] - self.behind_s - 1e-12, side="left")) if upto < len(t) else upto

@@ -52,3 +52,23 @@ def test_stamps_out_of_order_and_integrated_models_are_refused():
         f.push(0.0, np.zeros(3))
     with pytest.raises(SimulationError, match="needs the kinematic analysis"):
         AngleFollower(Plant.from_config(scenario_config("S3")))
+
+
+def test_the_stacked_local_fits_are_the_fits_one_by_one():
+    """local_derivatives_many (one batched QR for every sample of a solve) against local_derivatives (one
+    least-squares fit per sample) on jittered stamps with noisy angles, a window at a motion's start too
+    short for the full degree (fitted alone) and batches of 1 to the whole record."""
+    from delta_twin.twin.follow import local_derivatives, local_derivatives_many
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.6e-3, 1.4e-3, 300))                     # jittered 1 kHz stamps [s]
+    q = np.stack([np.sin(5 * t), np.cos(3 * t), t ** 2], axis=1) + rng.normal(0, 1e-5, (300, 3))
+    cases = [(t, q, np.arange(0, 300)), (t, q, np.arange(0, 3)), (t, q, np.array([150])),
+             (t, q, np.arange(290, 300)), (t[:4], q[:4], np.arange(4))]      # the last: 4 samples, degree 3
+    for t, q, indices in cases:
+        stacked = local_derivatives_many(t, q, indices, WINDOW_BEHIND_S, WINDOW_AHEAD_S)
+        single = [np.array([local_derivatives(t, q, int(i), WINDOW_BEHIND_S, WINDOW_AHEAD_S)[k] for i in indices])
+                  for k in range(3)]
+        for k, (a, b) in enumerate(zip(stacked, single)):
+            assert a.shape == (len(indices), 3)
+            assert np.allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(b).max())), k
+    assert all(x.shape == (0, 3) for x in local_derivatives_many(t, q, [], WINDOW_BEHIND_S, WINDOW_AHEAD_S))

@@ -61,6 +61,9 @@ FLEXIBLE_MAX_LAG_S = 0.500
 #: median, 28-61 ms largest in 12 runs; in two clean-clone CI runs 42-44 ms median and 62-75 ms largest,
 #: the twin falling behind as the machine slowed, not a stall. A follower that cannot keep pace at all falls
 #: behind without bound and exceeds it; the 50 ms for every sample is issue 11's, open on this machine.
+#: On 2026-12-21, with the local fits stacked and the samples solved in batches (twin.follow.FOLLOW_BATCH_S):
+#: median 17-23 ms, largest 26-33 ms in 5 runs alone (before, the same hour: 23-57 and 58-82 ms); with a
+#: busy loop on one of the two cores beside it, 26-73 and 40-95 ms.
 FOLLOW_MAX_LAG_S = 0.100
 
 
