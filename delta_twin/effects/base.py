@@ -223,7 +223,10 @@ class FitSpec:
     best grid value's neighbours, in log scale, for a valley narrower than a grid affordable in runs),
     ``fit_grid_channels`` (the grid runs only when one of these channels' low-passed residual on
     the nominal model stands out of its noise: an effect that must show there is absent otherwise,
-    and a whole-library diagnosis does not pay for its grid), ``fit_grid_fixed``
+    and a whole-library diagnosis does not pay for its grid), ``fit_screen_channels`` (the same test for
+    the whole candidate: where none of these channels stands out of its noise on the nominal model, low-passed
+    for a chaotic effect, the candidate is ruled out before any run; where none is measured, it is tried),
+    ``fit_grid_fixed``
     ({name: value} those parameters keep in the grid's runs, e.g. a part of the effect that moves the
     grid's minima little and would make each run slow) and ``fit_when_stated`` (names fitted only where
     their start value is nonzero: a part of the effect that is off unless the model states it), with
@@ -252,6 +255,7 @@ class FitSpec:
     rel_steps: Mapping[str, float] = field(default_factory=dict)
     grid_refine: Mapping[str, int] = field(default_factory=dict)
     grid_channels: tuple[str, ...] = ()
+    screen_channels: tuple[str, ...] = ()
     try_stated: Mapping[str, float] = field(default_factory=dict)
     try_stated_simulation: Mapping[str, object] = field(default_factory=dict)
     try_stated_keep: tuple[str, ...] = ()
@@ -282,6 +286,7 @@ class FitSpec:
                    rel_steps=steps,
                    grid_refine={n: int(k) for n, k in (getattr(effect, "fit_grid_refine", None) or {}).items()},
                    grid_channels=tuple(getattr(effect, "fit_grid_channels", None) or ()),
+                   screen_channels=tuple(getattr(effect, "fit_screen_channels", None) or ()),
                    grid_fixed={n: float(v) for n, v in (getattr(effect, "fit_grid_fixed", None) or {}).items()},
                    when_stated=tuple(getattr(effect, "fit_when_stated", None) or ()),
                    try_stated={n: float(v) for n, v in (getattr(effect, "fit_try_stated", None) or {}).items()},

@@ -71,6 +71,12 @@ class SphericalJointClearance(Effect):
     fit_grid = {"preload_N": (0.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0)}
     fit_grid_refine = {"preload_N": 4}
     fit_grid_channels = ("r_P",)
+    # the whole candidate too (no run at all) where the low-passed tool point is within its noise: balls on their
+    # walls offset P by the order of the gap, and the smallest gap worth reporting (fit_significant, 10 um) puts
+    # the low-passed r_P at 3.4-4.7 times the limit it is judged against (measured on our plant, the synthetic
+    # noise, seed 77: rattling 3.6 / 3.7 / 4.3 on x / y / z, with a 1 kN preload 3.5 / 4.7 / 3.4). A start run
+    # costs ~45 000 evaluations: most of a whole-library diagnosis of another effect (friction: 31 s -> 13 s)
+    fit_screen_channels = ("r_P",)
     fit_rel_step = {"preload_N": 0.05}
     fit_null = {"clearance_m": 0.0}
     fit_simulation = {"rtol": 1e-4, "atol": 1e-7}

@@ -137,3 +137,49 @@ def test_the_nominal_robot_is_nominal_over_the_whole_library(tmp_path):
     d = diagnose(m, config_with(), run_cache=RUNS)
     assert {c.name for c in d.ranking} >= set(LIBRARY) | {"clearance", "flexibility"}
     assert d.selected == [] and d.verdict == "nominal" and d.standing_out == {}
+
+
+@pytest.mark.parametrize("seed, drive, gain", [(21, 0, 0.992), (23, 2, 0.99)])
+def test_an_effect_fitted_to_a_cause_in_no_library_is_not_selected(tmp_path, seed, drive, gain):
+    """One drive's torque constant off (its measured torque gain x the true one): in no library. The best
+    candidate, a payload error, would lower that drive's residual by raising the others' from their noise
+    floor to 5-11 x it (measured on these seeds): a cause the robot has leaves the channels it does not act
+    on as they were (verdict.HARM_RATIO), so it is not selected; nothing is, and the verdict is
+    "unexplained", naming that drive's torque alone."""
+    synth = make_measurement(config_with(), seed=seed)
+    synth.tau[:, drive] *= gain
+    m = load_measurement(write_bag(tmp_path / "gain", synth))
+    d = diagnose(m, config_with(), candidates=LIBRARY, run_cache=RUNS)
+    assert d.selected == [] and d.verdict == "unexplained"
+    assert [k for k, b in d.standing_out.items() if not b["explained"]] == [TORQUES[drive]]
+    rejected = [c for c in d.ranking if "not selected: its fit takes" in c.note]
+    assert rejected and rejected[0].name == "payload_mass"
+    assert any(n.startswith("payload_mass: not selected: with it") for n in d.notes)
+
+
+def test_clearance_is_ruled_out_without_a_run_where_the_tool_point_shows_nothing(tmp_path):
+    """Friction hidden, the tool point within its noise (the motion is prescribed): clearance, which shows first
+    as an offset of P of the order of its gap, is ruled out before any run (its start run alone costs ~45 000
+    evaluations of the equations of motion); friction is found as before. Where the tool point is not measured
+    the screen cannot judge, and the candidate would be tried (stands_out: None)."""
+    from delta_twin.twin.compare import residuals
+    from delta_twin.twin.diagnose.fit import stands_out
+    from delta_twin.twin.diagnose.objective import Objective
+    from delta_twin.twin.diagnose.runner import Runner
+
+    m, _ = measure(tmp_path, {"friction": {}}, seed=31)
+    d = diagnose(m, config_with(), candidates=["friction", "clearance"], run_cache=RUNS)
+    assert d.selected == ["friction"] and d.verdict == "explained"
+    clearance = next(c for c in d.ranking if c.name == "clearance")
+    assert clearance.runs == 0 and clearance.screened and clearance.note.startswith("ruled out before any run")
+    assert clearance.values[clearance.fitted.index("clearance_m")] == 0.0     # reported at its null, not selected
+    synth = make_measurement(config_with(), seed=32, tracker_rate_hz=None)
+    joints_only = load_measurement(write_bag(tmp_path / "joints_only", synth))
+    runner = Runner(config_with(), joints_only, None, None)
+    base, _ = runner.run({}, None, "nominal model")
+    res0 = residuals(joints_only, base, windows=False)
+    noise = {n: ({ax: c.axis_noise_floor[ax] for ax in "xyz"} if c.is_vector else {"value": c.noise_floor})
+             for n, c in res0.items()}
+    obj = Objective(joints_only, base, noise)
+    assert stands_out(("r_P",), obj, obj.data - obj.vector(base)) is None
+    assert stands_out(("TA",), obj, obj.data - obj.vector(base), lowpassed=False) is False

@@ -64,6 +64,7 @@ CASES = {
                          {"friction", "motor_viscous_friction"}),
     # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
+    "torque_gain_A": (Effects(torque_gain=(0.992, 1.0, 1.0)), OTHER_MOTION, 117, 0.0, None),
 }
 
 
@@ -191,13 +192,17 @@ def test_diagnose_names_the_hidden_effects_of_the_independent_engine(cfg, record
 
 @pytest.mark.slow
 @pytest.mark.parametrize("form", ["bag", "csv"])
-def test_an_effect_in_no_library_is_unexplained_naming_its_channel(cfg, recordings, form):
-    """A torque-constant error on drive B: nothing of the library explains it; the verdict names TB."""
-    d = diagnose(load_measurement(recordings("torque_gain_B")[form]), cfg, candidates=CANDIDATES, run_cache=RUNS)
+@pytest.mark.parametrize("name, channel", [("torque_gain_B", "TB"), ("torque_gain_A", "TA")])
+def test_an_effect_in_no_library_is_unexplained_naming_its_channel(cfg, recordings, form, name, channel):
+    """A torque-constant error on one drive (B 0.4 % high; A 0.8 % low, on the other motion): nothing of the
+    library explains it; nothing is selected and the verdict names that drive's torque. (On A a payload error of
+    -56 g halved TA's residual by raising TB's from its floor to 4.2 x it: not selected, verdict.HARM_RATIO.)"""
+    d = diagnose(load_measurement(recordings(name)[form]), cfg, candidates=CANDIDATES, run_cache=RUNS)
     assert d.verdict == "unexplained"
+    assert d.selected == [], (d.selected, d.notes)
     unexplained = [k for k, v in d.standing_out.items() if not v["explained"]]
-    assert unexplained == ["TB"], d.standing_out
-    assert d.standing_out["TB"]["ratio_before"] > 3
+    assert unexplained == [channel], d.standing_out
+    assert d.standing_out[channel]["ratio_before"] > 3
 
 
 @pytest.mark.slow

@@ -73,6 +73,7 @@ class Candidate:
     run_evaluations: int = 0           # of the equations of motion, in the costliest of its start/sensitivity runs
     runs: int = 0
     predicted: bool = False
+    screened: bool = False             # ruled out before any run (screened_out): criterion that of the nominal model
     note: str = ""
 
     def parameters(self, u=None) -> dict:
@@ -153,16 +154,36 @@ def effects_of(group: Sequence[Candidate], thetas: Sequence[np.ndarray]) -> dict
     return {c.name: c.parameters(th) for c, th in zip(group, thetas)}
 
 
+def stands_out(channels: Sequence[str], obj: Objective, r_base: np.ndarray, lowpassed: bool = True) -> bool | None:
+    """Whether one of ``channels`` stands out of its noise (NOISE_STOP, ``noise_limit``) in the nominal model's
+    residual r_base, low-passed or as it is; None where none of them is measured."""
+    sizes = obj.block_sizes()
+    if lowpassed:
+        ratios, floor = obj.lowpass_ratio(r_base), obj.lowpass_noise()
+    else:
+        ratios = obj.block_ratio(r_base)
+        floor = dict.fromkeys(ratios, 1.0)
+    judged = [key for key in ratios if key.split(".")[0] in channels]
+    if not judged:
+        return None
+    return any(ratios[key] > noise_limit(NOISE_STOP, sizes[key]) * floor[key] for key in judged)
+
+
 def _grid_worthwhile(c: Candidate, obj: Objective, r_base: np.ndarray | None) -> bool:
     """Whether the grid is worth its runs: no ``grid_channels`` declared, or one of them stands out of its
     noise in the nominal model's low-passed residual r_base."""
     if not c.spec.grid_channels or r_base is None:
         return True
-    sizes, noise = obj.block_sizes(), obj.lowpass_noise()
-    for key, ratio in obj.lowpass_ratio(r_base).items():
-        if key.split(".")[0] in c.spec.grid_channels and ratio > noise_limit(NOISE_STOP, sizes[key]) * noise[key]:
-            return True
-    return False
+    return bool(stands_out(c.spec.grid_channels, obj, r_base))
+
+
+def screened_out(c: Candidate, obj: Objective, r_base: np.ndarray) -> bool:
+    """Whether the candidate is ruled out before any run (``FitSpec.screen_channels``): it declares channels it
+    must show on, some of them are measured, and none stands out of its noise on the nominal model (low-passed
+    for a chaotic effect)."""
+    if not c.spec.screen_channels:
+        return False
+    return stands_out(c.spec.screen_channels, obj, r_base, lowpassed=c.spec.chaotic) is False
 
 
 def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | None = None) -> None:

@@ -36,11 +36,11 @@ import numpy as np
 from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.effects import FitSpec
 from delta_twin.twin.compare import ModelSamples
-from delta_twin.twin.diagnose.fit import (Candidate, bounds, linear_step, linearise, lowpassed_columns,
+from delta_twin.twin.diagnose.fit import (Candidate, bounds, linear_step, linearise, lowpassed_columns, screened_out,
                                           parameter_std, refine, split_theta, start_parameters, verify)
 from delta_twin.twin.diagnose.objective import Objective
 from delta_twin.twin.diagnose.runner import Runner
-from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, significant
+from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, harmed_blocks, significant
 
 #: a candidate predicted more than this behind the best is not verified with a run
 VERIFY_MARGIN = 50.0
@@ -86,6 +86,19 @@ def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner
         c = make_candidate(n, library[n], cfg, notes)
         if c is None:
             continue
+        if screened_out(c, obj, r_base):
+            # it must show on channels that are within their noise: no run (its start run alone can cost
+            # most of a whole-library diagnosis: clearance, ~45 000 evaluations of the equations of motion)
+            c.offset, c.J = np.zeros_like(y0), np.zeros((len(y0), len(c.fitted)))
+            c.theta = np.array([c.spec.null[p] / s if p in c.spec.null else t
+                                for p, s, t in zip(c.fitted, c.scale, c.theta0)])
+            c.residual, c.criterion, c.predicted, c.screened = r_base.copy(), obj.bic(r_base, len(c.fitted)), True, True
+            how = " (low-passed)" if c.spec.chaotic else ""
+            c.note = (f"ruled out before any run: {', '.join(c.spec.screen_channels)} within the noise on the nominal "
+                      f"model{how}, where the effect shows first")
+            notes.append(f"{c.name}: {c.note}")
+            cands.append(c)
+            continue
         try:
             linearise(c, runner, obj, y0)
         except DeltaTwinError as exc:
@@ -110,7 +123,9 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
         worth = c.criterion < bic0 - MIN_BIC_DROP and c.criterion < best_pred + VERIFY_MARGIN
         # a fit below the effect's smallest size worth reporting is never selected: no plant run for it
         # (a clearance fitted to 1e-13 m on a robot without any makes a contact too stiff to integrate)
-        if worth and negligible(c, c.theta):
+        if c.screened:
+            pass
+        elif worth and negligible(c, c.theta):
             c.note = "fitted below its smallest size worth reporting: not verified, not selectable"
         elif worth:
             verify(c, runner, obj)
@@ -120,7 +135,7 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
     cands.sort(key=lambda c: c.criterion)
     best = cands[0].criterion
     for c in cands:
-        if c.criterion <= best + MIN_BIC_DROP and not negligible(c, c.theta):
+        if c.criterion <= best + MIN_BIC_DROP and not negligible(c, c.theta) and not c.screened:
             if c.predicted:
                 verify(c, runner, obj)
             refine([c], runner, obj, refine_runs)
@@ -300,6 +315,8 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
     current_bic = obj.bic(r_base, 0)
     pool = []
     for c in cands:                 # statistically strong but physically nothing: named, never selected
+        if c.screened:
+            continue
         if c.criterion < current_bic - MIN_BIC_DROP and negligible(c, c.theta):
             c.note = (c.note + "; " if c.note else "") + "negligible: " + _sizes(c, c.theta)
             notes.append(f"{c.name}: not selected, found negligible ({_sizes(c, c.theta)})")
@@ -315,6 +332,16 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
         if significant(current_bic, bic_new, fraction) and negligible(group[-1], thetas[-1]):
             notes.append(f"{group[-1].name}: not selected, found negligible with "
                          f"{', '.join(c.name for c in group[:-1])} ({_sizes(group[-1], thetas[-1])})")
+            pool.remove(group[-1])
+            continue
+        # an effect fitted to another cause makes up for it on channels it should leave as they were
+        harmed = {} if any(c.spec.chaotic for c in group) else harmed_blocks(obj, r_base, res_new)
+        if significant(current_bic, bic_new, fraction) and harmed:
+            worse = ", ".join(f"{k} from {b:.2g} to {a:.2g} x its noise floor" for k, (b, a) in harmed.items())
+            group[-1].note = (group[-1].note + "; " if group[-1].note else "") + f"not selected: its fit takes {worse}"
+            others = "".join(f" and {c.name}" for c in group[:-1])
+            notes.append(f"{group[-1].name}: not selected: with it{others} the fit takes {worse}, channels within "
+                         "their noise on the nominal model (an effect the robot has leaves those as they were)")
             pool.remove(group[-1])
             continue
         if significant(current_bic, bic_new, fraction):

@@ -10,7 +10,9 @@ Verdict: "nominal" when nothing was selected and every fitted channel (motor ang
 with a recorded command) is within ``NOISE_STOP`` of its noise floor (``noise_limit``); with
 nothing selected otherwise "unexplained", naming the channels that stand out and what their
 residual looks like (``describe``: offset, drift, oscillation at a frequency, its strongest
-window and the motion phase there). "explained" when effects were selected and on every fitted
+window and the motion phase there). An effect whose fit takes a channel that was within its noise above
+``HARM_RATIO`` (2) times its floor is not selected (``harmed_blocks``; not for chaotic effects, whose impacts
+the twin puts at other instants). "explained" when effects were selected and on every fitted
 channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 5 / sqrt(n)
 for few samples: ``SPREAD``) the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to
 within that limit. With a
@@ -37,6 +39,13 @@ MIN_EXCESS_FRACTION = 0.10
 EXPLAINED_RATIO = 1.5
 EXPLAINED_FALL = 0.8
 LEVEL_FACTOR = 1.5
+#: CHOSEN: an effect is not selected where its fit takes a channel that was within its noise on the nominal model
+#: above HARM_RATIO times its noise floor (``harmed_blocks``): an effect the robot has leaves the channels it
+#: does not act on as they were, and one fitted to another cause (a drive's torque constant 0.8 % low on A, in
+#: no library) makes up for it at the others' expense: a payload error of -56 g took TA from 8.7 to 4.5 x its
+#: floor and TB from 1.0 to 4.2 x. Twice the floor is far above what noise reaches (``noise_limit``) and what
+#: a present effect fitted in another form leaves
+HARM_RATIO = 2.0
 #: CHOSEN: how far noise alone takes RMS / estimated floor on a block of n samples: 1 + SPREAD / sqrt(n).
 #: The residual engine's 4 (monitor, compare) leaves 0.35 % of pure-noise blocks of 56 samples (a 250 Hz
 #: tracker over the 0.22 s motion) above it (4000 draws, noise_std's estimate); a diagnosis judges 15 blocks,
@@ -68,6 +77,15 @@ def excess_fraction(obj: Objective, before: np.ndarray, after: np.ndarray) -> fl
     excess = rss - obj.N
     gained = rss - float(after @ after)
     return gained / excess if excess > gained else 1.0
+
+
+def harmed_blocks(obj: Objective, r_before: np.ndarray, r_after: np.ndarray) -> dict[str, tuple[float, float]]:
+    """The blocks within their noise before (``NOISE_STOP``, ``noise_limit``) and above ``HARM_RATIO`` times their
+    floor after: {block: (RMS / floor before, after)}."""
+    sizes = obj.block_sizes()
+    before, after = obj.block_ratio(r_before), obj.block_ratio(r_after)
+    return {k: (before[k], after[k]) for k in before
+            if before[k] <= noise_limit(NOISE_STOP, sizes[k]) and after[k] > noise_limit(HARM_RATIO, sizes[k])}
 
 
 def significant(bic_before: float, bic_after: float, fraction: float) -> bool:
