@@ -49,3 +49,7 @@ effects:
     offset_a_rad: 0.0                      # CHOSEN: 0, the nominal robot's encoders read true; a homing or mounting
     offset_b_rad: 0.0                      # error shows as a constant measured-minus-commanded angle (diagnose
     offset_c_rad: 0.0                      # fits it); 19-bit encoders resolve 1.2e-5 rad
+  encoder_gain:                            # delta_twin/effects/encoder_gain.py (acts on the measured angles only)
+    gain_a: 0.0                            # CHOSEN: 0, the nominal robot's encoders read true; a wrong resolution
+    gain_b: 0.0                            # or gear-ratio setting shows as a measured-minus-commanded angle that
+    gain_c: 0.0                            # grows with the angle (diagnose fits it) [-: measured / true - 1]

@@ -283,11 +283,14 @@ class RodFlexibility(Effect):
     # Gauss-Newton steps there gave stiffness 0.701, axial 0.73 (truth 0.7 for both), every channel explained
     # (search.polish_stated_form; ~160 s here, against ~7 s for the condensed form alone)
     fit_try_stated_keep = ("compliance_scale", "axial_compliance_scale")
-    # CHOSEN: only where the condensed fit finds the rods stretching at least half as much as stated: the condensed
-    # form's error grows with the stretch (at c_a = 1 the torques 12-27 N m off), while rods that stretch ten times
-    # less (the probe of test_independent_engine_beams.py) are left nearly as well by it, and their integrated
-    # runs cost several times more (axial modes sqrt(10) higher: a refit there ran past 20 minutes)
-    fit_try_stated_polish_from = {"axial_compliance_scale": 0.5}
+    # CHOSEN: only where the condensed fit finds the rods stretching at least 0.3 times as much as stated: the
+    # condensed form's error grows with the stretch (at c_a = 1 the torques 12-27 N m off), while rods that stretch
+    # ten times less (the probe of test_independent_engine_beams.py) are left nearly as well by it, and their
+    # integrated runs cost several times more (axial modes sqrt(10) higher: a refit there ran past 20 minutes).
+    # It was 0.5 until 2026-12-21: beams 1.4 times stiffer than stated (bending and stretching, truth c_a 0.71) had
+    # their condensed fit at 0.44 and stayed "unexplained" (axial stiffness 2.28 for 1.4, torques 70-84 % down);
+    # refitted from 0.3: stiffness 1.401, axial 1.445, torques 94-96 % down, "explained" (75 runs)
+    fit_try_stated_polish_from = {"axial_compliance_scale": 0.3}
     # CHOSEN: the grid (below) runs with axially rigid rods, on the linearised path: the rods' stretching as
     # stated shifts their ringing by < 1 % (S2, the torque deviations' spectral peaks: 34.05 / 30.0 / 33.5 Hz
     # axially rigid, 33.89 / 30.0 / 33.19 Hz with c_a = 1), well inside the +-7 % valley the grid has to find,

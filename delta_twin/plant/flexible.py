@@ -59,7 +59,7 @@ bending (a torque of ~0.05 N m against a bending stiffness of ~6e3 N m/rad) is l
 
 The plant (``plant.loop.Plant``) takes this path for ``simulation.analysis: linearised``, and for
 ``auto`` where ``flexible_path_applies`` (flexibility on, no clearance, otherwise only friction,
-payload_mass, encoder_offset); where the assumption fails in a run, it warns and runs its dynamic
+payload_mass, encoder_offset, encoder_gain); where the assumption fails in a run, it warns and runs its dynamic
 analysis instead (``fallback``).
 
 Rods that stretch (``axial_compliance_scale`` c_a > 0; 0, axially rigid, is the default) move the
@@ -145,7 +145,7 @@ STREAM_FIRST_CHUNKS = (2, 4)
 STREAM_CHUNK_NODES = 4
 STREAM_MARGIN_NODES = 2
 #: effects this path models (anything else: use Plant)
-SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset")
+SUPPORTED_EFFECTS = ("flexibility", "friction", "payload_mass", "encoder_offset", "encoder_gain")
 
 ASSUMPTION = (
     "linearised elastic rods: the rigid robot's motion (fixed by the motors) plus a small elastic "

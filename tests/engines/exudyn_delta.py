@@ -28,7 +28,8 @@ Hidden effects, each in another form than delta_twin.effects' (``Effects``):
 * payload mass error: an extra mass m_e as a second cylinder (radius 30 mm, 20 mm high) screwed
   under the payload (its centre 90 mm below P, where our effect puts m_e at the payload's centre);
 * motor viscous friction: a load torque -b dq_k on each crank (the motor supplies it);
-* encoder offset: a constant added to motor k's recorded angle (measurement only);
+* encoder offset: a constant added to motor k's recorded angle (measurement only); encoder gain: its recorded
+  angle (and rate) (1 + g_k) times the true one (measurement only);
 * torque gain (an effect in no library of ours, for the "unexplained" case): drive k reports
   gain_k x its true torque (a torque constant off its data sheet; measurement only);
 * elastic rods (``rod_elements`` > 0): each of the six rods a chain of Exudyn's 3D ANCF cable
@@ -92,6 +93,7 @@ class Effects:
     payload_error_kg: float = 0.0
     viscous_N_m_s: float = 0.0
     encoder_offset_rad: tuple = (0.0, 0.0, 0.0)
+    encoder_gain: tuple = (0.0, 0.0, 0.0)  # measured / true angle - 1 per encoder (its rate read alike)
     torque_gain: tuple = (1.0, 1.0, 1.0)   # measured / true driving torque per drive (in no library of ours)
     rod_elements: int = 0                  # ANCF cable elements per rod (0: rigid rods)
     rod_stiffness_scale: float = 1.0       # E of the elastic rods / the robot's E (bending and stretching)
@@ -508,7 +510,7 @@ def record(run: EngineRun, motion: Motion, effects: Effects = Effects(), *, seed
            joint_rate_hz: float = 1000.0, tracker_rate_hz: float = 250.0, jitter: float = 0.0,
            command_rate_hz: float = 1000.0):
     """What a robot's sensors record of an engine run: a ``delta_twin.testing.synthetic.SyntheticMeasurement``
-    (its writers give the bag and the CSV), noise drawn from ``default_rng(seed)``, encoder offsets added."""
+    (its writers give the bag and the CSV), noise drawn from ``default_rng(seed)``, encoder offsets and gains added."""
     from delta_twin.core.trajectory import JointCommand
     from delta_twin.testing.synthetic import Noise, SyntheticMeasurement
 
@@ -520,8 +522,9 @@ def record(run: EngineRun, motion: Motion, effects: Effects = Effects(), *, seed
     ij = np.clip(np.searchsorted(run.t, t_j - 0.5 * step), 0, len(run.t) - 1)
     ie = np.clip(np.searchsorted(run.t, t_e - 0.5 * step), 0, len(run.t) - 1)
     quantum = 2 * math.pi / 2**ENCODER_BITS
-    q = np.round((run.q[ij] + np.asarray(effects.encoder_offset_rad)) / quantum) * quantum
-    dq = run.dq[ij] + rng.normal(0.0, RATE_NOISE_RAD_S, (len(ij), 3))
+    scale = 1.0 + np.asarray(effects.encoder_gain)
+    q = np.round((run.q[ij] * scale + np.asarray(effects.encoder_offset_rad)) / quantum) * quantum
+    dq = run.dq[ij] * scale + rng.normal(0.0, RATE_NOISE_RAD_S, (len(ij), 3))
     tau = run.tau[ij] * np.asarray(effects.torque_gain) + rng.normal(0.0, TORQUE_NOISE_N_M, (len(ij), 3))
     ee = {"r_P": (t_e, run.p[ie] + rng.normal(0.0, TRACKER_NOISE_M, (len(ie), 3))),
           "v_P": (t_e, run.v[ie] + rng.normal(0.0, VELOCITY_NOISE_M_S, (len(ie), 3))),

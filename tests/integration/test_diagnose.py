@@ -173,7 +173,7 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
     """One mechanism: diagnose reads FitSpec.of(class); the built-ins declare fit_* like a user's effect."""
     builtins = builtin_effects()
     assert set(builtins) == {"clearance", "flexibility", "friction", "payload_mass", "motor_viscous_friction",
-                             "motor_coulomb_friction", "encoder_offset"}
+                             "motor_coulomb_friction", "encoder_offset", "encoder_gain"}
     assert not hasattr(delta_twin.twin.diagnose, "FIT_TABLE")          # no second table in diagnose
     for name, cls in builtins.items():
         assert "fit_parameters" in vars(cls), name

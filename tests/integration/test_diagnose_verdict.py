@@ -183,3 +183,31 @@ def test_clearance_is_ruled_out_without_a_run_where_the_tool_point_shows_nothing
     obj = Objective(joints_only, base, noise)
     assert stands_out(("r_P",), obj, obj.data - obj.vector(base)) is None
     assert stands_out(("TA",), obj, obj.data - obj.vector(base), lowpassed=False) is False
+
+
+@pytest.mark.parametrize("form", ["bag", "csv"])
+def test_an_encoder_gain_is_told_from_an_offset(tmp_path, form):
+    """Motor B's encoder reads 1.002 x its angle (effects/encoder_gain.py), motor A's sits 1.5 mrad off: each
+    named with its size (within 2 %), the other not selected, from a bag (the angles against the command)
+    and from a CSV (the command rebuilt from the readings: the tool point and the torques)."""
+    write = write_bag if form == "bag" else write_csv
+    for hidden, name, parameter, value in (({"encoder_gain": {"gain_b": 2e-3}}, "encoder_gain", "gain_b", 2e-3),
+                                           ({"encoder_offset": {"offset_a_rad": 1.5e-3}}, "encoder_offset",
+                                            "offset_a_rad", 1.5e-3)):
+        synth = make_measurement(config_with(effects=hidden), seed=41)
+        m = load_measurement(write(tmp_path / f"{name}_{form}" if form == "bag" else tmp_path / f"{name}.csv", synth))
+        d = diagnose(m, config_with(), candidates=LIBRARY + ["encoder_gain"], run_cache=RUNS)
+        assert d.selected == [name] and d.verdict == "explained", (name, d.selected, d.verdict)
+        assert d.selected_parameters[name][parameter] == pytest.approx(value, rel=0.02)
+
+
+def test_an_encoder_gain_outside_the_candidates_is_described_as_a_scale(tmp_path):
+    """Without the encoder_gain candidate, motor B's reading 1.002 x its angle is "unexplained", naming q_b, and
+    described as what it is: a scale of the motor angle (an offset would be constant, a drift linear in time)."""
+    m, _ = measure(tmp_path, {"encoder_gain": {"gain_b": 2e-3}}, seed=42)
+    d = diagnose(m, config_with(), candidates=LIBRARY, run_cache=RUNS)
+    assert d.verdict == "unexplained"
+    block = d.standing_out[Q_B]
+    assert not block["explained"] and block["shape"] == "scale", block
+    assert block["scale"] == pytest.approx(2e-3, rel=0.05)
+    assert "a scale of" in block["text"]

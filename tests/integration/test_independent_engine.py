@@ -4,7 +4,7 @@ tests/engines/exudyn_delta.py models the robot in Exudyn (its own formulation an
 the hidden effects in other forms than ours (friction law, where the extra payload sits, how the
 viscous torque enters), adds the sensors' noise and writes bags and CSV files. Here: the
 engine agrees with our plant on the nominal robot, and ``diagnose`` over the rigid library (and
-the encoder offset) names what is hidden, alone and in pairs, from a bag and from a CSV alike,
+the encoder offset and gain) names what is hidden, alone and in pairs, from a bag and from a CSV alike,
 with parameters within 20 % where they mean the same thing, and nothing on the nominal robot.
 """
 import sys
@@ -25,7 +25,8 @@ from delta_twin.core.trajectory import JointCommand  # noqa: E402
 from delta_twin.twin.diagnose import diagnose  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
-CANDIDATES = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction", "encoder_offset"]
+CANDIDATES = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_friction", "encoder_offset",
+              "encoder_gain"]
 TORQUES = ("TA", "TB", "TC")
 MU_DYNAMIC = 0.084            # config/effects.yaml friction.mu_dynamic: diagnose fits the lever r at this mu
 RUNS: dict = {}               # the twin's plant runs, shared by the diagnoses (same command and stamps)
@@ -63,6 +64,9 @@ CASES = {
     "friction+viscous": (Effects(friction_r_m=2.5e-3, viscous_N_m_s=0.2), Motion(), 116, 0.0,
                          {"friction", "motor_viscous_friction"}),
     # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
+    "encoder_gain_C": (Effects(encoder_gain=(0.0, 0.0, 1.5e-3)), Motion(), 118, 0.0, {"encoder_gain"}),
+    "encoder_gain_A+viscous": (Effects(encoder_gain=(-8e-4, 0.0, 0.0), viscous_N_m_s=0.15), OTHER_MOTION, 119, 0.0,
+                               {"encoder_gain", "motor_viscous_friction"}),
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
     "torque_gain_A": (Effects(torque_gain=(0.992, 1.0, 1.0)), OTHER_MOTION, 117, 0.0, None),
 }
@@ -150,6 +154,10 @@ def _check_parameters(d, effects: Effects):
         assert p["payload_mass"]["mass_error_kg"] == pytest.approx(effects.payload_error_kg, rel=0.2)
     if "motor_viscous_friction" in p:
         assert p["motor_viscous_friction"]["viscous_N_m_s"] == pytest.approx(effects.viscous_N_m_s, rel=0.2)
+    if "encoder_gain" in p:
+        for k, motor in enumerate("abc"):
+            truth, got = effects.encoder_gain[k], p["encoder_gain"][f"gain_{motor}"]
+            assert got == pytest.approx(truth, rel=0.2, abs=1e-4), motor     # 1e-4: its smallest size reported
     if "encoder_offset" in p:
         for k, motor in enumerate("abc"):
             truth, got = effects.encoder_offset_rad[k], p["encoder_offset"][f"offset_{motor}_rad"]

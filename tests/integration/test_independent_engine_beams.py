@@ -52,6 +52,7 @@ T_JOINT = np.arange(0, 221) * 1e-3                 # the 1 kHz joint stamps of t
 BEAMS = Effects(rod_elements=4)                    # the rods as config/robot.yaml states them, as beams
 STIFF_AXIAL = Effects(rod_elements=4, rod_axial_scale=10.0)   # a probe: stretching 10 x stiffer, bending as stated
 SOFT = Effects(rod_elements=4, rod_stiffness_scale=0.7)       # rods 30 % softer (bending and stretching)
+STIFF = Effects(rod_elements=4, rod_stiffness_scale=1.4)      # rods 1.4 times stiffer (bending and stretching)
 RUNS: dict = {}
 
 
@@ -211,6 +212,26 @@ def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_tries_them_st
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
     assert d.verdict == "explained", d.standing_out
     assert all(d.standing_out[f"r_P.{x}"]["explained"] for x in "xyz")
+
+
+@pytest.mark.slow
+def test_diagnose_finds_beams_stiffer_than_stated(cfg, engine, tmp_path_factory):
+    """Rods 1.4 times stiffer than stated (a stiffer material or section), from a bag, the axially rigid model:
+    as for the softer ones, flexibility named alone and tried again with the rods stretching; its condensed fit
+    puts their stretch at 0.44 of the stated (truth 0.71), above fit_try_stated_polish_from (0.3), so it is refitted
+    on the integrated model. Measured 2026-12-21: stiffness 1.401, axial 1.445, torques 94-96 % down, every
+    channel explained, 75 runs (with the threshold at 0.5 before: axial 2.28, 'unexplained')."""
+    files = _recording(engine, tmp_path_factory, STIFF, 411)
+    d = diagnose(load_measurement(files["bag"]), cfg, candidates=CANDIDATES, run_cache=RUNS)
+    print(f"\nbeams 1.4 x stiffer: {d.selected_parameters.get('flexibility')}, verdict {d.verdict}, {d.runs} runs, "
+          f"{d.wall_time_s:.0f} s")
+    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
+    fitted = d.selected_parameters["flexibility"]
+    assert 1 / fitted["compliance_scale"] == pytest.approx(STIFF.rod_stiffness_scale, rel=0.05)
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(STIFF.rod_stiffness_scale, rel=0.2)
+    for ch in TORQUES:
+        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+    assert d.verdict == "explained", d.standing_out
 
 
 @pytest.mark.slow

@@ -10,9 +10,10 @@ Verdict: "nominal" when nothing was selected and every fitted channel (motor ang
 with a recorded command) is within ``NOISE_STOP`` of its noise floor (``noise_limit``); with
 nothing selected otherwise "unexplained", naming the channels that stand out and what their
 residual looks like (``describe``: offset, drift, oscillation at a frequency, its strongest
-window and the motion phase there). An effect whose fit takes a channel that was within its noise above
-``HARM_RATIO`` (2) times its floor is not selected (``harmed_blocks``; not for chaotic effects, whose impacts
-the twin puts at other instants). "explained" when effects were selected and on every fitted
+window and the motion phase there; for a motor angle also a scale of the angle). An effect whose
+fit takes a channel that was within its noise above ``HARM_RATIO`` (2) times its floor is not
+selected (``harmed_blocks``; not for chaotic effects, whose impacts the twin puts at other
+instants). "explained" when effects were selected and on every fitted
 channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 5 / sqrt(n)
 for few samples: ``SPREAD``) the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to
 within that limit. With a
@@ -31,7 +32,7 @@ import numpy as np
 
 from delta_twin.core.contract import PAPER_CHANNELS, UNITS, VECTOR_CHANNELS
 from delta_twin.io.measurement import Measurement
-from delta_twin.twin.diagnose.objective import Objective, block_key
+from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key
 from delta_twin.twin.residuals import NOISE_STOP, dominant_frequency, find_windows, worst_window
 
 MIN_BIC_DROP = 10.0
@@ -155,8 +156,13 @@ def describe(obj: Objective, residual: np.ndarray, key: str, command=None) -> di
     rest = float(np.mean((r - trend) ** 2))
     out: dict = {"rms": math.sqrt(ms), "ratio": math.sqrt(ms) / float(np.mean(sigma)), "offset": mean,
                  "drift_per_s": float(slope), "frequency_Hz": None, "window": None}
+    scale = _angle_scale(name, t, r, command)
     if ms > 0 and mean ** 2 >= 0.8 * ms:
         out["shape"], text = "offset", f"an offset of {mean:.3g} {unit}"
+    elif ms > 0 and scale is not None and scale[1] <= min(rest, 0.2 * (ms - mean ** 2)):
+        # a motor angle's residual that grows with the angle (an encoder's gain), not with time
+        out["shape"], out["scale"] = "scale", scale[0]
+        text = f"a scale of {scale[0]:.3g} x the motor angle"
     elif ms > 0 and rest <= 0.2 * (ms - mean ** 2):
         out["shape"], text = "drift", f"a drift of {slope:.3g} {unit}/s"
     else:
@@ -173,6 +179,19 @@ def describe(obj: Objective, residual: np.ndarray, key: str, command=None) -> di
             text += f", strongest {w.t_start:.3f}-{w.t_end:.3f} s" + (f" ({w.phase})" if w.phase else "")
     out["text"] = f"{key}: {text} (RMS {out['ratio']:.3g} x its noise floor)"
     return out
+
+
+def _angle_scale(name: str, t: np.ndarray, r: np.ndarray, command) -> tuple[float, float] | None:
+    """For a motor angle's residual r [rad]: (k, mean square left) of r ~ c + k q, q the commanded angle
+    (an encoder reading (1 + k) q); None for other channels or without a command."""
+    if name not in ANGLE_CHANNELS or command is None or len(t) < 3:
+        return None
+    q = np.interp(t, command.t, command.q[:, ANGLE_CHANNELS.index(name)])
+    if np.ptp(q) <= 0:
+        return None
+    A = np.column_stack([np.ones_like(q), q])
+    coef = np.linalg.lstsq(A, r, rcond=None)[0]
+    return float(coef[1]), float(np.mean((r - A @ coef) ** 2))
 
 
 def deviation_levels(obj: Objective, y0: np.ndarray, y_final: np.ndarray) -> dict:
