@@ -41,6 +41,7 @@ plant:
     angles_topic: ""            # follow the measured motor angles on this JointState topic as they arrive
                                 # (no recorded command), e.g. "/measured/joint_states"; "" = off
     follow_quiet_s: 0.2         # [s] a followed motion ends after this long without a sample
+    follow_batch_s: 0.005      # [s] followed samples solved together at most this often (CHOSEN: twin.follow.FOLLOW_BATCH_S)
     compute_in_process: true    # compute each linearised or integrated run in a process of its own (no
                                 # contention with the publishing thread for Python's lock); false: a thread
 
@@ -63,6 +64,7 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
     deformation_scale: 100.0
     angles_topic: ""
     follow_quiet_s: 0.2
+    follow_batch_s: 0.005      # [s] followed samples solved together at most this often (CHOSEN: twin.follow.FOLLOW_BATCH_S)
     compute_in_process: true
 
 monitor:
