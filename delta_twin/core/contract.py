@@ -80,8 +80,10 @@ LATCHED_TOPICS = (JOINT_REFERENCE,)
 # -- channels ---------------------------------------------------------------------------------
 #: the paper's channels X (summary.json, the study's e_X, the monitor's rows)
 PAPER_CHANNELS = ("r_P", "v_P", "a_P", "TA", "TB", "TC")
+#: the motors' measured angles, one per motor in MOTOR_NAMES order (judged where the command is recorded)
 #: the channels compare, diagnose and the monitor judge, in report order
-CHANNELS = ("q_a", "q_b", "q_c") + PAPER_CHANNELS
+ANGLE_CHANNELS = ("q_a", "q_b", "q_c")
+CHANNELS = ANGLE_CHANNELS + PAPER_CHANNELS
 VECTOR_CHANNELS = ("r_P", "v_P", "a_P")
 AXES = ("x", "y", "z")
 UNITS = {"q_a": "rad", "q_b": "rad", "q_c": "rad", "dq_a": "rad/s", "dq_b": "rad/s", "dq_c": "rad/s",

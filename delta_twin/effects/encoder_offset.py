@@ -12,11 +12,9 @@ import math
 
 import numpy as np
 
-from delta_twin.core.contract import CHANNELS, MOTOR_NAMES, PAPER_CHANNELS
+from delta_twin.core.contract import ANGLE_CHANNELS, MOTOR_NAMES
 from delta_twin.effects.base import Effect, Parameter, register
 
-#: the motor-angle channels, one per motor in MOTOR_NAMES order
-ANGLE_CHANNELS = tuple(c for c in CHANNELS if c not in PAPER_CHANNELS)
 #: the offset parameter of each angle channel: offset_a_rad for motor_a (q_a), ...
 OFFSET_PARAMETERS = {ch: f"offset_{motor.rsplit('_', 1)[-1]}_rad" for ch, motor in zip(ANGLE_CHANNELS, MOTOR_NAMES)}
 

@@ -30,7 +30,7 @@ from typing import Mapping
 
 import numpy as np
 
-from delta_twin.core.contract import CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
+from delta_twin.core.contract import ANGLE_CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
 from delta_twin.core.trajectory import JointCommand, QuinticTrajectory
 from delta_twin.plant.loop import Plant
 
@@ -129,7 +129,7 @@ def make_measurement(cfg: Mapping, *, command: JointCommand | None = None, joint
             values = np.asarray(e.measured(channel, values))
         return values
 
-    angles = tuple(c for c in CHANNELS if c not in PAPER_CHANNELS)          # q_a, q_b, q_c
+    angles = ANGLE_CHANNELS                                                  # q_a, q_b, q_c
     torques = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)   # TA, TB, TC
     step = noise.encoder_step_rad
     q_true = result.q[ij]

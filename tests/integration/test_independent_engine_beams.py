@@ -202,16 +202,22 @@ def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_tries_them_st
     d = diagnose(m, cfg, candidates=CANDIDATES, run_cache=RUNS)
     print(f"\nbeams, axially rigid model ({form}): {d.selected_parameters.get('flexibility')}, verdict {d.verdict}, "
           f"{d.runs} runs, {d.wall_time_s:.0f} s")
-    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
+    _assert_beams_found(d, SOFT)
     note = d.ranking[0].note
     assert "then with it" in note and "fitted again on its full analysis" in note and note.endswith("kept"), note
+    assert all(d.standing_out[f"r_P.{x}"]["explained"] for x in "xyz")
+
+
+def _assert_beams_found(d, effects):
+    """Flexibility named first and alone, the beams' bending stiffness within 5 % and their stretching within
+    20 % (both scaled by effects.rod_stiffness_scale), the torque residual 90 % down, the verdict "explained"."""
+    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
     fitted = d.selected_parameters["flexibility"]
-    assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.05)
-    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
+    assert 1 / fitted["compliance_scale"] == pytest.approx(effects.rod_stiffness_scale, rel=0.05)
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(effects.rod_stiffness_scale, rel=0.2)
     for ch in TORQUES:
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
     assert d.verdict == "explained", d.standing_out
-    assert all(d.standing_out[f"r_P.{x}"]["explained"] for x in "xyz")
 
 
 @pytest.mark.slow
@@ -225,13 +231,7 @@ def test_diagnose_finds_beams_stiffer_than_stated(cfg, engine, tmp_path_factory)
     d = diagnose(load_measurement(files["bag"]), cfg, candidates=CANDIDATES, run_cache=RUNS)
     print(f"\nbeams 1.4 x stiffer: {d.selected_parameters.get('flexibility')}, verdict {d.verdict}, {d.runs} runs, "
           f"{d.wall_time_s:.0f} s")
-    assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
-    fitted = d.selected_parameters["flexibility"]
-    assert 1 / fitted["compliance_scale"] == pytest.approx(STIFF.rod_stiffness_scale, rel=0.05)
-    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(STIFF.rod_stiffness_scale, rel=0.2)
-    for ch in TORQUES:
-        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
-    assert d.verdict == "explained", d.standing_out
+    _assert_beams_found(d, STIFF)
 
 
 @pytest.mark.slow

@@ -22,7 +22,7 @@ from typing import Mapping
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from delta_twin.core.contract import AXES, CHANNELS, PAPER_CHANNELS, VECTOR_CHANNELS
+from delta_twin.core.contract import ANGLE_CHANNELS, AXES, CHANNELS, VECTOR_CHANNELS
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.compare import ModelSamples
 
@@ -30,8 +30,6 @@ from delta_twin.twin.compare import ModelSamples
 LOWPASS_HZ = 50.0
 #: the channels fitted when the command is recorded: every measured one, motor angles included
 FIT_CHANNELS = CHANNELS
-#: the motor-angle channels q_a, q_b, q_c (measured minus commanded, as the model's encoders read it)
-ANGLE_CHANNELS = tuple(c for c in CHANNELS if c not in PAPER_CHANNELS)
 
 
 def fitted_channels(measurement: Measurement) -> tuple[str, ...]:
