@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from delta_twin.core.contract import ANGLE_CHANNELS, MOTOR_NAMES
+from delta_twin.core.contract import ANGLE_CHANNELS, JOINTS, MOTOR_NAMES
 from delta_twin.effects.base import Effect, Parameter, register
 
 #: the gain parameter of each angle channel: gain_a for motor_a (q_a), ...
-GAIN_PARAMETERS = {ch: f"gain_{motor.rsplit('_', 1)[-1]}" for ch, motor in zip(ANGLE_CHANNELS, MOTOR_NAMES)}
+GAIN_PARAMETERS = {ch: f"gain_{joint}" for ch, joint in zip(ANGLE_CHANNELS, JOINTS)}
 
 
 @register

@@ -12,11 +12,11 @@ import math
 
 import numpy as np
 
-from delta_twin.core.contract import ANGLE_CHANNELS, MOTOR_NAMES
+from delta_twin.core.contract import ANGLE_CHANNELS, JOINTS, MOTOR_NAMES
 from delta_twin.effects.base import Effect, Parameter, register
 
 #: the offset parameter of each angle channel: offset_a_rad for motor_a (q_a), ...
-OFFSET_PARAMETERS = {ch: f"offset_{motor.rsplit('_', 1)[-1]}_rad" for ch, motor in zip(ANGLE_CHANNELS, MOTOR_NAMES)}
+OFFSET_PARAMETERS = {ch: f"offset_{joint}_rad" for ch, joint in zip(ANGLE_CHANNELS, JOINTS)}
 
 
 @register

@@ -68,7 +68,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -335,7 +334,7 @@ class PlantNode(Node):
         self._follow_wake.set()
 
     def _follow_loop(self) -> None:
-        last = -np.inf
+        last = float("-inf")
         while not self._follow_stop.is_set():
             self._follow_wake.wait(0.05)
             # a solve costs ~1 ms of the process however few samples it takes: solving each as it came
