@@ -30,6 +30,15 @@ Hidden effects, each in another form than delta_twin.effects' (``Effects``):
 * motor viscous friction: a load torque -b dq_k on each crank (the motor supplies it);
 * encoder offset: a constant added to motor k's recorded angle (measurement only); encoder gain: its recorded
   angle (and rate) (1 + g_k) times the true one (measurement only);
+* clearance in the 12 balls (rigid rods): each spherical joint replaced by a force between the ball (on the
+  rod) and its socket (on the crank or the platform), zero inside the radial gap c and a Hertz force
+  K delta^1.5 beyond it (K of a 10 mm steel ball in a socket 10 mm + c, E and nu of the robot's material)
+  plus a *linear* viscous damping CONTACT_DAMPING_N_S_M ramped in over the first CONTACT_RAMP_M of
+  penetration (where ours multiplies the Hertz force by a Hunt-Crossley factor), in an
+  ``ObjectConnectorCartesianSpringDamper`` with a force user function; the balls start on their walls,
+  reached dynamically (``_settle``); a preload as a *linear* coil spring between the two balls of each
+  rod pair at each end (Exudyn's ``ObjectConnectorSpringDamper``: the preload at the assembled length,
+  PRELOAD_SPRING_N_M per metre more as it stretches; ours is a constant force);
 * torque gain (an effect in no library of ours, for the "unexplained" case): drive k reports
   gain_k x its true torque (a torque constant off its data sheet; measurement only);
 * elastic rods (``rod_elements`` > 0): each of the six rods a chain of Exudyn's 3D ANCF cable
@@ -62,6 +71,7 @@ import numpy as np
 import exudyn as exu
 from exudyn.itemInterface import (LoadMassProportional, LoadTorqueVector, MarkerBodyMass, MarkerBodyPosition,
                                   MarkerBodyRigid, MarkerNodePosition, NodePointSlope1, ObjectANCFCable, ObjectGround,
+                                  ObjectConnectorCartesianSpringDamper, ObjectConnectorSpringDamper,
                                   ObjectJointGeneric, ObjectJointSpherical, SensorBody, SensorObject, VObjectANCFCable)
 from exudyn.rigidBodyUtilities import RigidBodyInertia
 
@@ -101,6 +111,8 @@ class Effects:
     #: Kelvin-Voigt retardation time eta [s]; None: the rod's first free-free Euler-Bernoulli mode gets a 1 %
     #: damping ratio (zeta = eta omega / 2: the amount config/effects.yaml gives ours, in another form)
     rod_retardation_s: float | None = None
+    clearance_m: float = 0.0               # radial clearance c of the 12 balls [m] (rigid rods; 0: ideal joints)
+    preload_N: float = 0.0                 # force of each spring pressing a rod pair together at each end [N]
 
     @property
     def mu_r_m(self) -> float:
@@ -117,6 +129,39 @@ ROD_DAMPING_RATIO = 0.01
 #: mode then at a damping ratio of about 0.7: its amplitude falls by e^-7 in that time)
 SETTLE_S = 0.05
 SETTLE_RETARDATION_S = 7e-3
+
+
+#: CHOSEN: the contact's ball radius [m], a ball as wide as the 20 mm rod (the radius config/effects.yaml gives ours)
+CONTACT_BALL_RADIUS_M = 0.010
+#: CHOSEN: the contact's linear damping [N s/m] and the penetration over which it ramps in [m]: at the 3.5 um a
+#: 1 kN load presses a ball in, ours (Hunt-Crossley, e = 0.9, v_ref = 0.1 m/s) damps 1.5 s/m x 1 kN = 1500 N s/m;
+#: the same order here, in another form (a linear damper that a cubic step fades in, never pulling)
+CONTACT_DAMPING_N_S_M = 1500.0
+CONTACT_RAMP_M = 1e-6
+#: CHOSEN: the preload springs' stiffness [N/m]: a soft coil spring (its force moves by about 1 N over the balls'
+#: 0.1 mm in their gaps), where ours is a constant force
+PRELOAD_SPRING_N_M = 1.0e4
+#: CHOSEN: the solver step with clearance [s]: the balls' contact (~2 kHz under 1 kN) and their impacts need ten
+#: times finer steps than the rigid joints' STEP_S (tests/integration/test_independent_engine_clearance.py
+#: checks the step against half of it)
+CLEARANCE_STEP_S = 1e-5
+#: CHOSEN: the balls settle on their walls for CLEARANCE_SETTLE_S with the contact damping raised this many times
+#: (the platform's rocking in its gaps, ~60 Hz, then near critically damped)
+CLEARANCE_SETTLE_S = 0.03
+CLEARANCE_SETTLE_DAMPING = 30.0
+#: CHOSEN: and a drag on every ball's velocity relative to its socket [N s/m] while they settle: a ball slides
+#: along its wall with no damping of the contact's (normal) form; without the drag the platform still swung in
+#: its gaps at the start (30 N m on each drive with S3_preload's 1 kN springs), with 500 N s/m 1-9 N m; with
+#: 3000 N s/m the torques at rest stay within 0.01 N m of the ideal robot's for 20 ms after settling
+SETTLE_DRAG_N_S_M = 3000.0
+
+
+def hertz_stiffness(robot: RobotParams, clearance_m: float) -> float:
+    """K [N/m^1.5] of a ball of radius R1 in a socket of R1 + c (steel on steel, the robot's E and nu)."""
+    r1 = CONTACT_BALL_RADIUS_M
+    r_eff = 1.0 / (1.0 / r1 - 1.0 / (r1 + clearance_m))
+    e_eff = robot.youngs_modulus_Pa / (2.0 * (1.0 - robot.poisson_ratio**2))
+    return 4.0 / 3.0 * e_eff * math.sqrt(r_eff)
 
 
 def rod_section(robot: RobotParams, effects: Effects) -> dict:
@@ -212,12 +257,19 @@ class DeltaGeometry:
 
 
 def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effects = Effects(), *,
-                  step_s: float = STEP_S, solver: dict | None = None) -> EngineRun:
-    """Build the Exudyn model of the robot, drive it along the motion, return its outputs at every step."""
+                  step_s: float | None = None, solver: dict | None = None) -> EngineRun:
+    """Build the Exudyn model of the robot, drive it along the motion, return its outputs at every step
+    (step_s: the solver's step [s]; None: STEP_S, or CLEARANCE_STEP_S with clearance)."""
+    if step_s is None:
+        step_s = CLEARANCE_STEP_S if effects.clearance_m else STEP_S
     g = robot.gravity_m_s2
     grav = [0.0, 0.0, -g]
     if effects.rod_elements and effects.friction_r_m:
         raise ValueError("Exudyn engine: joint friction acts on rigid rods only (a cable carries no torque)")
+    if effects.clearance_m and (effects.rod_elements or effects.friction_r_m):
+        raise ValueError("Exudyn engine: clearance with rigid rods and no joint friction only")
+    if effects.preload_N and not effects.clearance_m:
+        raise ValueError("Exudyn engine: a preload presses balls on their walls: give a clearance too")
     section = rod_section(robot, effects) if effects.rod_elements else {}
     geo = DeltaGeometry(robot)
     R, r, l1, L, s = (robot.base_radius_m, robot.platform_radius_m, robot.crank_length_m, robot.rod_length_m,
@@ -233,7 +285,11 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     cranks, crank_joints, rods, cables = [], [], [], []
     balls, ball_generic = [], []            # balls: (rod body, crank or platform body, joint); generic joint?
     motion_offsets = []
-    holding = {"on": False}             # True while the elastic rods settle: the cranks held at the start pose
+    holding = {"on": False}             # True while the rods or balls settle: the cranks held at the start pose
+    contact = {"K": hertz_stiffness(robot, effects.clearance_m) if effects.clearance_m else 0.0,
+               "damping": CONTACT_DAMPING_N_S_M, "settle_drag": 0.0, "impacts": 0,
+               "in_contact": np.zeros(12, dtype=bool)}
+    clearance_connectors = []
     for k in range(3):
         x = geo.crank_axis(k, q0[k])
         Rc = np.column_stack([x, np.cross(geo.a[k], x), geo.a[k]])               # crank frame: x along, z = axis
@@ -286,6 +342,7 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     P_local = tool - c                                        # P (platform centre + tool offset) from the node
 
     for k in range(3):
+        ends = []                           # per rod of arm k: its (crank-end, platform-end) ball markers
         for side in (+1.0, -1.0):
             ball = tips[k] + side * s / 2 * geo.a[k]
             socket = p0 + r * geo.u[k] + side * s / 2 * geo.a[k]
@@ -314,6 +371,10 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
                                                    localHT=exu.HT(rotation=Rc.T @ Rr, translation=local_crank)))
                 m2 = mbs.AddMarker(MarkerBodyRigid(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
                 joint = mbs.AddObject(ObjectJointGeneric(markerNumbers=[m2, m1], constrainedAxes=[1, 1, 1, 1, 0, 0]))
+            elif effects.clearance_m:
+                m1 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
+                m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
+                joint = _clearance_joint(mbs, m2, m1, effects.clearance_m, contact, clearance_connectors)
             else:
                 m1 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=cranks[k], localPosition=list(local_crank)))
                 m2 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[-L / 2, 0.0, 0.0]))
@@ -322,8 +383,20 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
             ball_generic.append(LOCK_ROD_SPIN)
             m3 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=rb, localPosition=[L / 2, 0.0, 0.0]))
             m4 = mbs.AddMarker(MarkerBodyPosition(bodyNumber=plat, localPosition=list(socket - (p0 + c))))
-            balls.append((rb, plat, mbs.AddObject(ObjectJointSpherical(markerNumbers=[m3, m4]))))
+            if effects.clearance_m:
+                balls.append((rb, plat, _clearance_joint(mbs, m3, m4, effects.clearance_m, contact,
+                                                         clearance_connectors)))
+            else:
+                balls.append((rb, plat, mbs.AddObject(ObjectJointSpherical(markerNumbers=[m3, m4]))))
             ball_generic.append(False)
+            ends.append((m2, m3))
+        if effects.preload_N:
+            # the springs of arm k: between the rod pair's two balls, at the crank end and at the platform end
+            for end in (0, 1):
+                a, b = ends[-2][end], ends[-1][end]
+                mbs.AddObject(ObjectConnectorSpringDamper(markerNumbers=[a, b], referenceLength=s,
+                                                          stiffness=PRELOAD_SPRING_N_M, damping=0.0,
+                                                          force=effects.preload_N))
 
     # -- friction in the balls: one load per body, the torques of that body's joints (Exudyn takes the
     #    loads' Jacobian numerically, computeLoadsJacobian = 2: a rod's spin has a tiny inertia, and the
@@ -387,6 +460,13 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         holding["on"] = True
         _settle(mbs, cables, section, step_s, SPECTRAL_RADIUS)
         holding["on"] = False
+    if effects.clearance_m:
+        holding["on"] = True
+        contact["damping"], contact["settle_drag"] = CONTACT_DAMPING_N_S_M * CLEARANCE_SETTLE_DAMPING, SETTLE_DRAG_N_S_M
+        _settle_balls(mbs, step_s, SPECTRAL_RADIUS)
+        contact["damping"], contact["settle_drag"] = CONTACT_DAMPING_N_S_M, 0.0
+        contact["impacts"] = 0
+        holding["on"] = False
 
     settings = exu.SimulationSettings()
     n_steps = int(round((motion.t_end_s - 0.0) / step_s))
@@ -431,7 +511,8 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
         tau[:, k] = data(sens["torque"][k])[:, 3]
     return EngineRun(t, q, dq, tau, data(sens["p"])[:, 1:], data(sens["v"])[:, 1:], data(sens["a"])[:, 1:],
                      {"n_steps": n_steps, "step_s": step_s, "engine": f"exudyn {exu.__version__}",
-                      "rod_section": section, "rod_elements": effects.rod_elements})
+                      "rod_section": section, "rod_elements": effects.rod_elements,
+                      "hertz_stiffness_N_m1_5": contact["K"], "contacts_made": contact["impacts"]})
 
 
 def _elastic_rod(mbs, a, b, n, section, grav, cables):
@@ -456,16 +537,45 @@ def _elastic_rod(mbs, a, b, n, section, grav, cables):
             mbs.AddMarker(MarkerNodePosition(nodeNumber=nodes[-1])))
 
 
-def _settle(mbs, cables, section, step_s, spectral_radius):
-    """The rods' static sag at the start pose, reached dynamically: SETTLE_S of holding the cranks still with the cables'
-    material damping raised to SETTLE_RETARDATION_S (the rods' robot mode then critically damped), then the
-    damping put back and the dynamics started from the settled state at rest (Exudyn's static solver does not
-    converge on this model: its first Newton step leaves the assembly)."""
-    for cable in cables:
-        mbs.SetObjectParameter(cable, "bendingDamping", SETTLE_RETARDATION_S * section["EI_N_m2"])
-        mbs.SetObjectParameter(cable, "axialDamping", SETTLE_RETARDATION_S * section["EA_N"])
+def _clearance_joint(mbs, m_ball, m_socket, clearance_m, contact, connectors):
+    """A ball free in its socket: a Cartesian connector whose force is the contact law of the module docstring."""
+    K, ramp = contact["K"], CONTACT_RAMP_M
+    index = len(connectors)
+
+    def force(mbs_, t, item, displacement, velocity, stiffness, damping, offset):
+        d = np.asarray(displacement)                    # socket centre - ball centre [m]
+        dist = math.sqrt(float(d @ d))
+        delta = dist - clearance_m
+        touching = delta > 0.0
+        if touching != contact["in_contact"][index]:
+            contact["in_contact"][index] = touching
+            contact["impacts"] += int(touching)
+        v = np.asarray(velocity)
+        drag = contact["settle_drag"] * v               # while settling only: damps sliding along the wall too
+        if not touching:
+            return list(drag)
+        n = d / dist
+        rate = float(v @ n)                             # penetration rate [m/s]
+        x = min(delta / ramp, 1.0)
+        f = K * delta**1.5 + x * x * (3.0 - 2.0 * x) * contact["damping"] * rate
+        return list(max(f, 0.0) * n + drag)             # pulls the ball towards the socket centre, never away
+
+    j = mbs.AddObject(ObjectConnectorCartesianSpringDamper(markerNumbers=[m_ball, m_socket], stiffness=[0.0] * 3,
+                                                           damping=[0.0] * 3, springForceUserFunction=force))
+    connectors.append(j)
+    return j
+
+
+def _settle_balls(mbs, step_s, spectral_radius):
+    """The balls on their socket walls at the start pose, reached dynamically: CLEARANCE_SETTLE_S of holding the
+    cranks still with the contact damping raised (by the caller), then the dynamics started from there at rest."""
+    _solve_still(mbs, CLEARANCE_SETTLE_S, step_s, spectral_radius, "settling the balls on their walls")
+
+
+def _solve_still(mbs, duration_s, step_s, spectral_radius, what):
+    """Integrate duration_s with the cranks held, then make the state reached the initial one, at rest."""
     st = exu.SimulationSettings()
-    n = int(round(SETTLE_S / step_s))
+    n = int(round(duration_s / step_s))
     st.timeIntegration.numberOfSteps = n
     st.timeIntegration.startTime = 0.0
     st.timeIntegration.endTime = n * step_s
@@ -474,14 +584,25 @@ def _settle(mbs, cables, section, step_s, spectral_radius):
     st.timeIntegration.generalizedAlpha.computeInitialAccelerations = True
     st.solution.file.write = False
     if not mbs.SolveDynamic(st, solverType=exu.DynamicSolverType.GeneralizedAlpha):
-        raise RuntimeError("Exudyn: settling the elastic rods in their sag did not converge")
+        raise RuntimeError(f"Exudyn: {what} did not converge")
+    cur, ini = exu.ConfigurationType.Current, exu.ConfigurationType.Initial
+    mbs.systemData.SetODE2Coordinates(mbs.systemData.GetODE2Coordinates(cur), ini)
+    mbs.systemData.SetODE2Coordinates_t(np.zeros(mbs.systemData.ODE2Size()), ini)
+
+
+def _settle(mbs, cables, section, step_s, spectral_radius):
+    """The rods' static sag at the start pose, reached dynamically: SETTLE_S of holding the cranks still with the cables'
+    material damping raised to SETTLE_RETARDATION_S (the rods' robot mode then critically damped), then the
+    damping put back and the dynamics started from the settled state at rest (Exudyn's static solver does not
+    converge on this model: its first Newton step leaves the assembly)."""
+    for cable in cables:
+        mbs.SetObjectParameter(cable, "bendingDamping", SETTLE_RETARDATION_S * section["EI_N_m2"])
+        mbs.SetObjectParameter(cable, "axialDamping", SETTLE_RETARDATION_S * section["EA_N"])
+    _solve_still(mbs, SETTLE_S, step_s, spectral_radius, "settling the elastic rods in their sag")
     eta = section["retardation_s"]
     for cable in cables:
         mbs.SetObjectParameter(cable, "bendingDamping", eta * section["EI_N_m2"])
         mbs.SetObjectParameter(cable, "axialDamping", eta * section["EA_N"])
-    cur, ini = exu.ConfigurationType.Current, exu.ConfigurationType.Initial
-    mbs.systemData.SetODE2Coordinates(mbs.systemData.GetODE2Coordinates(cur), ini)
-    mbs.systemData.SetODE2Coordinates_t(np.zeros(mbs.systemData.ODE2Size()), ini)
 
 
 

@@ -1,0 +1,138 @@
+"""Clearance on the independent engine (issue 9 items 5 and 6, the clearance case of its Done-when).
+
+The engine (tests/engines/exudyn_delta.py) frees each of its 12 balls in its socket with a contact law of
+its own form (Hertz with a *linear* damper ramped in, in an Exudyn Cartesian connector; ours: Hertz with
+Hunt-Crossley damping in effects/clearance.py), starts the balls on their walls by letting them settle
+(ours places them along the ideal joint forces), and presses the rod pairs together with *linear* coil
+springs (ours: constant forces). What holds, and is asserted here:
+
+* balls held on their walls (S3_preload's 0.1 mm and 1 kN): no ball leaves its wall in the engine, and the
+  two agree on the deviations from their own ideal runs: torques to a few per cent of deviations of
+  tens of N m, P to about a micrometre of deviations of some 200 um (measured 2026-12-21 at 1.5 kN: torque
+  deviation RMS 59.2 / 39.1 / 44.7 N m against our 58.9 / 38.8 / 44.7, their difference 2.2-4.4 N m RMS; P
+  230-301 um against ours within 0.5 um RMS);
+* rattling balls (0.12 mm, no preload): the balls fly and hit (over a thousand contacts made), chaotic, so
+  what agrees is what reproduces: the start offset of P (the platform dropped into its gaps) within 10 %,
+  the torques' impact level within 1.5 x (measured 396 / 368 / 329 N m RMS against our 403 / 263 / 357);
+* diagnose on the engine's rattling recording (bag) names clearance, its gap within 20 % (measured 0.118 mm for
+  0.12 mm), finds that the balls rattle (preload 0), brings the low-passed tool point down by 80 % on every
+  axis (measured 86-93 %), and reproduces the impact level within 1.5 x.
+
+Noted, not asserted: the noise floors the residual engine estimates on these recordings are the impacts' own
+high-frequency content aliased at 1 kHz, not the sensor's 0.2 N m: 230-260 N m rattling, 3.6-4.7 N m held.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/: the engines package
+
+from engines.exudyn_delta import Effects, Motion, build_and_run, record  # noqa: E402
+
+from delta_twin.core.contract import AXES  # noqa: E402
+from delta_twin.core.trajectory import JointCommand  # noqa: E402
+from delta_twin.io.config import load_config  # noqa: E402
+from delta_twin.io.measurement import load_measurement  # noqa: E402
+from delta_twin.plant.loop import Plant  # noqa: E402
+from delta_twin.testing.synthetic import config_with, write_bag  # noqa: E402
+from delta_twin.twin.diagnose import diagnose  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
+TORQUES = ("TA", "TB", "TC")
+T_JOINT = np.arange(0, 221) * 1e-3                 # the 1 kHz joint stamps of the 0.22 s record [s]
+HELD = Effects(clearance_m=1.0e-4, preload_N=1000.0)          # S3_preload's gap and springs
+RATTLE = Effects(clearance_m=1.2e-4)                          # no springs: the balls fly and hit
+#: our plant at its clearance scenarios' tolerance (config/scenarios/S3*.yaml use 1e-5 for the record)
+OURS_SIMULATION = {"rtol": 1e-5, "atol": 1e-8}
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config([])
+
+
+@pytest.fixture(scope="module")
+def engine(cfg):
+    runs = {}
+
+    def get(effects):
+        if effects not in runs:
+            runs[effects] = build_and_run(cfg.robot, Motion(), effects)
+        return runs[effects]
+    return get
+
+
+@pytest.fixture(scope="module")
+def ours():
+    runs = {}
+
+    def get(effects: Effects | None):
+        if effects not in runs:
+            over = {} if effects is None else {"clearance": {"clearance_m": effects.clearance_m,
+                                                             "preload_N": effects.preload_N}}
+            command = JointCommand(T_JOINT, *Motion().at(T_JOINT))
+            runs[effects] = Plant.from_config(config_with(effects=over, simulation=OURS_SIMULATION)).run(
+                command, t_out=T_JOINT)
+        return runs[effects]
+    return get
+
+
+def _at(run, t):
+    return np.clip(np.searchsorted(run.t, t - 0.5 * run.info["step_s"]), 0, len(run.t) - 1)
+
+
+def _rms(x, axis=0):
+    return np.sqrt(np.mean(np.asarray(x) ** 2, axis=axis))
+
+
+def _deviations(engine, ours, effects):
+    """(engine, ours) deviations from their own ideal runs at the joint stamps: torques (N, 3), P (N, 3)."""
+    e, e0 = engine(effects), engine(Effects())
+    ie, i0 = _at(e, T_JOINT), _at(e0, T_JOINT)
+    o, o0 = ours(effects), ours(None)
+    return (e.tau[ie] - e0.tau[i0], o.tau - o0.tau), (e.p[ie] - e0.p[i0], o.p - o0.p)
+
+
+def test_held_balls_agree_with_our_plant(engine, ours):
+    (tau_e, tau_o), (p_e, p_o) = _deviations(engine, ours, HELD)
+    assert engine(HELD).info["contacts_made"] == 0           # no ball leaves its wall during the motion
+    for k, ch in enumerate(TORQUES):
+        size = _rms(tau_e[:, k])
+        assert size > 10.0, ch                                  # a deviation far above the 0.2 N m noise
+        assert _rms(tau_o[:, k]) == pytest.approx(size, rel=0.05), ch
+        assert _rms(tau_e[:, k] - tau_o[:, k]) < 0.15 * size, ch
+    for k, ax in enumerate(AXES):
+        assert _rms(p_e[:, k]) > 50e-6, ax
+        assert _rms(p_e[:, k] - p_o[:, k]) < 3e-6, ax
+
+
+def test_rattling_balls_agree_in_offset_and_impact_level(engine, ours):
+    (tau_e, tau_o), (p_e, p_o) = _deviations(engine, ours, RATTLE)
+    assert engine(RATTLE).info["contacts_made"] > 100         # the balls fly and hit
+    assert p_e[0, 2] < -RATTLE.clearance_m                      # dropped into the gaps at both rod ends
+    assert p_e[0, 2] == pytest.approx(p_o[0, 2], rel=0.10)
+    for k, ch in enumerate(TORQUES):
+        assert 1 / 1.5 < _rms(tau_o[:, k]) / _rms(tau_e[:, k]) < 1.5, ch
+
+
+@pytest.mark.slow
+def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine):
+    m = record(engine(RATTLE), Motion(), RATTLE, seed=201)
+    measurement = load_measurement(write_bag(tmp_path / "rattle", m))
+    d = diagnose(measurement, config_with(), candidates=["clearance", "friction", "payload_mass"])
+    assert d.ranking[0].name == "clearance" and d.selected == ["clearance"]
+    assert d.verdict == "explained", d.as_json()["standing_out"]
+    fit = d.as_json()["ranking"][0]["parameters"]
+    assert fit["clearance_m"] == pytest.approx(RATTLE.clearance_m, rel=0.2)
+    assert fit["preload_N"] < 1.0                              # the balls rattle: no springs found
+    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
+    for axis in (f"r_P.{a}" for a in AXES):
+        assert after[axis] <= 0.2 * before[axis], axis
+    for ch in TORQUES:
+        # the impact level, in N m: the model's deviation from the ideal run against the measured one
+        # (deviation_levels gives both in units of the channel's floor, the measured one less that floor)
+        measured, model = d.levels[ch]
+        measured_n_m = np.hypot(measured, 1.0) * d.noise_floor[ch]
+        assert 1 / 1.5 < model * d.noise_floor[ch] / measured_n_m < 1.5, ch
