@@ -7,16 +7,16 @@ Hunt-Crossley damping in effects/clearance.py), starts the balls on their walls 
 springs (ours: constant forces). What holds, and is asserted here:
 
 * balls held on their walls (S3_preload's 0.1 mm and 1 kN): no ball leaves its wall in the engine, and the
-  two agree on the deviations from their own ideal runs: torques to a few per cent of deviations of
-  tens of N m, P to about a micrometre of deviations of some 200 um (measured 2026-12-21 at 1.5 kN: torque
-  deviation RMS 59.2 / 39.1 / 44.7 N m against our 58.9 / 38.8 / 44.7, their difference 2.2-4.4 N m RMS; P
-  230-301 um against ours within 0.5 um RMS);
+  two agree on the deviations from their own ideal runs: torques to a few per cent, P to about a micrometre
+  (measured 2026-12-21: torque deviation RMS 107.1 / 60.3 / 79.2 N m against our 106.8 / 60.1 / 78.9, their
+  difference 0.9-1.4 N m RMS; P 297-404 um RMS, the difference 0.7-0.8 um; the start offset of P -7.48 um
+  against -7.47; at 1.5 kN: 59.2 / 39.1 / 44.7 N m against 58.9 / 38.8 / 44.7);
 * rattling balls (0.12 mm, no preload): the balls fly and hit (over a thousand contacts made), chaotic, so
   what agrees is what reproduces: the start offset of P (the platform dropped into its gaps) within 10 %,
   the torques' impact level within 1.5 x (measured 396 / 368 / 329 N m RMS against our 403 / 263 / 357);
-* diagnose on the engine's rattling recording (bag) names clearance, its gap within 20 % (measured 0.118 mm for
-  0.12 mm), finds that the balls rattle (preload 0), brings the low-passed tool point down by 80 % on every
-  axis (measured 86-93 %), and reproduces the impact level within 1.5 x.
+* diagnose on the engine's rattling recording, from a bag and from a CSV (no command: rebuilt from the angles),
+  names clearance, its gap within 20 % (measured 0.118 mm for 0.12 mm, both forms), finds that the balls rattle (preload 0), brings the low-passed tool point down by 80 % on every
+  axis (measured 86-93 % from the bag, 88-95 % from the CSV), and reproduces the impact level within 1.5 x.
 
 Noted, not asserted: the noise floors the residual engine estimates on these recordings are the impacts' own
 high-frequency content aliased at 1 kHz, not the sensor's 0.2 N m: 230-260 N m rattling, 3.6-4.7 N m held.
@@ -36,7 +36,7 @@ from delta_twin.core.trajectory import JointCommand  # noqa: E402
 from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.io.measurement import load_measurement  # noqa: E402
 from delta_twin.plant.loop import Plant  # noqa: E402
-from delta_twin.testing.synthetic import config_with, write_bag  # noqa: E402
+from delta_twin.testing.synthetic import config_with, write_bag, write_csv  # noqa: E402
 from delta_twin.twin.diagnose import diagnose  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
@@ -101,11 +101,13 @@ def test_held_balls_agree_with_our_plant(engine, ours):
     for k, ch in enumerate(TORQUES):
         size = _rms(tau_e[:, k])
         assert size > 10.0, ch                                  # a deviation far above the 0.2 N m noise
-        assert _rms(tau_o[:, k]) == pytest.approx(size, rel=0.05), ch
-        assert _rms(tau_e[:, k] - tau_o[:, k]) < 0.15 * size, ch
+        assert _rms(tau_o[:, k]) == pytest.approx(size, rel=0.02), ch
+        assert _rms(tau_e[:, k] - tau_o[:, k]) < 0.05 * size, ch
     for k, ax in enumerate(AXES):
         assert _rms(p_e[:, k]) > 50e-6, ax
-        assert _rms(p_e[:, k] - p_o[:, k]) < 3e-6, ax
+        assert _rms(p_e[:, k] - p_o[:, k]) < 2e-6, ax
+    assert abs(p_e[0, 2] - p_o[0, 2]) < 0.5e-6              # the start offset: balls on their walls alike
+    assert np.abs(tau_e[0]).max() < 0.1                      # settled: the drives hold the robot as the ideal one
 
 
 def test_rattling_balls_agree_in_offset_and_impact_level(engine, ours):
@@ -118,9 +120,11 @@ def test_rattling_balls_agree_in_offset_and_impact_level(engine, ours):
 
 
 @pytest.mark.slow
-def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine):
+@pytest.mark.parametrize("form", ["bag", "csv"])
+def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, form):
     m = record(engine(RATTLE), Motion(), RATTLE, seed=201)
-    measurement = load_measurement(write_bag(tmp_path / "rattle", m))
+    path = write_bag(tmp_path / "rattle", m) if form == "bag" else write_csv(tmp_path / "rattle.csv", m)
+    measurement = load_measurement(path)
     d = diagnose(measurement, config_with(), candidates=["clearance", "friction", "payload_mass"])
     assert d.ranking[0].name == "clearance" and d.selected == ["clearance"]
     assert d.verdict == "explained", d.as_json()["standing_out"]
