@@ -142,8 +142,9 @@ CONTACT_RAMP_M = 1e-6
 #: 0.1 mm in their gaps), where ours is a constant force
 PRELOAD_SPRING_N_M = 1.0e4
 #: CHOSEN: the solver step with clearance [s]: the balls' contact (~2 kHz under 1 kN) and their impacts need ten
-#: times finer steps than the rigid joints' STEP_S (tests/integration/test_independent_engine_clearance.py
-#: checks the step against half of it)
+#: times finer steps than the rigid joints' STEP_S. Measured 2026-12-21 on S3_preload's 0.1 mm and 1 kN: half
+#: the step moves the torques at the 1 kHz stamps by <= 0.72 N m (0.13-0.15 N m RMS, under the 0.2 N m noise) of
+#: deviations up to 313 N m, and P by <= 0.06 um
 CLEARANCE_STEP_S = 1e-5
 #: CHOSEN: the balls settle on their walls for CLEARANCE_SETTLE_S with the contact damping raised this many times
 #: (the platform's rocking in its gaps, ~60 Hz, then near critically damped)
