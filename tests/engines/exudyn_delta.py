@@ -36,7 +36,7 @@ Hidden effects, each in another form than delta_twin.effects' (``Effects``):
   plus a *linear* viscous damping CONTACT_DAMPING_N_S_M ramped in over the first CONTACT_RAMP_M of
   penetration (where ours multiplies the Hertz force by a Hunt-Crossley factor), in an
   ``ObjectConnectorCartesianSpringDamper`` with a force user function; the balls start on their walls,
-  reached dynamically (``_settle``); a preload as a *linear* coil spring between the two balls of each
+  reached dynamically (CLEARANCE_SETTLE_S with the cranks held, the contact damped harder and the balls dragged); a preload as a *linear* coil spring between the two balls of each
   rod pair at each end (Exudyn's ``ObjectConnectorSpringDamper``: the preload at the assembled length,
   PRELOAD_SPRING_N_M per metre more as it stretches; ours is a constant force);
 * torque gain (an effect in no library of ours, for the "unexplained" case): drive k reports
@@ -464,7 +464,7 @@ def build_and_run(robot: RobotParams, motion: Motion = Motion(), effects: Effect
     if effects.clearance_m:
         holding["on"] = True
         contact["damping"], contact["settle_drag"] = CONTACT_DAMPING_N_S_M * CLEARANCE_SETTLE_DAMPING, SETTLE_DRAG_N_S_M
-        _settle_balls(mbs, step_s, SPECTRAL_RADIUS)
+        _solve_still(mbs, CLEARANCE_SETTLE_S, step_s, SPECTRAL_RADIUS, "settling the balls on their walls")
         contact["damping"], contact["settle_drag"] = CONTACT_DAMPING_N_S_M, 0.0
         contact["impacts"] = 0
         holding["on"] = False
@@ -565,12 +565,6 @@ def _clearance_joint(mbs, m_ball, m_socket, clearance_m, contact, connectors):
                                                            damping=[0.0] * 3, springForceUserFunction=force))
     connectors.append(j)
     return j
-
-
-def _settle_balls(mbs, step_s, spectral_radius):
-    """The balls on their socket walls at the start pose, reached dynamically: CLEARANCE_SETTLE_S of holding the
-    cranks still with the contact damping raised (by the caller), then the dynamics started from there at rest."""
-    _solve_still(mbs, CLEARANCE_SETTLE_S, step_s, spectral_radius, "settling the balls on their walls")
 
 
 def _solve_still(mbs, duration_s, step_s, spectral_radius, what):
