@@ -15,9 +15,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/: the engines package
 
-from engines.exudyn_delta import Effects, Motion, build_and_run, record  # noqa: E402
+from engines.exudyn_delta import Effects, Motion, record  # noqa: E402
 
-from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.io.measurement import load_measurement  # noqa: E402
 from delta_twin.plant.loop import Plant  # noqa: E402
 from delta_twin.testing.synthetic import write_bag, write_csv  # noqa: E402
@@ -70,24 +69,6 @@ CASES = {
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
     "torque_gain_A": (Effects(torque_gain=(0.992, 1.0, 1.0)), OTHER_MOTION, 117, 0.0, None),
 }
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config([])
-
-
-@pytest.fixture(scope="module")
-def engine(cfg):
-    """Exudyn runs, made once per effects and motion."""
-    runs = {}
-
-    def get(effects, motion):
-        key = (effects, motion)
-        if key not in runs:
-            runs[key] = build_and_run(cfg.robot, motion, effects)
-        return runs[key]
-    return get
 
 
 @pytest.fixture(scope="module")

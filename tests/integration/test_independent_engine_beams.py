@@ -35,7 +35,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/: the engines package
 
-from engines.exudyn_delta import Effects, Motion, build_and_run, record  # noqa: E402
+from engines.exudyn_delta import Effects, Motion, record  # noqa: E402
 
 from delta_twin.core.trajectory import JointCommand  # noqa: E402
 from delta_twin.io.config import config_dir, load_config  # noqa: E402
@@ -54,22 +54,6 @@ STIFF_AXIAL = Effects(rod_elements=4, rod_axial_scale=10.0)   # a probe: stretch
 SOFT = Effects(rod_elements=4, rod_stiffness_scale=0.7)       # rods 30 % softer (bending and stretching)
 STIFF = Effects(rod_elements=4, rod_stiffness_scale=1.4)      # rods 1.4 times stiffer (bending and stretching)
 RUNS: dict = {}
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config([])
-
-
-@pytest.fixture(scope="module")
-def engine(cfg):
-    runs = {}
-
-    def get(effects):
-        if effects not in runs:
-            runs[effects] = build_and_run(cfg.robot, Motion(), effects)
-        return runs[effects]
-    return get
 
 
 def _ours(cfg, t, scenario=None):

@@ -29,11 +29,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))          # tests/: the engines package
 
-from engines.exudyn_delta import Effects, Motion, build_and_run, record  # noqa: E402
+from engines.exudyn_delta import Effects, Motion, record  # noqa: E402
 
 from delta_twin.core.contract import AXES  # noqa: E402
 from delta_twin.core.trajectory import JointCommand  # noqa: E402
-from delta_twin.io.config import load_config  # noqa: E402
 from delta_twin.io.measurement import load_measurement  # noqa: E402
 from delta_twin.plant.loop import Plant  # noqa: E402
 from delta_twin.testing.synthetic import config_with, write_bag, write_csv  # noqa: E402
@@ -46,22 +45,6 @@ HELD = Effects(clearance_m=1.0e-4, preload_N=1000.0)          # S3_preload's gap
 RATTLE = Effects(clearance_m=1.2e-4)                          # no springs: the balls fly and hit
 #: our plant at its clearance scenarios' tolerance (config/scenarios/S3*.yaml use 1e-5 for the record)
 OURS_SIMULATION = {"rtol": 1e-5, "atol": 1e-8}
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config([])
-
-
-@pytest.fixture(scope="module")
-def engine(cfg):
-    runs = {}
-
-    def get(effects):
-        if effects not in runs:
-            runs[effects] = build_and_run(cfg.robot, Motion(), effects)
-        return runs[effects]
-    return get
 
 
 @pytest.fixture(scope="module")
