@@ -219,7 +219,7 @@ class FitSpec:
     every few per cent of it (a vibration's phase), so that a linearisation from one start ends in the
     nearest of them: diagnose runs each value, the others at their start, and starts from the best;
     ``fit_rel_step`` then sets the sensitivity runs' step below the grid's spacing; a float, or
-    {name: step} per parameter), ``fit_grid_refine`` ({name: k}: k golden-section runs between the
+    {name: step} per parameter), ``fit_grid_refine`` ({name: k}: at most k line-search runs between the
     best grid value's neighbours, in log scale, for a valley narrower than a grid affordable in runs),
     ``fit_grid_channels`` (the grid runs only when one of these channels' low-passed residual on
     the nominal model stands out of its noise: an effect that must show there is absent otherwise,

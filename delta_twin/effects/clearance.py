@@ -58,18 +58,23 @@ class SphericalJointClearance(Effect):
     # S3_preload's clearance: 2.7 um fitted, verdict "unexplained"); at the true preload it is exact
     # (0.1001 mm, every residual below its floor), 20-40 % off it the platform's rocking in the gaps
     # (62-68 Hz on S3_preload) is out of phase and the fit fails again. So the preload starts from a grid,
-    # 0 (rattling) and 250 N to 8 kN a factor 2 apart, each run scored low-passed with the gap that fits it
-    # best (profiled out), then four golden-section runs between the best one's neighbours narrow the
-    # preload to about +-10 % before the linearisation (its difference step CHOSEN at 5 %, inside that
-    # valley; the gap's sensitivity is the secant to the nominal run: a zero gap leaves no effect whatever
-    # the preload). The grid runs only when the low-passed tool point stands out of its noise on the
-    # nominal model (a clearance shows there first, as an offset of the order of the gap), so that a
-    # whole-library diagnosis of another effect does not pay for it. Measured: 0.12 mm / 700 N found as
-    # 0.116 mm / 755 N; 0.08 mm / 1400 N as 0.117 mm / 2070 N ("explained", on the ridge of equal rocking
-    # frequency: the contact's stiffness grows with the preload and falls with the gap).
+    # 0 (rattling) and 250 N to 8 kN a factor 2 apart, each run scored low-passed at 10 Hz (the balls' quasi-static
+    # place on their walls: a valley some +-15 % wide) with the gap that fits it best profiled out (within a factor
+    # 2 of its start), then a line search between the best one's neighbours (Brent, 5 runs), then 7 runs at 0.85 to
+    # 1.15 times its bottom, each at the gap it profiled there, scored at the fit's 50 Hz (the rocking: a valley
+    # about +-1 % wide in the preload at a fixed gap); the linearisation from the best of those takes differences
+    # of 0.5 % in both, where the balls are held (fit.grid_start, fit.linearise; the constants there say what was
+    # measured). Where the grid chooses 0 the gap's sensitivity is the secant to the nominal run (a
+    # zero gap leaves no effect whatever the preload). The grid runs only when the low-passed tool point stands
+    # out of its noise on the nominal model (a clearance shows there first, as an offset of the order of the gap),
+    # so that a whole-library diagnosis of another effect does not pay for it. Measured (2026-12-21): our
+    # 0.12 mm / 700 N found as 0.1200 mm / 700.1 N (TA's residual 159 -> 0.38 N m RMS; before, 0.116 mm /
+    # 755 N, TB's 74 -> 51 N m); the independent engine's 0.1 mm / 1.5 kN as 0.1003 mm / 1509 N (59 -> 1.4 N m;
+    # 0.37 mm / 8 kN and nothing selected before, the grid scored at 50 Hz and a golden-section search: a stiff
+    # preload with a large gap fitted the offset nearly as well).
     fit_parameters = ("clearance_m", "preload_N")
     fit_grid = {"preload_N": (0.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0)}
-    fit_grid_refine = {"preload_N": 4}
+    fit_grid_refine = {"preload_N": 5}
     fit_grid_channels = ("r_P",)
     # the whole candidate too (no run at all) where the low-passed tool point is within its noise: balls on their
     # walls offset P by the order of the gap, and the smallest gap worth reporting (fit_significant, 10 um) puts
@@ -77,7 +82,7 @@ class SphericalJointClearance(Effect):
     # noise, seed 77: rattling 3.6 / 3.7 / 4.3 on x / y / z, with a 1 kN preload 3.5 / 4.7 / 3.4). A start run
     # costs ~45 000 evaluations: most of a whole-library diagnosis of another effect (friction: 31 s -> 13 s)
     fit_screen_channels = ("r_P",)
-    fit_rel_step = {"preload_N": 0.05}
+    fit_rel_step = {"preload_N": 0.005, "clearance_m": 0.005}
     fit_null = {"clearance_m": 0.0}
     fit_simulation = {"rtol": 1e-4, "atol": 1e-7}
     fit_chaotic = True

@@ -294,9 +294,10 @@ def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
     for ch in TORQUES:
         # the torque residual falls (it rose with a rattling fit): low-passed by half at least; as measured by
-        # about a third at least (TB 74 -> 51 N m: the rocking, its preload 8 % off, partly out of phase)
+        # 80 % at least (measured 2026-12-21: 0.1200 mm and 700.1 N found, TA 159 -> 0.38 N m RMS; before, with
+        # the grid scored at 50 Hz: 0.116 mm and 755 N, TB 74 -> 51 N m, the rocking partly out of phase)
         assert after[ch] < 0.5 * before[ch], ch
-        assert d.residual_rms_final[ch] < 0.8 * d.residual_rms_before[ch], ch
+        assert d.residual_rms_final[ch] < 0.2 * d.residual_rms_before[ch], ch
 
 
 @pytest.mark.slow

@@ -6,17 +6,21 @@ Hunt-Crossley damping in effects/clearance.py), starts the balls on their walls 
 (ours places them along the ideal joint forces), and presses the rod pairs together with *linear* coil
 springs (ours: constant forces). What holds, and is asserted here:
 
-* balls held on their walls (S3_preload's 0.1 mm and 1 kN): no ball leaves its wall in the engine, and the
-  two agree on the deviations from their own ideal runs: torques to a few per cent, P to about a micrometre
-  (measured 2026-12-21: torque deviation RMS 107.1 / 60.3 / 79.2 N m against our 106.8 / 60.1 / 78.9, their
-  difference 0.9-1.4 N m RMS; P 297-404 um RMS, the difference 0.7-0.8 um; the start offset of P -7.48 um
-  against -7.47; at 1.5 kN: 59.2 / 39.1 / 44.7 N m against 58.9 / 38.8 / 44.7);
+* balls held on their walls (S3_preload's 0.1 mm, springs of 1.5 kN: between the diagnosis' grid values): no
+  ball leaves its wall in the engine, and the two agree on the deviations from their own ideal runs: torques to
+  a few per cent, P to about a micrometre (measured 2026-12-21 at 1 kN, S3_preload's own springs: torque
+  deviation RMS 107.1 / 60.3 / 79.2 N m against our 106.8 / 60.1 / 78.9, their difference 0.9-1.4 N m RMS; P
+  297-404 um RMS, the difference 0.7-0.8 um; the start offset of P -7.48 um against -7.47; at 1.5 kN, asserted
+  since: 59.2 / 39.1 / 44.7 N m against 58.9 / 38.8 / 44.7);
 * rattling balls (0.12 mm, no preload): the balls fly and hit (over a thousand contacts made), chaotic, so
   what agrees is what reproduces: the start offset of P (the platform dropped into its gaps) within 10 %,
   the torques' impact level within 1.5 x (measured 396 / 368 / 329 N m RMS against our 403 / 263 / 357);
 * diagnose on the engine's rattling recording, from a bag and from a CSV (no command: rebuilt from the angles),
   names clearance, its gap within 20 % (measured 0.118 mm for 0.12 mm, both forms), finds that the balls rattle (preload 0), brings the low-passed tool point down by 80 % on every
-  axis (measured 86-93 % from the bag, 88-95 % from the CSV), and reproduces the impact level within 1.5 x.
+  axis (measured 86-93 % from the bag, 88-95 % from the CSV), and reproduces the impact level within 1.5 x;
+* diagnose on the engine's held-ball recording (a bag) names clearance, its gap and preload within 20 % (measured
+  0.1003 mm and 1509 N for 0.1 mm and 1.5 kN), the low-passed tool point down 80 % and the torques' residual RMS
+  down 80 % (measured 97-98 %).
 
 Noted, not asserted: the noise floors the residual engine estimates on these recordings are the impacts' own
 high-frequency content aliased at 1 kHz, not the sensor's 0.2 N m: 230-260 N m rattling, 3.6-4.7 N m held.
@@ -41,7 +45,7 @@ from delta_twin.twin.diagnose import diagnose  # noqa: E402
 pytestmark = pytest.mark.filterwarnings("ignore::delta_twin.io.measurement.MeasurementWarning")
 TORQUES = ("TA", "TB", "TC")
 T_JOINT = np.arange(0, 221) * 1e-3                 # the 1 kHz joint stamps of the 0.22 s record [s]
-HELD = Effects(clearance_m=1.0e-4, preload_N=1000.0)          # S3_preload's gap and springs
+HELD = Effects(clearance_m=1.0e-4, preload_N=1500.0)          # S3_preload's gap; springs between the fit's grid values
 RATTLE = Effects(clearance_m=1.2e-4)                          # no springs: the balls fly and hit
 #: our plant at its clearance scenarios' tolerance (config/scenarios/S3*.yaml use 1e-5 for the record)
 OURS_SIMULATION = {"rtol": 1e-5, "atol": 1e-8}
@@ -123,3 +127,25 @@ def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, 
         measured, model = d.levels[ch]
         measured_n_m = np.hypot(measured, 1.0) * d.noise_floor[ch]
         assert 1 / 1.5 < model * d.noise_floor[ch] / measured_n_m < 1.5, ch
+
+
+@pytest.mark.slow
+def test_diagnose_finds_held_balls_with_their_preload_on_the_engine(tmp_path, cfg, engine):
+    """Balls held by springs between the grid's preloads (1.5 kN between 1 and 2 kN): the fit finds the gap and
+    the preload together (the rocking's valley is about +-1 % wide in the preload at the fit's 50 Hz low-pass; a
+    stiff preload with a large gap fitted the quasi-static offset nearly as well: it ended at 0.37-0.5 mm and
+    8 kN, nothing selected, until 2026-12-21). Measured: 0.1003 mm and 1509 N, the torque residual RMS
+    59.0 / 38.8 / 44.7 -> 1.4 / 1.1 / 1.2 N m, "explained", in 23 runs."""
+    m = record(engine(HELD), Motion(), HELD, seed=201)
+    d = diagnose(load_measurement(write_bag(tmp_path / "held", m)), config_with(),
+                 candidates=["clearance", "friction", "payload_mass"])
+    assert d.ranking[0].name == "clearance" and d.selected == ["clearance"]
+    assert d.verdict == "explained", d.as_json()["standing_out"]
+    fit = d.as_json()["ranking"][0]["parameters"]
+    assert fit["clearance_m"] == pytest.approx(HELD.clearance_m, rel=0.2)
+    assert fit["preload_N"] == pytest.approx(HELD.preload_N, rel=0.2)
+    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
+    for axis in (f"r_P.{a}" for a in AXES):
+        assert after[axis] <= 0.2 * before[axis], axis
+    for ch in TORQUES:      # held: the torque deviation is smooth and repeatable, its residual falls as it is
+        assert d.residual_rms_final[ch] < 0.2 * d.residual_rms_before[ch], ch      # measured: 59 -> 1.4 N m on TA

@@ -1,4 +1,4 @@
-"""diagnose's grid start (twin.diagnose.fit): the golden-section refinement between a grid's neighbours and
+"""diagnose's grid start (twin.diagnose.fit): the line search between a grid's neighbours and
 the per-parameter settings an effect declares (FitSpec)."""
 import math
 
@@ -9,26 +9,37 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from delta_twin.effects import FitSpec, effect_class
-from delta_twin.twin.diagnose.fit import _golden
+from delta_twin.twin.diagnose.fit import _line_search
 
 
 @settings(max_examples=60, deadline=None)
 @given(truth=st.floats(min_value=260.0, max_value=3900.0), width=st.floats(min_value=0.05, max_value=2.0))
-def test_golden_section_narrows_a_grid_valley_to_a_few_percent(truth, width):
-    """A valley in log scale (any width) between the best grid value's neighbours: 4 runs get within 13 % of
-    its bottom, the bracket (a factor 4) shrinking by 0.618 per run at worst, and never move off a better point."""
+def test_the_line_search_narrows_a_grid_valley_to_a_few_percent(truth, width):
+    """A valley in log scale (any width) between the best grid value's neighbours: 5 runs besides the bracket's
+    (cached in a diagnosis) get within 6 % of its bottom, within 1 % where the valley is smooth on the bracket's
+    scale (+-30 % wide or more; measured over 3000 cases: 5.7 % and 0.98 % at worst; golden-section's 4 runs
+    gave 13 %), and never move off a better point."""
     grid = (250.0, 500.0, 1000.0, 2000.0, 4000.0)
     f = lambda x: 1.0 - math.exp(-((math.log(x) - math.log(truth)) / width) ** 2)   # noqa: E731
     best = min(grid, key=f)
     i = grid.index(best)
-    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
     if i in (0, len(grid) - 1):
         return                                      # at the grid's end: not refined (fit.grid_start)
+    lo, hi = grid[i - 1], grid[i + 1]
     calls = []
-    x = _golden(lambda v: calls.append(v) or f(v), lo, hi, best, f(best), 4)
-    assert len(calls) == 4 and all(lo < v < hi for v in calls)
+    x = _line_search(lambda v: calls.append(v) or f(v), lo, hi, best, f(best), 5)
+    new = [v for v in calls if v not in (lo, best, hi)]
+    assert len(new) <= 5 and all(lo < v < hi for v in new)
     assert f(x) <= f(best)
-    assert abs(math.log(x / truth)) <= math.log(4.0) * 0.618 ** 4 / 2 + 1e-9
+    assert abs(math.log(x / truth)) <= math.log(1.06 if width < 0.3 else 1.01)
+
+
+def test_the_line_search_runs_nothing_without_a_valley():
+    """Where the best point is not below both ends (no bracket: an end not on the grid, such as half the best,
+    came out better), nothing new is run and the best end is taken."""
+    calls = []
+    assert _line_search(lambda v: calls.append(v) or -v, 1.0, 4.0, 2.0, -2.0, 5) == 4.0
+    assert set(calls) <= {1.0, 2.0, 4.0}
 
 
 def test_the_clearance_fits_its_preload_from_a_grid_that_includes_rattling():
@@ -36,7 +47,7 @@ def test_the_clearance_fits_its_preload_from_a_grid_that_includes_rattling():
     assert spec.parameters == ("clearance_m", "preload_N")
     assert spec.grid["preload_N"][0] == 0.0 and spec.grid_refine["preload_N"] > 0
     assert spec.grid_channels == ("r_P",)
-    assert spec.step_of("preload_N") == 0.05 and spec.step_of("clearance_m") == 0.2
+    assert spec.step_of("preload_N") == 0.005 and spec.step_of("clearance_m") == 0.005   # inside the rocking's valley
     assert FitSpec.of(effect_class("flexibility")).step_of("compliance_scale") == pytest.approx(0.02)
 
 

@@ -5,10 +5,14 @@ What is fitted is what the effect class declares (``delta_twin.effects.FitSpec``
 
 * ``grid_start``: for a parameter the effect declares a grid of (``fit_grid``: one that sets a
   frequency), one run per value, the start moved to the best (the linearisation then starts in
-  the right valley of a residual that has one every few per cent of a frequency).
+  the right valley of a residual that has one every few per cent of a frequency); a line search
+  between its neighbours where declared; for a chaotic effect scored at GRID_LOWPASS_HZ, then at
+  its own cut-off on FINE_GRID around that, with the effect's size profiled along.
 * ``linearise``: one run at the start values theta0 and the sensitivity J: the secant to the
   nominal run where the effect has a null value and one parameter (exact for effects linear in
-  their parameter), else one forward-difference run per parameter (step ``rel_step``, 20 %).
+  their parameter), else one forward-difference run per parameter (step ``rel_step``, 20 %); for
+  a chaotic effect held off its grid's bound (balls held by a preload), differences for all.
+  A step whose run fits worse than the start run is not taken (``verify``, ``start_beats``).
 * ``linear_step``: the bounded linear least-squares step from there (bounds from the effect's
   ``Parameter`` ranges).
 * ``verify``: one run at the fitted values: the true residual after and the criterion.
@@ -27,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.optimize import least_squares, lsq_linear
+from scipy.optimize import least_squares, lsq_linear, minimize_scalar
 
 from delta_twin.core.errors import DeltaTwinError
 from delta_twin.effects import FitSpec
@@ -44,6 +48,24 @@ EXPENSIVE_REFINE_RUNS = 1
 #: [s] what EXPENSIVE_RUN_EVALUATIONS came to on this project's 2-core machine (the rule's earlier form, a wall
 #: time; kept for scripts that read it)
 EXPENSIVE_RUN_S = 5.0
+#: [Hz] cut-off at which a chaotic effect's grid runs (and the refinement between a grid's neighbours) are
+#: scored. CHOSEN (issue 9, measured on the engine's held balls, 0.1 mm / 1.5 kN): at LOWPASS_HZ the preload's
+#: valley is a few per cent wide (1.3 / 1.5 / 1.7 kN: 41 000 / 144 / 50 000), the platform's rocking in its gaps
+#: (60-110 Hz) out of phase a little off it; at 10 Hz what is left is the balls' quasi-static place on their walls,
+#: a valley some +-15 % wide (200 / 47 / 622) that a factor-2 grid brackets and a line search finds
+GRID_LOWPASS_HZ = 10.0
+#: the factor within which a grid run's profiled size (the gap) may move from its start. CHOSEN: unbounded, a
+#: stiff preload with a gap five times the start (8 kN, 0.5 mm) fitted the quasi-static offset as well as the
+#: truth's neighbours on the grid (570 against 1088 at 2 kN) and won; a factor 2 leaves the grid comparing
+#: preloads at gaps near the one it runs (2 kN: 1088, 4 kN: 2373, 8 kN: 11 640), and the refinement moves on
+GRID_SIZE_TRUST = 2.0
+#: then, for a chaotic effect, runs at these multiples of the coarse bottom, each at the size the coarse search
+#: profiled there (interpolated), scored at the fit's own cut-off (LOWPASS_HZ), the best taken. CHOSEN: the coarse
+#: search puts the preload within 3-13 % (engine's held balls: 1.60 kN for 1.5 kN; our 0.12 mm / 700 N case:
+#: 610 N, its 10 Hz valley flat from 600 to 700 N); at 50 Hz the rocking's valley is about +-1 % wide at a fixed
+#: gap, and the linearisation (0.5 % differences in gap and preload) converges from 3 % off (engine: from
+#: 0.0975 mm and 1457 N to 0.1001 mm and 1504 N, torques 99 % down); steps of 5 % put one run within that
+FINE_GRID = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15)
 
 
 def evaluations(model) -> int:
@@ -74,6 +96,7 @@ class Candidate:
     runs: int = 0
     predicted: bool = False
     screened: bool = False             # ruled out before any run (screened_out): criterion that of the nominal model
+    start_residual: np.ndarray | None = None   # weighted, of the run at theta0 (linearise)
     note: str = ""
 
     def parameters(self, u=None) -> dict:
@@ -188,13 +211,14 @@ def screened_out(c: Candidate, obj: Objective, r_base: np.ndarray) -> bool:
 
 def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | None = None) -> None:
     """Move theta0 to the best value of each declared grid (one run per value, the others at their start),
-    then, where declared, refine it by golden-section runs between its neighbours (in log scale).
+    then, where declared, refine it by a line search between its neighbours (``_line_search``, in log scale).
+    A chaotic effect's runs are scored low-passed at GRID_LOWPASS_HZ.
 
     With another fitted parameter that has a null value (the effect's size, such as the clearance's gap)
     and the nominal model vector y0, each grid run is scored after the best scaling of its deviation from
-    the nominal model (the size profiled out, as if the deviation were linear in it), and that size's start
-    moves with the best: at a wrong size the raw residual favours the grid value that deviates least
-    (the stiffest preload), not the right one."""
+    the nominal model (the size profiled out, as if the deviation were linear in it, within a factor
+    GRID_SIZE_TRUST of its start), and that size's start moves with the best: at a wrong size the raw
+    residual favours the grid value that deviates least (the stiffest preload), not the right one."""
     r_base = None if y0 is None else obj.data - y0
     if not _grid_worthwhile(c, obj, r_base):
         return
@@ -205,10 +229,10 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
         if name not in c.fitted or not values:
             continue
         j = c.fitted.index(name)
-        tried: dict[float, float] = {}
-        gains: dict[float, float] = {}
+        tried: dict[float, dict[float, float]] = {}     # {cut-off: {value: score}}
+        gains: dict[float, dict[float, float]] = {}
 
-        def rss_at(v: float) -> float:
+        def rss_at(v: float, hz: float | None = GRID_LOWPASS_HZ, profile: bool = True) -> float:
             u = c.theta0.copy()
             u[j] = float(v) / c.scale[j]
             runs0 = runner.runs
@@ -216,18 +240,20 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
                                     f"{c.name}: {name} = {v:.4g} (grid)")
             c.runs += runner.runs - runs0
             r = obj.data - obj.vector(model)
-            if c.spec.chaotic:          # what its fit sees: the low-passed residual
-                r = obj.lowpass(r)
+            base = r_base
+            if c.spec.chaotic:          # the low-passed residual, at the cut-off asked for
+                r = obj.lowpass(r, hz)
+                base = None if r_base is None else obj.lowpass(r_base, hz)
             gain = 1.0
-            if k_size is not None:
-                base = obj.lowpass(r_base) if c.spec.chaotic else r_base
+            if k_size is not None and profile:
                 dev = base - r                           # the run's deviation from the nominal model
                 dd = float(dev @ dev)
                 if dd > 0:
-                    gain = max(float(base @ dev) / dd, 0.0)
+                    gain = min(max(float(base @ dev) / dd, 1.0 / GRID_SIZE_TRUST), GRID_SIZE_TRUST)
                     r = base - gain * dev
-            tried[float(v)], gains[float(v)] = float(r @ r), gain
-            return tried[float(v)]
+            tried.setdefault(hz, {})[float(v)] = float(r @ r)
+            gains.setdefault(hz, {})[float(v)] = gain
+            return tried[hz][float(v)]
 
         inside = [float(v) for v in values
                   if c.bounds[0][j] <= float(v) / c.scale[j] <= c.bounds[1][j]]
@@ -235,36 +261,64 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
             rss_at(v)
         if not tried:
             continue
-        best = min(tried, key=tried.get)
+        coarse = tried[GRID_LOWPASS_HZ]
+        best = min(coarse, key=coarse.get)
         k = c.spec.grid_refine.get(name, 0)
         i = inside.index(best)
-        if k and best > 0 and 0 < i < len(inside) - 1:
+        refined = bool(k and best > 0 and 0 < i < len(inside) - 1)
+        if refined:
             lo = inside[i - 1] if inside[i - 1] > 0 else best / 2
-            best = _golden(rss_at, lo, inside[i + 1], best, tried[best], k)
-            best = min(tried, key=tried.get)
+            _line_search(rss_at, lo, inside[i + 1], best, coarse[best], k)
+            best = min(coarse, key=coarse.get)
         c.theta0 = c.theta0.copy()
         c.theta0[j] = best / c.scale[j]
-        if k_size is not None:                          # the size at the best's scaling, within its bounds
-            null = c.spec.null[c.fitted[k_size]] / c.scale[k_size]
-            size = null + gains[best] * (c.theta0[k_size] - null)
+        if k_size is None:
+            continue
+        null = c.spec.null[c.fitted[k_size]] / c.scale[k_size]
+        size0 = c.theta0[k_size]
+        ps = sorted(v for v in coarse if v > 0)
+
+        def size_at(v: float) -> float:
+            """The size profiled at value v, within its bounds (between the coarse runs: interpolated in log)."""
+            gain = gains[GRID_LOWPASS_HZ][v] if v in coarse else math.exp(float(np.interp(
+                math.log(v), np.log(ps), np.log([gains[GRID_LOWPASS_HZ][p] for p in ps]))))
+            size = null + gain * (size0 - null)
             lo_b, hi_b = c.bounds[0][k_size], c.bounds[1][k_size]
-            c.theta0[k_size] = float(np.clip(size, lo_b, hi_b)) if size > lo_b else c.theta0[k_size]
+            return float(np.clip(size, lo_b, hi_b)) if size > lo_b else size0
+
+        c.theta0[k_size] = size_at(best)
+        if refined and c.spec.chaotic and FINE_GRID:
+            # the narrower valley at the fit's own cut-off, around the coarse bottom, along the coarse search's
+            # profiled size (gap and preload together: the quasi-static place of the balls sets the one for the
+            # other), each run scored as run
+            def fine(v: float) -> float:
+                c.theta0[k_size] = size_at(v)
+                return rss_at(v, None, profile=False)
+            best = min((best * f for f in FINE_GRID), key=fine)
+            c.theta0[j], c.theta0[k_size] = best / c.scale[j], size_at(best)
 
 
-def _golden(f, a: float, b: float, x: float, fx: float, k: int) -> float:
-    """k golden-section evaluations of f in log scale on [a, b] around the best point x known so far."""
+def _line_search(f, a: float, b: float, x: float, fx: float, k: int) -> float:
+    """At most k further runs of f on [a, b] around the best point x known so far, in log scale: Brent's method
+    (``scipy.optimize.minimize_scalar``: parabolic steps where the valley is smooth, golden-section ones where
+    not), to 1 % of x. Returns the best point seen, x where none beat it. f(a), f(b) and f(x) are known to the
+    caller (its runs are cached); where f(x) is not below both ends, there is no bracket and nothing is run."""
+    seen: dict[float, float] = {}
     la, lb, lx = math.log(a), math.log(b), math.log(x)
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    for _ in range(k):
-        # probe the larger side of the bracket, at the golden ratio from x
-        ly = lx + (1 - g) * (lb - lx) if lb - lx > lx - la else lx - (1 - g) * (lx - la)
-        fy = f(math.exp(ly))
-        if fy < fx:
-            (la, lb) = (lx, lb) if ly > lx else (la, lx)
-            lx, fx = ly, fy
-        else:
-            (la, lb) = (la, ly) if ly > lx else (ly, lb)
-    return math.exp(lx)
+    known = {la: a, lx: x, lb: b}         # the bracket's own values, exactly (exp(log(v)) is not always v)
+
+    def g(lv: float) -> float:
+        v = known.get(lv, math.exp(lv))
+        seen[v] = f(v)
+        return seen[v]
+
+    try:
+        minimize_scalar(g, bracket=(la, lx, lb), method="brent",
+                        options={"maxiter": k, "xtol": 0.01 / max(abs(lx), 1e-9)})
+    except ValueError:          # f(x) not below both ends: no valley to search
+        pass
+    best = min(seen, key=seen.get) if seen else x
+    return best if seen and seen[best] < fx else x
 
 
 def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
@@ -280,10 +334,14 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     model, dt = runner.run({c.name: c.parameters(c.theta0)}, sim, f"{c.name}: start values")
     y_start = obj.vector(model)
     c.offset = y_start - y0
+    c.start_residual = obj.data - y_start
     c.run_s = dt
     c.run_evaluations = evaluations(model)
     c.runs = grid_runs + runner.runs - runs0   # plant runs actually made (an effect on the measurement makes none)
     cols = []
+    # a chaotic effect whose grid chose a regime off its bound (clearance: balls held by a preload, not rattling)
+    # is smooth there, in a valley narrower than a secant from the nominal run: every sensitivity is a difference
+    held = c.spec.chaotic and any(n in c.spec.grid and c.theta0[k] * c.scale[k] > 0 for k, n in enumerate(c.fitted))
     for j, name in enumerate(c.fitted):
         u = c.theta0.copy()
         if name in c.spec.grid and u[j] == 0 and c.bounds[0][j] >= 0:
@@ -293,7 +351,7 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
             c.bounds[1][j] = c.bounds[0][j] + 1e-12
             cols.append(np.zeros_like(y_start))
             continue
-        if name in c.spec.null and u[j] != c.spec.null[name] / c.scale[j]:
+        if name in c.spec.null and u[j] != c.spec.null[name] / c.scale[j] and not held:
             # the effect vanishes at its null value whatever the others are: the nominal run is the secant's end
             cols.append(c.offset / (u[j] - c.spec.null[name] / c.scale[j]))
             continue
@@ -310,6 +368,15 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     c.J = np.column_stack(cols)
 
 
+def start_beats(c: Candidate, obj: Objective, residual: np.ndarray) -> bool:
+    """Whether c's run at its start values (linearise) fits better than ``residual`` (low-passed for a chaotic
+    effect, as it is fitted)."""
+    if c.start_residual is None or np.array_equal(c.theta, c.theta0):
+        return False
+    rs, rv = (obj.lowpass(c.start_residual), obj.lowpass(residual)) if c.spec.chaotic else (c.start_residual, residual)
+    return float(rs @ rs) < float(rv @ rv)
+
+
 def verify(c: Candidate, runner: Runner, obj: Objective) -> None:
     """One run at the candidate's fitted values: its true residual and criterion."""
     runs0 = runner.runs
@@ -319,6 +386,18 @@ def verify(c: Candidate, runner: Runner, obj: Objective) -> None:
     c.criterion = obj.bic(c.residual, len(c.fitted))
     c.predicted = False
     c.note = ""
+    if start_beats(c, obj, c.residual):
+        # a linear step that made the fit worse than its start (a valley narrower than the step: the clearance's
+        # preload) is not taken; the start's run is at hand
+        c.note = (f"the linear step ({values_text(c, c.theta)}) fitted worse than the start values "
+                  f"({values_text(c, c.theta0)}): the start values kept")
+        c.theta, c.residual = c.theta0.copy(), c.start_residual.copy()
+        c.criterion = obj.bic(c.residual, len(c.fitted))
+
+
+def values_text(c: Candidate, u: np.ndarray) -> str:
+    """The fitted parameters at scaled values u, as text."""
+    return ", ".join(f"{n} = {v * sc:.4g}" for n, v, sc in zip(c.fitted, u, c.scale))
 
 
 def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int,

@@ -79,7 +79,7 @@ class Objective:
         self.data = np.concatenate(data) if data else np.zeros(0)
         self.sigma = np.concatenate(weights) if weights else np.zeros(0)
         self.times = times
-        self._lowpass: list | None = None
+        self._lowpass: dict[float, list] = {}
         self.N = len(self.data)
 
     def vector(self, model: ModelSamples) -> np.ndarray:
@@ -90,11 +90,13 @@ class Objective:
             out[sl] = (v[:, k] if k is not None else v) / self.sigma[sl]
         return out
 
-    def _lowpass_matrices(self) -> list:
-        """Per block the sparse Gaussian smoothing matrix (built once: 4 sigma of support)."""
-        if self._lowpass is None:
+    def _lowpass_matrices(self, cutoff_Hz: float | None = None) -> list:
+        """Per block the sparse Gaussian smoothing matrix at cutoff_Hz (default LOWPASS_HZ; built once per
+        cut-off: 4 sigma of support)."""
+        hz = LOWPASS_HZ if cutoff_Hz is None else float(cutoff_Hz)
+        if hz not in self._lowpass:
             mats = []
-            s = 1.0 / (2 * math.pi * LOWPASS_HZ)
+            s = 1.0 / (2 * math.pi * hz)
             for t in self.times:
                 lo = np.searchsorted(t, t - 4 * s)
                 hi = np.searchsorted(t, t + 4 * s, side="right")
@@ -107,13 +109,13 @@ class Objective:
                     vals.append(w / w.sum())
                 mats.append(csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                                        shape=(len(t), len(t))))
-            self._lowpass = mats
-        return self._lowpass
+            self._lowpass[hz] = mats
+        return self._lowpass[hz]
 
-    def lowpass(self, x: np.ndarray) -> np.ndarray:
-        """Gaussian smoothing at LOWPASS_HZ of each block (irregular stamps allowed)."""
+    def lowpass(self, x: np.ndarray, cutoff_Hz: float | None = None) -> np.ndarray:
+        """Gaussian smoothing of each block at cutoff_Hz (default LOWPASS_HZ; irregular stamps allowed)."""
         out = np.empty_like(x)
-        for (_n, _k, sl), mat in zip(self.blocks, self._lowpass_matrices()):
+        for (_n, _k, sl), mat in zip(self.blocks, self._lowpass_matrices(cutoff_Hz)):
             out[sl] = mat @ x[sl]
         return out
 
