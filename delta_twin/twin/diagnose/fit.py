@@ -369,11 +369,12 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
 
 
 def start_beats(c: Candidate, obj: Objective, residual: np.ndarray) -> bool:
-    """Whether c's run at its start values (linearise) fits better than ``residual`` (low-passed for a chaotic
-    effect, as it is fitted)."""
-    if c.start_residual is None or np.array_equal(c.theta, c.theta0):
+    """Whether a chaotic effect's run at its start values (linearise) fits better, low-passed as it is fitted,
+    than ``residual``. Only there: its start is a searched grid's bottom (the clearance's preload, in a valley
+    narrower than a linear step reaches); the smooth effects' steps are kept as before, a worse one refined."""
+    if not c.spec.chaotic or c.start_residual is None or np.array_equal(c.theta, c.theta0):
         return False
-    rs, rv = (obj.lowpass(c.start_residual), obj.lowpass(residual)) if c.spec.chaotic else (c.start_residual, residual)
+    rs, rv = obj.lowpass(c.start_residual), obj.lowpass(residual)
     return float(rs @ rs) < float(rv @ rv)
 
 
