@@ -35,8 +35,14 @@ study: venv
 # clock. Run after the other 350 tests in one process (a clean clone, 2026-12-20), a rigid twin's ticks
 # came three times later than when they run alone (median 36 ms against 8-12 ms; CI failed on 50.8 ms);
 # the cause was not found (a subset of the heavy tests before them did not reproduce it). Both parts always run.
+# The rest on every core (pytest-xdist), one test file per worker so that a file's module fixtures (the
+# independent engine's runs) are made once; BLAS single-threaded so two workers do not oversubscribe two cores.
+# One process for all of it took 77 minutes on a 2-core machine (2026-12-21), near CI's 90-minute limit.
+# --durations lists the slowest tests in the log: where to cut next.
 test: venv
-	$(PY) -m pytest -q tests/ros; ros=$$?; $(PY) -m pytest -q tests --ignore=tests/ros; rest=$$?; \
+	$(PY) -m pytest -q tests/ros; ros=$$?; \
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile --durations=25 \
+	    tests --ignore=tests/ros; rest=$$?; \
 	exit $$(( ros != 0 ? ros : rest ))
 
 benchmark: venv
