@@ -50,3 +50,20 @@ def overlay(tmp_path):
 
 # the node tests' harness (rclpy Context, executor thread) and its fixture `harness_factory`
 pytest_plugins = ["ros_harness"]
+
+
+#: [s] the test files that take longest, measured (make test on 2 workers, 2026-12-21, the machine also busy with
+#: two other diagnoses, so only their order matters): they go first, so that `make test`'s workers (pytest-xdist,
+#: one file per worker, the next file to whichever is nearly done) start the long files while the short ones fill in
+LONG_FILES_S = {
+    "test_independent_engine_beams.py": 2520,
+    "test_independent_engine_clearance.py": 1520,
+    "test_diagnose.py": 1500,
+    "test_clearance.py": 500,
+    "test_independent_engine.py": 400,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """The longest files first (LONG_FILES_S), each file's tests in their own order, the rest as collected."""
+    items.sort(key=lambda item: -LONG_FILES_S.get(item.path.name, 0))

@@ -81,8 +81,10 @@ class DaskEngine:
 
     @staticmethod
     def _local_cluster(LocalCluster, n: int):  # noqa: N803 - the class, imported lazily
+        # worker logs only when critical: a run's error comes back with its task (run()); on Ctrl-C a worker whose
+        # heartbeat meets the scheduler already closing logged that at ERROR with a traceback (a loaded machine, CI)
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                            host="127.0.0.1", silence_logs=logging.ERROR, env=_worker_env(),
+                            host="127.0.0.1", silence_logs=logging.CRITICAL, env=_worker_env(),
                             # no dashboard; its health endpoint on a free loopback port
                             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 

@@ -80,8 +80,18 @@ def evaluate_model(cfg: Mapping, measurement: Measurement, progress: Callable | 
         values[name] = arr if col is None else arr[:, col]
     info = {"wall_time_s": result.info.get("wall_time_s"), "n_steps": result.info.get("n_steps"),
             "n_evaluations": result.info.get("n_evaluations"),
-            "effects": result.info.get("effects", {}), "n_stamps": len(t_all)}
+            "effects": result.info.get("effects", {}), "n_stamps": len(t_all),
+            "joints_unloaded_fraction": unloaded_fraction(result.info.get("joint_forces_N"))}
     return as_measured(ModelSamples(values, index, info), plant.effects)
+
+
+def unloaded_fraction(joint_forces_N) -> float | None:
+    """The fraction of output samples at which some spherical joint carries no force at all: with clearance, a
+    ball off its socket wall (in flight across its gap). None where the plant gives no per-joint forces. An ideal
+    joint's constraint force is zero only by coincidence; a contact's is zero whenever the ball has left the wall."""
+    if joint_forces_N is None or np.ndim(joint_forces_N) != 3 or len(joint_forces_N) == 0:
+        return None
+    return float(np.mean(np.any(np.linalg.norm(joint_forces_N, axis=2) == 0.0, axis=1)))
 
 
 def as_measured(model: ModelSamples, effects: Sequence) -> ModelSamples:

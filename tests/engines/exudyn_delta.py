@@ -214,6 +214,10 @@ class EngineRun:
     a: np.ndarray
     info: dict = field(default_factory=dict)
 
+    def index_at(self, t):
+        """The index of the solver step nearest each time t [s] (within half a step)."""
+        return np.clip(np.searchsorted(self.t, t - 0.5 * self.info["step_s"]), 0, len(self.t) - 1)
+
 
 def _cyl(mass, length, radius):
     """Inertia at the centre of mass of a solid cylinder along local x."""

@@ -12,6 +12,7 @@ from delta_twin.effects.base import ModelSpec
 from delta_twin.plant.loop import simulate
 from delta_twin.study.scenarios import scenario_config
 from delta_twin.study.reproduce import deviation_series
+from delta_twin.twin.compare import unloaded_fraction
 
 
 def _cfg(name, overlay, **sim):
@@ -51,6 +52,7 @@ def test_no_preload_balls_cross_their_gaps(overlay, reference_2k):
     # impacts: torque spikes far above the smooth level, position error of the order of the gap
     assert np.abs(e["TA"]).max() > 100.0
     assert 5e-5 < np.abs(e["r_P"]).max() < 1e-3
+    assert unloaded_fraction(run.info["joint_forces_N"]) > 0.01      # balls in flight (diagnose's verdict reads it)
 
 
 @pytest.mark.slow
@@ -63,6 +65,7 @@ def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
     # no ball leaves its wall: every joint carries a contact force over the whole run
     forces = np.linalg.norm(run.info["joint_forces_N"], axis=2)
     assert forces.min() > 0.0
+    assert unloaded_fraction(run.info["joint_forces_N"]) == 0.0
 
 
 @pytest.mark.slow

@@ -291,6 +291,7 @@ def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
     fit = d.as_json()["ranking"][0]
     assert fit["parameters"]["clearance_m"] == pytest.approx(0.12e-3, rel=0.2)
     assert fit["parameters"]["preload_N"] == pytest.approx(700.0, rel=0.2)      # held: not the rattling 0
+    assert any("(held)" in n for n in d.notes)            # and the fitted balls never leave their walls
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
     for ch in TORQUES:
         # the torque residual falls (it rose with a rattling fit): low-passed by half at least; as measured by
@@ -305,10 +306,12 @@ def test_preloaded_clearance_of_another_contact_law_is_found_with_its_gap_and_pr
     """Issue 9 item 5, a contact law other than the candidate's: the robot's balls press on their walls by
     ADAMS' IMPACT law (exponent 2.2, a damping that ramps in over 0.1 mm; its stiffness CHOSEN to carry 1 kN
     at the same 3.5 um as the steel Hertz law, so that only the form differs), the candidate has Hertz with
-    Hunt-Crossley damping (exponent 1.5). Measured 2026-12-20: 0.105 mm and 603 N for 0.12 mm and 700 N, the
-    low-passed tool point down 83-88 %; the torques' rocking (60-110 Hz) is out of phase, their residual does
-    not fall (TA 183 -> 251 N m as measured), which the verdict reads by the level of the deviation (chaotic
-    judgement, verdict.py). With exponent 2.0 instead: 0.115 mm and 742 N, the torques down 21-61 %."""
+    Hunt-Crossley damping (exponent 1.5). Measured 2026-12-21: 0.1186 mm and 694 N for 0.12 mm and 700 N (on
+    2026-12-20, before the grid was scored at 10 Hz: 0.105 mm and 603 N), the low-passed tool point down 97-99 %;
+    the torques' rocking (60-110 Hz) partly out of phase, their residual RMS TA 183 -> 95, TB 117 -> 93,
+    TC 161 -> 44 N m. The fitted balls stay on their walls, so the verdict judges the torques as they are, not by
+    the level of impacts (verdict.py): "unexplained", TB at 1.7 x its floor (until 2026-12-21 "explained" by
+    that level). With exponent 2.0 instead (2026-12-20): 0.115 mm and 742 N, the torques down 21-61 %."""
     law = {"clearance_m": 0.12e-3, "preload_N": 700.0, "contact_law": "adams_impact",
            "impact_stiffness_N_m_e": 1.0e15, "impact_exponent": 2.2}
     m, _ = measure(tmp_path, {"clearance": law}, simulation={"rtol": 1e-5, "atol": 1e-8})
@@ -317,6 +320,7 @@ def test_preloaded_clearance_of_another_contact_law_is_found_with_its_gap_and_pr
     fit = d.as_json()["ranking"][0]
     assert fit["parameters"]["clearance_m"] == pytest.approx(0.12e-3, rel=0.2)
     assert fit["parameters"]["preload_N"] == pytest.approx(700.0, rel=0.2)
+    assert any("(held)" in n for n in d.notes)            # the fitted balls never leave their walls
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
     for axis in (f"{POSITION}.{a}" for a in AXES):
         assert after[axis] <= 0.2 * before[axis], axis

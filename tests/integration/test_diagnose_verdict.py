@@ -211,3 +211,33 @@ def test_an_encoder_gain_outside_the_candidates_is_described_as_a_scale(tmp_path
     assert not block["explained"] and block["shape"] == "scale", block
     assert block["scale"] == pytest.approx(2e-3, rel=0.05)
     assert "a scale of" in block["text"]
+
+
+def test_an_impact_effect_whose_balls_are_held_is_not_explained_by_its_level(tmp_path):
+    """Issue 9 item 2: the level rule for impacts (a chaotic effect's deviation level reproduced: "explained")
+    holds only where the model has impacts. A smooth torque deviation (5 Hz, 20 x its floor) that the final model
+    halves, at the measured level: explained by the level with impacts, not where every ball stays on its wall
+    (a preloaded clearance fitted on the wrong ridge: our 0.08 mm / 1.4 kN as 0.12 mm / 2.2 kN, until 2026-12-21
+    "explained" with its torques 17-32 % down)."""
+    from delta_twin.twin.compare import residuals
+    from delta_twin.twin.diagnose.objective import Objective
+    from delta_twin.twin.diagnose.verdict import deviation_levels, judged_blocks
+
+    m, _ = measure(tmp_path)
+    base = evaluate_model(config_with(), m)
+    res0 = residuals(m, base, windows=False)
+    noise = {n: ({a: c.axis_noise_floor[a] for a in "xyz"} if c.is_vector else {"value": c.noise_floor})
+             for n, c in res0.items()}
+    obj = Objective(m, base, noise)
+    y0 = obj.vector(base)
+    (sl, t), = [(sl, t) for (name, _k, sl), t in zip(obj.blocks, obj.times) if name == TORQUES[0]]
+    deviation = np.zeros_like(y0)
+    deviation[sl] = 20.0 * np.sin(2 * np.pi * 5.0 * (t - t[0]))
+    obj.data = y0 + deviation                                  # measured: the nominal model plus the deviation
+    r_before, r_after = deviation, 0.5 * deviation             # the final model: half of it, in phase
+    levels = deviation_levels(obj, y0, y0 + 1.0 * np.roll(deviation, 7))   # the measured level, out of phase
+    lp_noise = obj.lowpass_noise()
+    for held, explained in [(False, True), (True, False)]:
+        blocks = judged_blocks(obj, r_before, r_after, ["clearance"], True, lp_noise, levels, held=held)
+        assert blocks[TORQUES[0]]["explained"] is explained, held
+        assert blocks[TORQUES[0]]["ratio_after"] == pytest.approx(0.5 * blocks[TORQUES[0]]["ratio_before"], rel=0.05)

@@ -62,10 +62,6 @@ def _ours(cfg, t, scenario=None):
     return Plant.from_config(model).run(command, t_out=t)
 
 
-def _at(run, t):
-    return np.clip(np.searchsorted(run.t, t - 0.5 * run.info["step_s"]), 0, len(run.t) - 1)
-
-
 def rod_stretch_offset(cfg, t) -> np.ndarray:
     """(N, 3) [m]: how far P moves when the six rods stretch quasi-statically under the rigid robot's rod
     forces, delta_L = N L / (E A): u_i . (dP + dtheta x s_i) = delta_L_i over the six rods (u_i the rod's
@@ -93,7 +89,7 @@ def _rms(x, axis=0):
 
 def test_the_beam_engine_agrees_with_our_flexible_rods_in_size_and_stretches(cfg, engine):
     """S2: our RFE rods against the engine's beams, both as deviations from their own rigid run."""
-    i = _at(engine(Effects()), T_JOINT)
+    i = engine(Effects()).index_at(T_JOINT)
     rigid_e, beams = engine(Effects()), engine(BEAMS)
     rigid_o, ours = _ours(cfg, T_JOINT), _ours(cfg, T_JOINT, "S2")
     d_e = beams.tau[i] - rigid_e.tau[i]
@@ -120,7 +116,7 @@ def test_the_beam_engine_agrees_with_our_flexible_rods_in_size_and_stretches(cfg
 
 def test_our_rods_that_stretch_agree_with_the_beam_engine(cfg, engine, overlay):
     """S2 with the rods' axial compliance as stated (c_a = 1, integrated): torques and P as the engine's beams."""
-    i = _at(engine(Effects()), T_JOINT)
+    i = engine(Effects()).index_at(T_JOINT)
     rigid_e, beams = engine(Effects()), engine(BEAMS)
     rigid_o, bending = _ours(cfg, T_JOINT), _ours(cfg, T_JOINT, "S2")
     command = JointCommand(T_JOINT, *Motion().at(T_JOINT))

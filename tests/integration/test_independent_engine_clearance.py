@@ -66,10 +66,6 @@ def ours():
     return get
 
 
-def _at(run, t):
-    return np.clip(np.searchsorted(run.t, t - 0.5 * run.info["step_s"]), 0, len(run.t) - 1)
-
-
 def _rms(x, axis=0):
     return np.sqrt(np.mean(np.asarray(x) ** 2, axis=axis))
 
@@ -77,7 +73,7 @@ def _rms(x, axis=0):
 def _deviations(engine, ours, effects):
     """(engine, ours) deviations from their own ideal runs at the joint stamps: torques (N, 3), P (N, 3)."""
     e, e0 = engine(effects), engine(Effects())
-    ie, i0 = _at(e, T_JOINT), _at(e0, T_JOINT)
+    ie, i0 = e.index_at(T_JOINT), e0.index_at(T_JOINT)
     o, o0 = ours(effects), ours(None)
     return (e.tau[ie] - e0.tau[i0], o.tau - o0.tau), (e.p[ie] - e0.p[i0], o.p - o0.p)
 
@@ -118,6 +114,7 @@ def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, 
     fit = d.as_json()["ranking"][0]["parameters"]
     assert fit["clearance_m"] == pytest.approx(RATTLE.clearance_m, rel=0.2)
     assert fit["preload_N"] < 1.0                              # the balls rattle: no springs found
+    assert not any("(held)" in n for n in d.notes)             # judged by the level of its impacts
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
     for axis in (f"r_P.{a}" for a in AXES):
         assert after[axis] <= 0.2 * before[axis], axis
@@ -144,6 +141,7 @@ def test_diagnose_finds_held_balls_with_their_preload_on_the_engine(tmp_path, cf
     fit = d.as_json()["ranking"][0]["parameters"]
     assert fit["clearance_m"] == pytest.approx(HELD.clearance_m, rel=0.2)
     assert fit["preload_N"] == pytest.approx(HELD.preload_N, rel=0.2)
+    assert any("(held)" in n for n in d.notes)            # judged as a smooth effect: no level rule
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
     for axis in (f"r_P.{a}" for a in AXES):
         assert after[axis] <= 0.2 * before[axis], axis

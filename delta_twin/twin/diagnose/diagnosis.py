@@ -144,8 +144,13 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     lp_noise = obj.lowpass_noise()
     ladder_lp = [(label, obj.lowpass_ratio(r)) for (label, _), r in zip(sel.ladder, sel.ladder_residuals)]
     levels = deviation_levels(obj, y0, obj.data - sel.residual)
-    verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels)
-    standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels)
+    # an impact effect whose final run has no impacts (every ball on its wall throughout: held by a preload)
+    held = chaotic and sel.model.info.get("joints_unloaded_fraction") == 0.0
+    if held:
+        notes.append("the selected model's balls never leave their socket walls (held): its deviation is smooth "
+                     "and is judged as it is, not by the level of impacts")
+    verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held)
+    standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held)
     for key, b in standing.items():
         b.update(describe(obj, sel.residual, key, measurement.command))
     if verdict == "unexplained":

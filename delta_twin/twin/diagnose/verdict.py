@@ -20,7 +20,10 @@ within that limit. With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
 position offset, slow levels) on the channels whose residual stands out as measured, and on
 channels where impacts dominate, the level of the deviation from the nominal model is: the model's RMS deviation within a factor
-``LEVEL_FACTOR`` (1.5) of the measured one (less its noise). Otherwise "unexplained", with what
+``LEVEL_FACTOR`` (1.5) of the measured one (less its noise). Not where the selected model's balls never leave
+their walls (held by a preload: ``held``): there the deviation is smooth and repeatable, the low-passed residual
+must fall as for any effect, and a level matched by a fit on the wrong ridge explains nothing (our 0.08 mm /
+1.4 kN fitted as 0.12 mm / 2.2 kN, torques 17-32 % down, was "explained" by the level rule until 2026-12-21). Otherwise "unexplained", with what
 the remaining residual correlates with: joint position, velocity, acceleration, velocity sign,
 one arm, a dominant frequency.
 """
@@ -95,10 +98,12 @@ def significant(bic_before: float, bic_after: float, fraction: float) -> bool:
 
 
 # -- verdict ------------------------------------------------------------------------------------
-def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict) -> dict:
+def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict,
+                  held: bool = False) -> dict:
     """Per fitted block (channel, or channel.axis) that stands out: its RMS / floor before and after, and
     whether the final model explains it (module docstring). With nothing selected a block stands out above
-    the noise (NOISE_STOP); with a selection, above EXPLAINED_RATIO (low-passed for a chaotic effect)."""
+    the noise (NOISE_STOP); with a selection, above EXPLAINED_RATIO (low-passed for a chaotic effect).
+    held: the chaotic effect's final run has no impacts (no ball left its wall): no level rule."""
     sizes = obj.block_sizes()
     raw_b, raw_a = obj.block_ratio(r_before), obj.block_ratio(r_after)
     out = {}
@@ -118,7 +123,7 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
             continue
         floor = lp_noise[key] if chaotic else 1.0
         stood = lp_b[key] > limit * floor                   # a (low-frequency) residual stood out
-        impacts = chaotic                                   # (it stands out as measured: above)
+        impacts = chaotic and not held                      # (it stands out as measured: above)
         if not (stood or impacts):
             continue
         if stood and (lp_a[key] <= (1 - EXPLAINED_FALL) * lp_b[key] or lp_a[key] <= limit * floor):
@@ -132,9 +137,10 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
     return out
 
 
-def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict) -> str:
+def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict,
+          held: bool = False) -> str:
     """nominal / explained / unexplained (module docstring); levels: {block: (measured, model)} for chaotic effects."""
-    blocks = judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels)
+    blocks = judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels, held)
     if not selected:
         return "nominal" if not blocks else "unexplained"
     return "explained" if all(b["explained"] for b in blocks.values()) else "unexplained"
