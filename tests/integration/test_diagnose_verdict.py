@@ -220,15 +220,13 @@ def test_an_impact_effect_whose_balls_are_held_is_not_explained_by_its_level(tmp
     (a preloaded clearance fitted on the wrong ridge: our 0.08 mm / 1.4 kN as 0.12 mm / 2.2 kN, until 2026-12-21
     "explained" with its torques 17-32 % down)."""
     from delta_twin.twin.compare import residuals
+    from delta_twin.twin.diagnose.diagnosis import objective_noise
     from delta_twin.twin.diagnose.objective import Objective
     from delta_twin.twin.diagnose.verdict import deviation_levels, judged_blocks
 
     m, _ = measure(tmp_path)
     base = evaluate_model(config_with(), m)
-    res0 = residuals(m, base, windows=False)
-    noise = {n: ({a: c.axis_noise_floor[a] for a in "xyz"} if c.is_vector else {"value": c.noise_floor})
-             for n, c in res0.items()}
-    obj = Objective(m, base, noise)
+    obj = Objective(m, base, objective_noise(residuals(m, base, windows=False)))
     y0 = obj.vector(base)
     (sl, t), = [(sl, t) for (name, _k, sl), t in zip(obj.blocks, obj.times) if name == TORQUES[0]]
     deviation = np.zeros_like(y0)

@@ -84,6 +84,13 @@ class Diagnosis:
         }
 
 
+def objective_noise(res0: Mapping) -> dict:
+    """The Objective's noise floors from the nominal model's residuals (``compare.residuals``): per channel
+    {axis: floor} for a vector channel, {"value": floor} else (SI)."""
+    return {n: ({ax: c.axis_noise_floor[ax] for ax in AXES} if c.is_vector else {"value": c.noise_floor})
+            for n, c in res0.items()}
+
+
 def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str] | None = None,
              max_effects: int = 3, refine_runs: int = 4, progress: Callable[[str], None] | None = None,
              run_cache: dict | None = None) -> Diagnosis:
@@ -111,8 +118,7 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
 
     base, _ = runner.run({}, None, "nominal model")
     res0 = residuals(measurement, base, windows=False)
-    noise = {n: ({ax: c.axis_noise_floor[ax] for ax in AXES} if c.is_vector else {"value": c.noise_floor})
-             for n, c in res0.items()}
+    noise = objective_noise(res0)
     for n in ANGLE_CHANNELS:
         if n in res0:       # an encoder's counts: at rest the 4th differences see none of its uniform error
             noise[n]["value"] = max(noise[n]["value"], quantisation_step(res0[n].measured) / math.sqrt(12.0))
