@@ -29,7 +29,7 @@ setup(
         (f"lib/{PACKAGE}", [f"scripts/{n}" for n in [*NODES, *OTHER_EXECUTABLES]]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "matplotlib", "rosbags", "pin",
-                      "tqdm", "dask[distributed]", "pyarrow"],
+                      "tqdm", "dask[distributed]", "pyarrow", "numba"],
     zip_safe=True,
     maintainer="delta_twin maintainers",
     maintainer_email="maintainers@delta-twin.invalid",

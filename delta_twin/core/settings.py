@@ -122,9 +122,9 @@ class SimulationSettings:
         return {k: (str(v) if k in ("method", "analysis") else float(v)) for k, v in values.items()}
 
     def __post_init__(self) -> None:
-        if self.analysis not in ("auto", "kinematic", "linearised", "dynamic"):
+        if self.analysis not in ("auto", "kinematic", "linearised", "compiled", "dynamic"):
             raise ConfigError(f"simulation.analysis: '{self.analysis}' is not one of auto, kinematic, linearised, "
-                              "dynamic")
+                              "compiled, dynamic")
 
     def replace(self, **changes) -> "SimulationSettings":
         return dataclasses.replace(self, **self._typed(changes))

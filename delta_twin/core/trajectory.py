@@ -125,6 +125,11 @@ class SampledCommand:
         self._poly = BPoly(control, command.t)
         self.t0, self.t1 = float(command.t[0]), float(command.t[-1])
 
+    @property
+    def bernstein(self) -> tuple[np.ndarray, np.ndarray]:
+        """(control points (6, N - 1, 3), knots (N,)): the pieces as Bernstein quintics (plant.compiled evaluates them)."""
+        return self._poly.c, self._poly.x
+
     def evaluate_many(self, t: np.ndarray):
         """q, dq, ddq (N, 3) at the stamps t at once; at the command's own stamps, its own samples (the
         polynomial's second derivative there carries the cancellation of its control points: 1e-9 relative)."""

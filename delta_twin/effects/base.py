@@ -344,6 +344,14 @@ class Effect(abc.ABC):
     def generalized_force(self, state: PlantState) -> np.ndarray:
         """Generalized force [N, N m] of length model.nv that this effect adds at ``state``."""
 
+    def compiled_terms(self) -> dict | None:
+        """The effect's force in the kinds the compiled dynamic analysis knows (plant/compiled.py), or None:
+        then a plant with this effect is integrated by the reference path (correct, some 50 times slower).
+        Kinds: ``contact`` (a ball in its socket: law and constants), ``preload`` (springs between ball pairs),
+        ``joint_friction`` (the spherical joints' Coulomb-Stribeck torque), ``coordinate_springs``
+        ((v indices, stiffness, damping): linear spring-dampers on coordinates). {}: no force at all."""
+        return {} if self.acts_on_measurement else None
+
     def rigid_loads(self, motion: RigidMotion) -> RigidLoads | None:
         """The effect's loads on the rigid robot at every sample of ``motion`` (kinematic analysis), or None
         when it has none (it only changes the model in ``configure``, or acts on the measurement).

@@ -145,6 +145,14 @@ class SphericalJointClearance(Effect):
             force = self.stiffness * (pen * np.sqrt(pen)) * (1.0 + self._damping_per_m_s * rate_m_s)
         return np.maximum(force, 0.0)
 
+    def compiled_terms(self) -> dict:
+        p = self.params
+        return {"contact": {"law": p["contact_law"], "clearance_m": p["clearance_m"], "stiffness": self.stiffness,
+                            "damping_per_m_s": self._damping_per_m_s, "impact_stiffness": p["impact_stiffness_N_m_e"],
+                            "impact_exponent": p["impact_exponent"], "impact_damping": p["impact_damping_N_s_m"],
+                            "impact_penetration_m": p["impact_penetration_m"]},
+                "preload": {"force_N": p["preload_N"], "pairs": np.array(self.pairs, dtype=int)}}
+
     def generalized_force(self, state) -> np.ndarray:
         # every joint at once, with the sums over joints as one matrix product each: this runs at every
         # evaluation of the equations of motion (tens of thousands per run), so numpy calls are what it costs

@@ -373,6 +373,13 @@ class RodFlexibility(Effect):
             self.stats["axial_coordinates"] = int(len(self.axial_v))
 
     # -- forces ----------------------------------------------------------------------------
+    def compiled_terms(self) -> dict:
+        return {"coordinate_springs": (np.concatenate([self.bending_v, self.axial_v]).astype(int),
+                                       np.concatenate([np.full(len(self.bending_v), self.k),
+                                                       np.full(len(self.axial_v), self.k_axial)]),
+                                       np.concatenate([np.full(len(self.bending_v), self.d),
+                                                       np.full(len(self.axial_v), self.d_axial)]))}
+
     def generalized_force(self, state) -> np.ndarray:
         f = np.zeros(len(state.v))
         b = self.bending_v

@@ -86,6 +86,12 @@ class SphericalJointFriction(Effect):
             per_newton = motion.extras[key] = self.torque_per_newton(motion.joint_angular_velocity)
         return RigidLoads(joint_torques=per_newton * self._magnitude(motion.joint_forces)[..., None])
 
+    def compiled_terms(self) -> dict:
+        p = self.params
+        return {"joint_friction": {"mu_static": p["mu_static"], "mu_dynamic": p["mu_dynamic"], "lever_m": p["ball_radius_m"],
+                                   "stribeck_rad_s": p["stribeck_velocity_rad_s"],
+                                   "regularisation_rad_s": p["regularisation_velocity_rad_s"]}}
+
     def generalized_force(self, state) -> np.ndarray:
         torques = self.joint_torques(state)
         return np.einsum("ijk,ij->k", state.relative_jacobians()[:, 3:], torques)

@@ -35,5 +35,8 @@ class PayloadMassError(Effect):
         """None: changes the model only (configure): no loads of its own."""
         return None
 
+    def compiled_terms(self) -> dict:
+        return {}               # a change of the model's inertia only (configure)
+
     def generalized_force(self, state) -> np.ndarray:
         return np.zeros(len(state.v))

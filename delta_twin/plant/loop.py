@@ -57,8 +57,9 @@ SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau, "BDF": 
 #: paper's motion moves less than 0.4 degree per sample)
 PATH_CHECK_RATE_HZ = 2000.0
 #: simulation.analysis: kinematic (rigid robot, ideal joints: no integration), linearised (elastic rods:
-#: the rigid motion plus the bending linearised about it, plant/flexible.py), dynamic (integrated), auto
-ANALYSES = ("auto", "kinematic", "linearised", "dynamic")
+#: the rigid motion plus the bending linearised about it, plant/flexible.py), compiled (clearance: the same
+#: equations and RK45 as dynamic, compiled, plant/compiled.py), dynamic (integrated: the reference), auto
+ANALYSES = ("auto", "kinematic", "linearised", "compiled", "dynamic")
 #: CHOSEN: stamps the kinematic analysis solves at once when streaming (a node publishes the first of
 #: 64 samples about a millisecond after the command arrives; the batch run solves all stamps at once)
 KINEMATIC_CHUNK = 64
@@ -99,8 +100,13 @@ class Plant:
         self.linearised = (FlexiblePlant(robot, self.effects, simulation, name, fallback=self._run_dynamic)
                            if self.analysis == "linearised" else None)
         self._dm: DeltaModel | None = None
-        if self.analysis == "dynamic":
+        self.compiled = None
+        if self.analysis in ("dynamic", "compiled"):
             self._build()
+        if self.analysis == "compiled":
+            from delta_twin.plant.compiled import CompiledDynamics
+
+            self.compiled = CompiledDynamics(self)
 
     def kinematic_obstacle(self) -> str | None:
         """Why the kinematic analysis cannot solve this plant (None: it can): the model is not rigid
@@ -129,9 +135,17 @@ class Plant:
         if wanted == "linearised" and not flexible_ok:
             raise SimulationError(f"{self.name}: simulation.analysis 'linearised' cannot solve this plant: {why}; "
                                   "use 'auto' or 'dynamic'")
+        from delta_twin.plant.compiled import compiled_obstacle
+
+        not_compiled = compiled_obstacle(self)
+        if wanted == "compiled" and not_compiled:
+            raise SimulationError(f"{self.name}: simulation.analysis 'compiled' cannot solve this plant: {not_compiled}; "
+                                  "use 'auto' or 'dynamic'")
         if wanted == "auto":
             if flexible_ok and stretching_rods(self.effects):
                 return "dynamic"        # the linearised path condenses the stretch (an approximation): asked, not chosen
+            if obstacle and not flexible_ok and not not_compiled:
+                return "compiled"       # the same equations and integrator as dynamic, compiled (plant/compiled.py)
             return "kinematic" if not obstacle else ("linearised" if flexible_ok else "dynamic")
         return wanted
 
@@ -398,6 +412,10 @@ class Plant:
             yield from self._stream_kinematic(command, t_out, t_end, progress)
             return
         y0 = self.start_state(command, t_start - self.settle_s)
+        if self.compiled is not None and self.compiled.follows(command):
+            yield from self.compiled.stream_batches(self, command, y0, t_start - self.settle_s, t_end, t_out, progress)
+            self.last_stream_info = self.compiled.last_stream_info
+            return
         self.n_evaluations = 0
         budget = self.simulation.evaluation_budget_per_s * (t_end - t_start + self.settle_s)
 
@@ -443,6 +461,8 @@ class Plant:
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise SimulationError(f"{self.name}: integration failed: {exc}") from exc
         self.last_stream_info = {"n_steps": steps, "n_evaluations": int(self.n_evaluations)}
+        if self.compiled is not None:       # a command the kernel cannot evaluate: the reference path stepped it
+            self.last_stream_info["analysis"] = "dynamic"
 
     # -- the kinematic analysis (rigid robot, ideal joints): no integration ----------------------------
     def _solve_kinematic(self, command, t: np.ndarray) -> dict:
@@ -528,7 +548,7 @@ class Plant:
             "n_steps": self.last_stream_info["n_steps"],
             "n_evaluations": self.last_stream_info["n_evaluations"],
             "method": self.method,
-            "analysis": self.analysis,
+            "analysis": self.last_stream_info.get("analysis", self.analysis),
             "rtol": self.rtol,
             "max_closure_error_m": closure_error,
             "energy_J": stack.pop("energy"),

@@ -1,0 +1,92 @@
+"""Whole clearance runs: the compiled analysis (plant/compiled.py) against the reference path it replaces.
+
+Issue 8's accuracy terms: for a smooth model (the balls held on their walls by the preload) torque maxima
+within 0.5 %, r_P within 1 um, v_P and a_P maxima within 0.5 %; for the impacting runs (chaotic: the impacts
+move with rounding, so the two paths part after the first ones) the r_P offset within 5 % and the torque
+RMS within 10 %. Both integrate with scipy's RK45 and the same tolerances; outputs at 2 kHz here.
+"""
+import numpy as np
+import pytest
+
+from delta_twin.core.trajectory import QuinticTrajectory
+from delta_twin.io.config import load_config
+from delta_twin.plant.loop import Plant, simulate
+from delta_twin.study.scenarios import scenario_config
+
+
+def _cfg(name, overlay, **sim):
+    base = scenario_config(name)
+    return load_config([*base.sources[1:], overlay({"simulation": {"output_rate_hz": 2000.0, **sim}})])
+
+
+@pytest.fixture(scope="module")
+def reference_2k(tmp_path_factory):
+    import yaml
+
+    path = tmp_path_factory.mktemp("ref") / "o.yaml"
+    path.write_text(yaml.safe_dump({"simulation": {"output_rate_hz": 2000.0}}))
+    return simulate(load_config([path]))
+
+
+def _peak(x):
+    return np.abs(x).max(axis=0)
+
+
+@pytest.mark.slow
+def test_preloaded_clearance_compiled_equals_the_reference_path(overlay):
+    cfg = _cfg("S3_preload", overlay)
+    fast = simulate(cfg)
+    slow = simulate(cfg.with_simulation(analysis="dynamic"))
+    assert fast.info["analysis"] == "compiled" and slow.info["analysis"] == "dynamic"
+    # the same steps up to rounding: the same integrator on the same equations
+    assert abs(fast.info["n_steps"] - slow.info["n_steps"]) <= 0.01 * slow.info["n_steps"]
+    assert np.all(np.abs(_peak(fast.tau) / _peak(slow.tau) - 1.0) < 1e-4)          # 0.5 % asked
+    assert np.abs(fast.p - slow.p).max() < 1e-9                                     # 1 um asked
+    for ch in ("v", "a"):
+        assert np.all(np.abs(_peak(getattr(fast, ch)) / _peak(getattr(slow, ch)) - 1.0) < 1e-3), ch
+    assert np.abs(fast.info["joint_forces_N"] - slow.info["joint_forces_N"]).max() < 1.0      # N, of ~1 kN
+    np.testing.assert_allclose(fast.info["energy_J"], slow.info["energy_J"], rtol=0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_rattling_clearance_compiled_keeps_the_reference_statistics(overlay, reference_2k):
+    cfg = _cfg("S3", overlay)
+    fast = simulate(cfg)
+    slow = simulate(cfg.with_simulation(analysis="dynamic"))
+    assert fast.info["analysis"] == "compiled"
+    offset = lambda run: np.linalg.norm(run.p - reference_2k.p, axis=1).mean()      # noqa: E731
+    assert offset(fast) == pytest.approx(offset(slow), rel=0.05)
+    rms = lambda run: np.sqrt(((run.tau - reference_2k.tau) ** 2).mean(axis=0))      # noqa: E731
+    np.testing.assert_allclose(rms(fast), rms(slow), rtol=0.10)
+    # before the first impacts the two are the same solution
+    early = fast.t < 0.005
+    assert np.abs(fast.p[early] - slow.p[early]).max() < 1e-9
+
+
+def test_the_compiled_run_streams_its_rows_before_the_end(overlay):
+    """The plant publishes as it computes: the first batch of rows comes after a few milliseconds of motion,
+    and the streamed rows are the batch run's."""
+    cfg = _cfg("S3_preload", overlay, rtol=1e-3, atol=1e-6)
+    plant = Plant.from_config(cfg)
+    command = QuinticTrajectory.from_config(cfg)
+    batches = plant.stream_batches(command)
+    first = next(batches)
+    assert 0 < len(first) <= 32 and first[-1][0] < 0.02
+    rows = first + [row for batch in batches for row in batch]
+    batch_run = Plant.from_config(cfg).run(command)
+    np.testing.assert_array_equal(np.array([r["tau"] for _, r in rows]), batch_run.tau)
+    assert len(rows) == len(batch_run.t)
+
+
+def test_a_command_the_kernel_cannot_evaluate_runs_on_the_reference_path(overlay):
+    """A motor command of another kind (here: held still) is stepped by the reference path, not refused."""
+    from delta_twin.plant.loop import _Hold
+
+    cfg = _cfg("S3_preload", overlay, rtol=1e-3, atol=1e-6)
+    plant = Plant.from_config(cfg)
+    q0 = QuinticTrajectory.from_config(cfg).evaluate(0.0)[0]
+    hold = _Hold(q0)
+    hold.t0, hold.t1 = 0.0, 0.002
+    run = plant.run(hold)
+    assert plant.analysis == "compiled" and run.info["analysis"] == "dynamic" and run.info["n_evaluations"] > 0
+    assert np.all(np.isfinite(run.tau))
