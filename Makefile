@@ -21,9 +21,12 @@ $(VENV)/.requirements: requirements.txt
 	$(VENV)/bin/pip install --quiet -r requirements.txt
 	touch $@
 
+# after the install, the compiled analysis's kernels are compiled once (about a minute, cached by numba beside the
+# installed module; run from /tmp so that the installed package is the one imported, not this source tree)
 $(VENV)/.installed: $(VENV)/.requirements $(PACKAGE_FILES)
 	$(VENV)/bin/pip install --quiet --no-deps --force-reinstall .
 	rm -rf build *.egg-info
+	cd /tmp && $(abspath $(PY)) -m delta_twin.plant.compiled
 	touch $@
 
 venv: $(VENV)/.installed
@@ -39,7 +42,9 @@ study: venv
 # independent engine's runs) are made once; BLAS single-threaded so two workers do not oversubscribe two cores.
 # One process for all of it took 77 minutes on a 2-core machine (2026-12-21), near CI's 90-minute limit.
 # --durations lists the slowest tests in the log: where to cut next.
+# (the tests import this source tree, whose compiled kernels numba caches beside it: compiled first, once)
 test: venv
+	$(PY) -m delta_twin.plant.compiled
 	$(PY) -m pytest -q tests/ros; ros=$$?; \
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile --durations=25 \
 	    tests --ignore=tests/ros; rest=$$?; \

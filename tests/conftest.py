@@ -52,15 +52,15 @@ def overlay(tmp_path):
 pytest_plugins = ["ros_harness"]
 
 
-#: [s] the test files that take longest, measured (make test on 2 workers, 2026-12-21, the machine also busy with
-#: two other diagnoses, so only their order matters): they go first, so that `make test`'s workers (pytest-xdist,
+#: [s] the test files that take longest, measured (make test on 2 workers, 2026-12-21; the clearance files since
+#: the compiled analysis, on 2 workers beside each other): they go first, so that `make test`'s workers (pytest-xdist,
 #: one file per worker, the next file to whichever is nearly done) start the long files while the short ones fill in
 LONG_FILES_S = {
     "test_independent_engine_beams.py": 2520,
-    "test_independent_engine_clearance.py": 1520,
-    "test_diagnose.py": 1500,
-    "test_clearance.py": 500,
     "test_independent_engine.py": 400,
+    "test_independent_engine_clearance.py": 260,
+    "test_diagnose.py": 150,
+    "test_compiled_runs.py": 85,
 }
 
 

@@ -81,6 +81,7 @@ class CompiledModel:
     axis: np.ndarray            # (nv, 3) unit axis in the coordinate's frame
     R0: np.ndarray              # (nv, 3, 3) fixed placement in the parent's frame (rotation) ...
     p0: np.ndarray              # (nv, 3) ... and translation [m]
+    placed: np.ndarray          # (nv,) whether there is one (False: an inner axis of a joint, at its parent's frame)
     mass: np.ndarray            # (nv,) the body carried by the coordinate [kg] (0: an inner axis of a joint)
     com: np.ndarray             # (nv, 3) its centre of mass in the coordinate's frame [m]
     inertia: np.ndarray         # (nv, 3, 3) its rotational inertia about the centre of mass [kg m^2]
@@ -102,6 +103,7 @@ class CompiledModel:
         axis = np.zeros((nv, 3))
         R0 = np.tile(np.eye(3), (nv, 1, 1))
         p0 = np.zeros((nv, 3))
+        placed = np.zeros(nv, dtype=np.bool_)
         mass = np.zeros(nv)
         com = np.zeros((nv, 3))
         inertia = np.zeros((nv, 3, 3))
@@ -116,7 +118,7 @@ class CompiledModel:
                 parent[iv], kind[iv], axis[iv] = prev, k, ax
                 if s == 0:
                     placement = model.jointPlacements[j]
-                    R0[iv], p0[iv] = placement.rotation, placement.translation
+                    R0[iv], p0[iv], placed[iv] = placement.rotation, placement.translation, True
                 prev = iv
             last[j] = prev
             body = model.inertias[j]
@@ -129,7 +131,7 @@ class CompiledModel:
             while p >= 0 and int(p) not in where:
                 p = parent[p]
             u_parent[i] = where[int(p)] if p >= 0 else -1
-        return cls(parent, kind, axis, R0, p0, mass, com, inertia, np.array(model.armature, dtype=float),
+        return cls(parent, kind, axis, R0, p0, placed, mass, com, inertia, np.array(model.armature, dtype=float),
                    np.asarray(motor_v, dtype=np.int64), u_v, u_parent,
                    np.array([last[j] for j, _ in points], dtype=np.int64),
                    np.array([p for _, p in points], dtype=float).reshape(-1, 3),
@@ -137,7 +139,7 @@ class CompiledModel:
 
 
 # -- spatial algebra (frame base, about its origin: motion (w, v_O), force (n_O, f)) -------------------
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _dot(a, b):
     r = 0.0
     for i in range(len(a)):
@@ -147,17 +149,19 @@ def _dot(a, b):
 
 # the kernels below write into arrays they are given and keep to scalars inside: at a few microseconds an
 # evaluation, an allocation of a small array (tens of nanoseconds) per operation would be most of the cost
-@njit(cache=_CACHE)
-def _forward(q, parent, kind, axis, R0, p0, oR, op, S):
-    """Every coordinate's frame in base (oR (nv, 3, 3), op (nv, 3)) and its spatial axis S (nv, 6)."""
+@njit(cache=_CACHE, error_model="numpy")
+def _forward(q, parent, kind, axis, R0, p0, placed, oR, op, S, Rpre, o, a):
+    """Every coordinate's frame in base (oR (nv, 3, 3), op (nv, 3)) and its spatial axis S (nv, 6);
+    Rpre, o, a: work arrays (3, 3), (3,), (3,)."""
     nv = len(q)
-    Rpre = np.empty((3, 3))
-    o = np.empty(3)
-    a = np.empty(3)
     for e in range(nv):
         p = parent[e]
         for i in range(3):
-            if p < 0:
+            if p >= 0 and not placed[e]:        # an inner axis of a joint: the parent's frame itself
+                for j in range(3):
+                    Rpre[i, j] = oR[p, i, j]
+                o[i] = op[p, i]
+            elif p < 0:
                 for j in range(3):
                     Rpre[i, j] = R0[e, i, j]
                 o[i] = p0[e, i]
@@ -194,11 +198,11 @@ def _forward(q, parent, kind, axis, R0, p0, oR, op, S):
                 S[e, 3 + i] = a[i]
 
 
-@njit(cache=_CACHE)
-def _body_inertias(oR, op, mass, com, inertia, I6, c_w):
-    """Spatial inertia I6 (nv, 6, 6) of each coordinate's body in base about its origin; centres of mass c_w."""
+@njit(cache=_CACHE, error_model="numpy")
+def _body_inertias(oR, op, mass, com, inertia, I6, c_w, RI):
+    """Spatial inertia I6 (nv, 6, 6) of each coordinate's body in base about its origin (zero where none: I6
+    must be zero there on entry); centres of mass c_w; RI: a (3, 3) work array."""
     nv = len(mass)
-    RI = np.empty((3, 3))
     for e in range(nv):
         m = mass[e]
         if m == 0.0:
@@ -223,7 +227,7 @@ def _body_inertias(oR, op, mass, com, inertia, I6, c_w):
                 I6[e, 3 + i, 3 + j] = m if i == j else 0.0
 
 
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _velocities(v, S, parent, V):
     for e in range(len(v)):
         p = parent[e]
@@ -231,7 +235,7 @@ def _velocities(v, S, parent, V):
             V[e, i] = S[e, i] * v[e] + (V[p, i] if p >= 0 else 0.0)
 
 
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _accelerations(v, a, S, V, parent, base, A):
     """Spatial accelerations A (nv, 6) for the coordinates' accelerations a, the base accelerating at ``base``:
     A_e = A_parent + (V_e x S_e) v_e + S_e a_e."""
@@ -254,10 +258,10 @@ def _accelerations(v, a, S, V, parent, base, A):
         A[e, 5] = (A[p, 5] if p >= 0 else base[5]) + c5 * ve + tz * ae
 
 
-@njit(cache=_CACHE)
-def _mass_matrix(S, Ic, parent, armature, M):
+@njit(cache=_CACHE, error_model="numpy")
+def _mass_matrix(S, Ic, parent, armature, M, F):
     """The joint-space mass matrix M (nv, nv) by composite rigid bodies, in base; Ic (nv, 6, 6) holds the
-    bodies' inertias on entry and their composites on return."""
+    bodies' inertias on entry and their composites on return; F: a (6,) work array."""
     nv = len(parent)
     for e in range(nv - 1, -1, -1):
         p = parent[e]
@@ -266,7 +270,6 @@ def _mass_matrix(S, Ic, parent, armature, M):
                 for j in range(6):
                     Ic[p, i, j] += Ic[e, i, j]
     M[:, :] = 0.0
-    F = np.empty(6)
     for e in range(nv):
         for i in range(6):
             r = 0.0
@@ -280,14 +283,17 @@ def _mass_matrix(S, Ic, parent, armature, M):
             j = parent[j]
 
 
-@njit(cache=_CACHE)
-def _inverse_dynamics(S, V, A, I6, parent, f_ext, tau):
+@njit(cache=_CACHE, error_model="numpy")
+def _inverse_dynamics(S, V, A, I6, parent, f_ext, tau, F, IV):
     """tau (nv,): the generalized forces of the motion (V, A) less the external spatial forces f_ext (nv, 6):
-    F_e = I_e A_e + V_e x* I_e V_e - f_ext_e, summed from the leaves, tau_e = S_e . F_e."""
+    F_e = I_e A_e + V_e x* I_e V_e - f_ext_e, summed from the leaves, tau_e = S_e . F_e (F (nv, 6), IV (6,):
+    work arrays)."""
     nv = len(parent)
-    F = np.empty((nv, 6))
-    IV = np.empty(6)
     for e in range(nv):
+        if I6[e, 3, 3] == 0.0:          # no body on this axis (an inner axis of a joint): its force passes on
+            for i in range(6):
+                F[e, i] = -f_ext[e, i]
+            continue
         for i in range(6):
             r, s_ = 0.0, 0.0
             for j in range(6):
@@ -311,7 +317,7 @@ def _inverse_dynamics(S, V, A, I6, parent, f_ext, tau):
                 F[p, i] += F[e, i]
 
 
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _add_force(f_ext, body, r, F, sign):
     """Add sign * (a force F (3,) at the point r (3,)) to body's spatial force about the origin (r x F, F)."""
     f_ext[body, 0] += sign * (r[1] * F[2] - r[2] * F[1])
@@ -322,12 +328,17 @@ def _add_force(f_ext, body, r, F, sign):
     f_ext[body, 5] += sign * F[2]
 
 
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _ltdl_solve(H, b, lam):
     """x with H x = b for H (n, n) symmetric positive definite whose sparsity follows the tree lam
-    (H_ij nonzero only where one is an ancestor of the other): H = L^T D L in place (Featherstone 6.3)."""
+    (H_ij nonzero only where one is an ancestor of the other): H = L^T D L (Featherstone 6.3), on a copy."""
+    return _ltdl_solve_in_place(H.copy(), b.copy(), lam)
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _ltdl_solve_in_place(H, b, lam):
+    """``_ltdl_solve`` overwriting H with its factors and b with the solution."""
     n = len(b)
-    H = H.copy()
     for k in range(n - 1, -1, -1):
         i = lam[k]
         while i >= 0:
@@ -338,7 +349,7 @@ def _ltdl_solve(H, b, lam):
                 j = lam[j]
             H[k, i] = a
             i = lam[i]
-    x = b.copy()
+    x = b
     for i in range(n - 1, -1, -1):
         j = lam[i]
         while j >= 0:
@@ -357,7 +368,7 @@ def _ltdl_solve(H, b, lam):
 
 
 # -- the command: a piecewise quintic in Bernstein form, held outside its span --------------------------
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _command(t, ctrl, knots):
     """q, dq, ddq (3,) at t of the Bernstein quintic with control points ctrl (6, n_pieces, 3) on knots."""
     t0, t1 = knots[0], knots[-1]
@@ -386,37 +397,44 @@ def _command(t, ctrl, knots):
 
 
 # -- one evaluation --------------------------------------------------------------------------------------
-@njit(cache=_CACHE)
-def _evaluate(t, y, tree, forces, ctrl, knots, full):
-    """dy/dt at (t, y); with ``full`` also the outputs (torques, tool point, energy, joint forces, points)."""
-    (parent, kind, axis, R0, p0, mass, com, inertia, armature, motor_v, u_v, u_parent,
+@njit(cache=_CACHE, error_model="numpy")
+def _workspace(tree, n_joints):
+    """The arrays one evaluation works in, allocated once per run (an evaluation allocates nothing)."""
+    parent, u_v, point_body = tree[0], tree[11], tree[13]
+    nv, nu, n_pts = len(parent), len(u_v), len(point_body)
+    return (np.zeros(nv), np.zeros(nv), np.zeros((nv, 3, 3)), np.zeros((nv, 3)), np.zeros((nv, 6)),
+            np.zeros((nv, 6, 6)), np.zeros((nv, 3)), np.zeros((nv, 6)), np.zeros((n_pts, 3)), np.zeros((n_pts, 3)),
+            np.zeros((nv, 6)), np.zeros((n_joints, 3)), np.zeros((nv, nv)), np.zeros((nv, 6)), np.zeros(nv),
+            np.zeros((nu, nu)), np.zeros(nu), np.zeros(2 * nu), np.zeros(22), np.zeros(nv), np.zeros(nv),
+            np.zeros((nv, 6)), np.zeros((nv, 6)), np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.zeros(6))
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
+    """dy/dt at (t, y); with ``full`` also the outputs (torques, tool point, energy, joint forces, points).
+    Returns (dy, out, joint forces, points): arrays of the workspace ws (``_workspace``), valid until the next
+    evaluation."""
+    (parent, kind, axis, R0, p0, placed, mass, com, inertia, armature, motor_v, u_v, u_parent,
      point_body, point_local, gravity) = tree
+    (q, v, oR, op, S, I6, c_w, V, pts, vel, f_ext, on_ball, M, A, tau0, M_uu, rhs, dy, out, a0, a_full, A_true,
+     F6, W33, W3a, W3b, W6) = ws
     (n_joints, ball_point, socket_point, law, clearance, stiffness, damping, k_imp, e_imp, c_imp, d_imp,
      preload, pair_a, pair_b, mu_s, mu_k, lever, v_s, v_eps, spring_v, spring_k, spring_d) = forces
     nv = len(parent)
     nu = len(u_v)
     qm, dqm, ddqm = _command(t, ctrl, knots)
-    q = np.empty(nv)
-    v = np.empty(nv)
     for i in range(3):
         q[motor_v[i]] = qm[i]
         v[motor_v[i]] = dqm[i]
     for i in range(nu):
         q[u_v[i]] = y[i]
         v[u_v[i]] = y[nu + i]
-    oR = np.empty((nv, 3, 3))
-    op = np.empty((nv, 3))
-    S = np.empty((nv, 6))
-    _forward(q, parent, kind, axis, R0, p0, oR, op, S)
-    I6 = np.zeros((nv, 6, 6))
-    c_w = np.zeros((nv, 3))
-    _body_inertias(oR, op, mass, com, inertia, I6, c_w)
-    V = np.empty((nv, 6))
+    _forward(q, parent, kind, axis, R0, p0, placed, oR, op, S, W33, W3a, W3b)
+    I6[:, :, :] = 0.0
+    _body_inertias(oR, op, mass, com, inertia, I6, c_w, W33)
     _velocities(v, S, parent, V)
     # the points the forces act at (balls, sockets, the tool point) and their velocities
     n_pts = len(point_body)
-    pts = np.empty((n_pts, 3))
-    vel = np.empty((n_pts, 3))
     for i in range(n_pts):
         b = point_body[i]
         for k in range(3):
@@ -427,9 +445,8 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full):
         vel[i, 1] = V[b, 4] + V[b, 2] * rx - V[b, 0] * rz
         vel[i, 2] = V[b, 5] + V[b, 0] * ry - V[b, 1] * rx
     # the effects' forces as spatial forces on the bodies (about the origin of base), and on coordinates
-    f_ext = np.zeros((nv, 6))
-    on_ball = np.zeros((n_joints, 3))
-    F = np.empty(3)
+    f_ext[:, :] = 0.0
+    F = W3a
     for i in range(n_joints):
         bi, si = ball_point[i], socket_point[i]
         dx, dy_, dz = pts[bi, 0] - pts[si, 0], pts[bi, 1] - pts[si, 1], pts[bi, 2] - pts[si, 2]
@@ -476,34 +493,28 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full):
                 f_ext[s_, 1] -= g * wy
                 f_ext[s_, 2] -= g * wz
     # M a + h - f = tau with the motors' accelerations given: h and the external forces at a_u = 0
-    base = np.zeros(6)
+    base = W6
     for i in range(3):
+        base[i] = 0.0
         base[3 + i] = -gravity[i]
-    a0 = np.zeros(nv)
     for i in range(3):
-        a0[motor_v[i]] = ddqm[i]
-    A = np.empty((nv, 6))
+        a0[motor_v[i]] = ddqm[i]          # (a0 is zero on every free coordinate)
     _accelerations(v, a0, S, V, parent, base, A)
-    tau0 = np.empty(nv)
-    _inverse_dynamics(S, V, A, I6, parent, f_ext, tau0)
-    M = np.empty((nv, nv))
-    _mass_matrix(S, I6, parent, armature, M)           # I6 becomes the composite inertias here
+    _inverse_dynamics(S, V, A, I6, parent, f_ext, tau0, F6, W3b)
+    _mass_matrix(S, I6, parent, armature, M, W6)         # I6 becomes the composite inertias here
     for e in range(nv):
         tau0[e] += armature[e] * a0[e]                  # = M_:m a_m + h - f, less the coordinates' springs
     for k in range(len(spring_v)):
         iv = spring_v[k]
         tau0[iv] += spring_k[k] * q[iv] + spring_d[k] * v[iv]
-    M_uu = np.empty((nu, nu))
-    rhs = np.empty(nu)
     for i in range(nu):
         rhs[i] = -tau0[u_v[i]]
         for j in range(nu):
             M_uu[i, j] = M[u_v[i], u_v[j]]
-    a_u, ok = _ltdl_solve(M_uu, rhs, u_parent)
-    dy = np.empty(2 * nu)
+    a_u, ok = _ltdl_solve_in_place(M_uu, rhs, u_parent)
     dy[:nu] = y[nu:]
     dy[nu:] = a_u
-    out = np.zeros(22)             # tau, p, v, a, energy, then the command's q, dq, ddq
+    # out: tau, p, v, a, energy, then the command's q, dq, ddq (written with full only)
     if not ok:
         dy[:] = np.nan
         return dy, out, on_ball, pts
@@ -513,11 +524,11 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full):
             for j in range(nu):
                 r += M[motor_v[i], u_v[j]] * a_u[j]
             out[i] = r
-        a_full = a0.copy()
+        a_full[:] = a0
         for i in range(nu):
             a_full[u_v[i]] = a_u[i]
-        A_true = np.empty((nv, 6))
-        _accelerations(v, a_full, S, V, parent, np.zeros(6), A_true)
+        W6[:] = 0.0
+        _accelerations(v, a_full, S, V, parent, W6, A_true)
         tool = n_pts - 1
         b = point_body[tool]
         rx, ry, rz = pts[tool, 0], pts[tool, 1], pts[tool, 2]
@@ -544,21 +555,21 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full):
 
 
 # -- scipy's RK45, compiled ------------------------------------------------------------------------------
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _rms(x):
     return np.sqrt(_dot(x, x) / len(x))
 
 
-@njit(cache=_CACHE)
-def _start(t0, t_bound, y0, rtol, atol, max_step, tree, forces, ctrl, knots):
+@njit(cache=_CACHE, error_model="numpy")
+def _start(t0, t_bound, y0, rtol, atol, max_step, tree, forces, ctrl, knots, ws):
     """f0 and the first step (scipy's select_initial_step, error estimator order 4)."""
-    f0 = _evaluate(t0, y0, tree, forces, ctrl, knots, False)[0]
+    f0 = _evaluate(t0, y0, tree, forces, ctrl, knots, False, ws)[0].copy()
     interval = abs(t_bound - t0)
     scale = atol + np.abs(y0) * rtol
     d0, d1 = _rms(y0 / scale), _rms(f0 / scale)
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
-    f1 = _evaluate(t0 + h0, y0 + h0 * f0, tree, forces, ctrl, knots, False)[0]
+    f1 = _evaluate(t0 + h0, y0 + h0 * f0, tree, forces, ctrl, knots, False, ws)[0]
     d2 = _rms((f1 - f0) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
@@ -567,9 +578,9 @@ def _start(t0, t_bound, y0, rtol, atol, max_step, tree, forces, ctrl, knots):
     return f0, min(100 * h0, h1, interval, max_step)
 
 
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, error_model="numpy")
 def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t_out, i0, max_rows,
-             tree, forces, ctrl, knots, Y, OUT, JF, PTS):
+             tree, forces, ctrl, knots, ws, Y, OUT, JF, PTS):
     """Steps from the solver state (sv = [t, h_abs, t_old, n_steps, n_evaluations, status, t_fail]) until
     ``max_rows`` stamps from t_out[i0] on are written (Y: state, OUT: outputs, JF: joint forces, PTS:
     points) or the run ends; returns the next stamp's index. status: 0 running, 1 finished,
@@ -577,6 +588,11 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
     n = len(t_out)
     i = i0
     ny = len(y)
+    y_stage = np.empty(ny)
+    y_new = np.empty(ny)
+    err = np.empty(ny)
+    Q = np.empty((ny, 4))
+    yi = np.empty(ny)
     while sv[5] == 0.0 and i - i0 < max_rows:
         t = sv[0]
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -591,15 +607,19 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
             h_abs = abs(h)
             K[0] = f
             for s in range(1, 6):
-                dy = np.zeros(ny)
-                for k in range(s):
-                    dy += _A[s, k] * K[k]
-                K[s] = _evaluate(t + _C[s] * h, y + h * dy, tree, forces, ctrl, knots, False)[0]
-            y_new = y.copy()
-            for k in range(6):
-                y_new += (h * _B[k]) * K[k]
-            f_new = _evaluate(t + h, y_new, tree, forces, ctrl, knots, False)[0]
-            K[6] = f_new
+                for m in range(ny):
+                    acc = 0.0
+                    for k in range(s):
+                        acc += _A[s, k] * K[k, m]
+                    y_stage[m] = y[m] + h * acc
+                K[s] = _evaluate(t + _C[s] * h, y_stage, tree, forces, ctrl, knots, False, ws)[0]
+            for m in range(ny):
+                acc = 0.0
+                for k in range(6):
+                    acc += (h * _B[k]) * K[k, m]
+                y_new[m] = y[m] + acc
+            K[6] = _evaluate(t + h, y_new, tree, forces, ctrl, knots, False, ws)[0]
+            f_new = K[6]
             sv[4] += 6.0
             if not np.isfinite(f_new.sum()):
                 sv[5], sv[6] = 4.0, t
@@ -607,11 +627,12 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
             if sv[4] > budget:
                 sv[5], sv[6] = 3.0, t
                 return i
-            scale = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
-            err = np.zeros(ny)
-            for k in range(7):
-                err += _E[k] * K[k]
-            norm = _rms(err * h / scale)
+            for m in range(ny):
+                acc = 0.0
+                for k in range(7):
+                    acc += _E[k] * K[k, m]
+                err[m] = acc * h / (atol + max(abs(y[m]), abs(y_new[m])) * rtol)
+            norm = _rms(err)
             if norm < 1.0:
                 factor = 10.0 if norm == 0.0 else min(10.0, 0.9 * norm ** (-0.2))
                 if rejected:
@@ -630,18 +651,19 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
         last = t_new >= t_bound
         if last:
             sv[5] = 1.0
-        Q = np.zeros((ny, 4))                          # the step's dense output (scipy's RkDenseOutput)
-        for k in range(7):
+        for m in range(ny):                            # the step's dense output (scipy's RkDenseOutput)
             for j in range(4):
-                Q[:, j] += K[k] * _P[k, j]
+                acc = 0.0
+                for k in range(7):
+                    acc += K[k, m] * _P[k, j]
+                Q[m, j] = acc
         while i < n and (t_out[i] < t_new or last or (t_out[i] == t_new and not after)):
             x = (t_out[i] - t) / h
-            p = np.array([x, x * x, x * x * x, x * x * x * x])
-            yi = y_old.copy()
-            for j in range(4):
-                yi += (h * p[j]) * Q[:, j]
+            x2 = x * x
+            for m in range(ny):
+                yi[m] = y_old[m] + h * (Q[m, 0] * x + Q[m, 1] * x2 + Q[m, 2] * x2 * x + Q[m, 3] * x2 * x2)
             Y[i] = yi
-            _dy, out, jf, pts = _evaluate(t_out[i], yi, tree, forces, ctrl, knots, True)
+            _dy, out, jf, pts = _evaluate(t_out[i], yi, tree, forces, ctrl, knots, True, ws)
             OUT[i] = out
             JF[i] = jf
             PTS[i] = pts
@@ -698,7 +720,7 @@ class CompiledDynamics:
         self.n_points = len(points)
         self.model = CompiledModel.from_pinocchio(m, points, dm.motor_v, dm.u_v)
         cm = self.model
-        self.tree = (cm.parent, cm.kind, cm.axis, cm.R0, cm.p0, cm.mass, cm.com, cm.inertia, cm.armature,
+        self.tree = (cm.parent, cm.kind, cm.axis, cm.R0, cm.p0, cm.placed, cm.mass, cm.com, cm.inertia, cm.armature,
                      cm.motor_v, cm.u_v, cm.u_parent, cm.point_body, cm.point_local, cm.gravity)
         terms: dict = {}
         for effect in plant.effects:
@@ -735,9 +757,10 @@ class CompiledDynamics:
     def evaluate(self, t: float, y: np.ndarray, command) -> tuple[np.ndarray, dict]:
         """One evaluation (dy/dt, outputs) at (t, y), as ``Plant.evaluate`` gives it (for tests)."""
         ctrl, knots = self._polynomial(command)
+        ws = _workspace(self.tree, self.n_joints)
         dy, out, jf, pts = _evaluate(float(t), np.ascontiguousarray(y, dtype=float), self.tree, self.forces,
-                                     ctrl, knots, True)
-        return dy, self._row(out, jf, pts)
+                                     ctrl, knots, True, ws)
+        return dy.copy(), self._row(out, jf, pts)
 
     def follows(self, command) -> bool:
         """Whether the kernel can evaluate ``command`` (a quintic or a sampled command); else the reference steps."""
@@ -769,7 +792,8 @@ class CompiledDynamics:
         rtol, atol, max_step = float(plant.rtol), float(plant.atol), float(plant.max_step)
         budget = float(sim.evaluation_budget_per_s * (t_end - t0))
         y = np.ascontiguousarray(y0, dtype=float).copy()
-        f, h_abs = _start(float(t0), float(t_end), y, rtol, atol, max_step, self.tree, self.forces, ctrl, knots)
+        ws = _workspace(self.tree, self.n_joints)
+        f, h_abs = _start(float(t0), float(t_end), y, rtol, atol, max_step, self.tree, self.forces, ctrl, knots, ws)
         f = f.copy()
         sv = np.array([t0, h_abs, t0, 1.0, 2.0, 0.0, 0.0])
         K = np.zeros((7, len(y)))
@@ -783,7 +807,7 @@ class CompiledDynamics:
         i = 0
         while True:
             j = _advance(sv, y, f, K, y_old, float(t_end), rtol, atol, max_step, budget, False, t_out, i,
-                         ROWS_PER_CHUNK, self.tree, self.forces, ctrl, knots, Y, OUT, JF, PTS)
+                         ROWS_PER_CHUNK, self.tree, self.forces, ctrl, knots, ws, Y, OUT, JF, PTS)
             status = int(sv[5])
             if status >= 2:
                 raise SimulationError(self._failure(plant, status, sv[6], t_end))
@@ -807,3 +831,24 @@ class CompiledDynamics:
         return (f"{plant.name}: the equations of motion gave a non-finite value (or a singular mass matrix) near "
                 f"t = {t:.6f} s; the run diverged")
 
+
+
+def warm_up() -> float:
+    """Compile the kernels (or load them from numba's cache beside this file) with a 1 ms run of the built-in
+    robot with preloaded clearance; returns the wall time [s]. ``make venv`` runs it once after an install
+    (``python -m delta_twin.plant.compiled``), so that no run pays for the compiling (about a minute)."""
+    import time
+
+    from delta_twin.core.trajectory import QuinticTrajectory
+    from delta_twin.io.config import load_config
+    from delta_twin.plant.loop import Plant
+
+    cfg = load_config().with_effects({"clearance": {"preload_N": 1000.0}}).with_simulation(analysis="compiled")
+    start = QuinticTrajectory.from_config(cfg)
+    t0 = time.perf_counter()
+    Plant.from_config(cfg).run(QuinticTrajectory(start.q0, np.zeros(3), 1e-3))
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"delta_twin: the compiled analysis's kernels are ready ({warm_up():.1f} s)")

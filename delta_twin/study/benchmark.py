@@ -249,6 +249,11 @@ def main() -> int:
     rows = []
     if args.only_sweep:
         names, args.sweep = [], True
+    from delta_twin.plant.compiled import warm_up
+
+    warm_s = warm_up() if names else 0.0
+    if names:
+        print(f"compiled analysis: kernels loaded in {warm_s:.1f} s (compiled on an install's first run: about a minute)")
     print(f"{'row':<33} {'before: wall [s]  x':>19}   {'now: wall [s]  x':>18}   {'target':>6}  met  analysis")
     for name in names:
         row = time_scenario(name)
@@ -259,7 +264,7 @@ def main() -> int:
           f" {'':9}   {total:8.2f}")
     out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
                        "cpus": os.cpu_count()},
-           "scenarios": rows, "total_wall_time_s": total,
+           "scenarios": rows, "total_wall_time_s": total, "compiled_kernels_load_s": warm_s,
            "targets": {r["scenario"] + "_real_time_factor": r["target_real_time_factor"] for r in rows}
            | {"study_wall_time_s": 60, "diagnosis_wall_time_s": 30, "diagnosis_clearance_wall_time_s": 120}}
     if args.diagnose:

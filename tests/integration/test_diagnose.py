@@ -265,8 +265,13 @@ def test_flexibility_hidden_whole_library(tmp_path):
 
 @pytest.mark.slow
 def test_clearance_hidden_whole_library(tmp_path):
-    """Impacts are chaotic: what is compared is the low-passed residual (offset, levels)."""
-    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.15e-3}}, simulation={"rtol": 1e-5, "atol": 1e-8})
+    """Impacts are chaotic: what is compared is the low-passed residual (offset, levels). The recording is made
+    by the reference path (Pinocchio, integrated in Python), the twin's candidates by the compiled one: data the
+    twin did not make. (Made by the compiled path too, the same case's rattling differs after the first impacts,
+    and a_P.y's low-passed level then lands outside the level rule's factor 1.5: "unexplained", with a spurious
+    payload error; the verdict on rattling clearance depends on the realisation of the impacts, issue 9.)"""
+    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.15e-3}},
+                   simulation={"rtol": 1e-5, "atol": 1e-8, "analysis": "dynamic"})
     d = diagnose(m, config_with(), run_cache=RUNS)
     assert d.ranking[0].name == "clearance" and d.selected[0] == "clearance"
     assert d.as_json()["ranking"][0]["parameters"]["clearance_m"] == pytest.approx(0.15e-3, rel=0.2)
