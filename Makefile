@@ -26,7 +26,7 @@ $(VENV)/.requirements: requirements.txt
 $(VENV)/.installed: $(VENV)/.requirements $(PACKAGE_FILES)
 	$(VENV)/bin/pip install --quiet --no-deps --force-reinstall .
 	rm -rf build *.egg-info
-	cd /tmp && $(abspath $(PY)) -m delta_twin.plant.compiled
+	cd /tmp && $(abspath $(PY)) -m delta_twin.study.compile_kernels
 	touch $@
 
 venv: $(VENV)/.installed
@@ -44,7 +44,7 @@ study: venv
 # --durations lists the slowest tests in the log: where to cut next.
 # (the tests import this source tree, whose compiled kernels numba caches beside it: compiled first, once)
 test: venv
-	$(PY) -m delta_twin.plant.compiled
+	$(PY) -m delta_twin.study.compile_kernels
 	$(PY) -m pytest -q tests/ros; ros=$$?; \
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile --durations=25 \
 	    tests --ignore=tests/ros; rest=$$?; \

@@ -810,7 +810,7 @@ class CompiledDynamics:
                          ROWS_PER_CHUNK, self.tree, self.forces, ctrl, knots, ws, Y, OUT, JF, PTS)
             status = int(sv[5])
             if status >= 2:
-                raise SimulationError(self._failure(plant, status, sv[6], t_end))
+                raise SimulationError(self._failure(plant, status, sv[6], t_end, sv[4]))
             if j > i:
                 yield [(float(t_out[k]), self._row(OUT[k], JF[k], PTS[k])) for k in range(i, j)]
                 i = j
@@ -820,11 +820,11 @@ class CompiledDynamics:
                 break
         self.last_stream_info = {"n_steps": int(sv[3]), "n_evaluations": int(sv[4]) + n}
 
-    def _failure(self, plant, status: int, t: float, t_end: float) -> str:
+    def _failure(self, plant, status: int, t: float, t_end: float, n_evaluations: float) -> str:
         if status == 2:
             return f"{plant.name}: integration stopped at t = {t:.6f} s: Required step size is less than spacing between numbers."
         if status == 3:
-            return (f"{plant.name}: the integrator is crawling: over its budget by t = {t:.6f} s of {t_end:.6f} s "
+            return (f"{plant.name}: the integrator is crawling: {int(n_evaluations)} evaluations by t = {t:.6f} s of {t_end:.6f} s "
                     f"(budget {plant.simulation.evaluation_budget_per_s:.3g} per simulated second, "
                     "simulation.evaluation_budget_per_s); likely causes: an effect diverging (check its parameters), "
                     "a contact too stiff for the tolerances, or a pose near a singularity")
@@ -832,23 +832,3 @@ class CompiledDynamics:
                 f"t = {t:.6f} s; the run diverged")
 
 
-
-def warm_up() -> float:
-    """Compile the kernels (or load them from numba's cache beside this file) with a 1 ms run of the built-in
-    robot with preloaded clearance; returns the wall time [s]. ``make venv`` runs it once after an install
-    (``python -m delta_twin.plant.compiled``), so that no run pays for the compiling (about a minute)."""
-    import time
-
-    from delta_twin.core.trajectory import QuinticTrajectory
-    from delta_twin.io.config import load_config
-    from delta_twin.plant.loop import Plant
-
-    cfg = load_config().with_effects({"clearance": {"preload_N": 1000.0}}).with_simulation(analysis="compiled")
-    start = QuinticTrajectory.from_config(cfg)
-    t0 = time.perf_counter()
-    Plant.from_config(cfg).run(QuinticTrajectory(start.q0, np.zeros(3), 1e-3))
-    return time.perf_counter() - t0
-
-
-if __name__ == "__main__":
-    print(f"delta_twin: the compiled analysis's kernels are ready ({warm_up():.1f} s)")

@@ -249,7 +249,7 @@ def main() -> int:
     rows = []
     if args.only_sweep:
         names, args.sweep = [], True
-    from delta_twin.plant.compiled import warm_up
+    from delta_twin.study.compile_kernels import warm_up
 
     warm_s = warm_up() if names else 0.0
     if names:

@@ -90,3 +90,14 @@ def test_a_command_the_kernel_cannot_evaluate_runs_on_the_reference_path(overlay
     run = plant.run(hold)
     assert plant.analysis == "compiled" and run.info["analysis"] == "dynamic" and run.info["n_evaluations"] > 0
     assert np.all(np.isfinite(run.tau))
+
+
+def test_a_crawling_compiled_run_is_stopped_with_where_and_why(overlay):
+    """The evaluation budget holds in the kernel as in the reference path (a stiff contact at a loose tolerance
+    would otherwise take hours): the run stops with the evaluations done, where, and the setting to change."""
+    from delta_twin.core.errors import SimulationError
+
+    cfg = _cfg("S3", overlay, evaluation_budget_per_s=20000.0)
+    with pytest.raises(SimulationError, match=r"S3: the integrator is crawling: \d+ evaluations by t = 0\.\d+ s.*"
+                                              r"simulation.evaluation_budget_per_s"):
+        simulate(cfg)

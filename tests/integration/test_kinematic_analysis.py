@@ -70,7 +70,7 @@ def test_rotor_inertia_is_carried_by_both_analyses():
 
 def test_auto_picks_the_kinematic_analysis_where_it_applies():
     for scenario, expected in (("reference", "kinematic"), ("S1", "kinematic"), ("S2", "linearised"),
-                               ("S3", "dynamic"), ("S4", "linearised"), ("S6", "dynamic")):
+                               ("S3", "compiled"), ("S4", "linearised"), ("S6", "compiled")):
         assert Plant.from_config(scenario_config(scenario)).analysis == expected, scenario
 
 
@@ -84,7 +84,7 @@ def test_forcing_the_kinematic_analysis_on_a_model_it_cannot_solve_says_why():
 def test_an_unknown_analysis_is_a_config_error(overlay):
     from delta_twin.io.config import load_config
 
-    with pytest.raises(ConfigError, match="simulation.analysis: .static. is not one of auto, kinematic, linearised, dynamic"):
+    with pytest.raises(ConfigError, match="simulation.analysis: .static. is not one of auto, kinematic, linearised, compiled, dynamic"):
         load_config([overlay({"simulation": {"analysis": "static"}})])
 
 
