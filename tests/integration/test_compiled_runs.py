@@ -49,18 +49,41 @@ def test_preloaded_clearance_compiled_equals_the_reference_path(overlay):
 
 
 @pytest.mark.slow
-def test_rattling_clearance_compiled_keeps_the_reference_statistics(overlay, reference_2k):
-    cfg = _cfg("S3", overlay)
+def test_rattling_clearance_compiled_keeps_the_reference_statistics():
+    """S3 as the study runs it (compiled, its scenario's rtol 1e-5, its 10 kHz output) against the reference
+    solution (the reference path at robot.yaml's 1e-7). At the scenario's own output rate: the impacts last
+    about 0.1 ms, so a 2 kHz sampling of their spikes adds a sampling spread of its own to the torque RMS
+    (measured: 7-10 % between these two runs at 2 kHz, 2.6-3.3 % at 10 kHz)."""
+    cfg = scenario_config("S3")
+    reference = simulate(scenario_config("reference"))
     fast = simulate(cfg)
-    slow = simulate(cfg.with_simulation(analysis="dynamic"))
-    assert fast.info["analysis"] == "compiled"
-    offset = lambda run: np.linalg.norm(run.p - reference_2k.p, axis=1).mean()      # noqa: E731
+    slow = simulate(cfg.with_simulation(analysis="dynamic", rtol=1e-7, atol=1e-9))
+    assert fast.info["analysis"] == "compiled" and fast.info["rtol"] == 1e-5
+    assert fast.info["n_evaluations"] < 0.5 * slow.info["n_evaluations"]
+    offset = lambda run: np.linalg.norm(run.p - reference.p, axis=1).mean()      # noqa: E731
     assert offset(fast) == pytest.approx(offset(slow), rel=0.05)
-    rms = lambda run: np.sqrt(((run.tau - reference_2k.tau) ** 2).mean(axis=0))      # noqa: E731
+    rms = lambda run: np.sqrt(((run.tau - reference.tau) ** 2).mean(axis=0))      # noqa: E731
     np.testing.assert_allclose(rms(fast), rms(slow), rtol=0.10)
-    # before the first impacts the two are the same solution
+    # before the first impacts the two are the same solution (to the looser tolerance)
     early = fast.t < 0.005
-    assert np.abs(fast.p[early] - slow.p[early]).max() < 1e-9
+    assert np.abs(fast.p[early] - slow.p[early]).max() < 1e-7
+
+
+@pytest.mark.slow
+def test_the_impacts_statistics_at_the_scenario_tolerance_are_those_at_the_tight_one(overlay, reference_2k):
+    """Each run is one realisation of the impacts (a 1 % change of rtol gives another): the mean r_P offset and
+    torque-deviation RMS of a few realisations at S3's rtol 1e-5 lie within the spread of those at 1e-7."""
+    def stats(rtol, atol):
+        runs = [simulate(_cfg("S3", overlay, rtol=rtol * (1 + 0.01 * k), atol=atol)) for k in range(3)]
+        off = [np.linalg.norm(r.p - reference_2k.p, axis=1).mean() for r in runs]
+        rms = [np.sqrt(((r.tau - reference_2k.tau) ** 2).mean(axis=0)) for r in runs]
+        return np.mean(off), np.std(off), np.mean(rms, axis=0), np.std(rms, axis=0)
+
+    off_l, _, rms_l, sd_l = stats(1e-5, 1e-7)
+    off_t, _, rms_t, sd_t = stats(1e-7, 1e-9)
+    assert off_l == pytest.approx(off_t, rel=0.02)
+    # within three standard deviations of the tight runs' spread (and 10 % at most, issue 8's bound)
+    assert np.all(np.abs(rms_l - rms_t) <= np.minimum(3 * np.maximum(sd_t, sd_l) + 0.01 * rms_t, 0.10 * rms_t))
 
 
 def test_the_compiled_run_streams_its_rows_before_the_end(overlay):
