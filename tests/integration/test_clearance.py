@@ -6,27 +6,11 @@ seconds. Outputs are sampled at 2 kHz here to save the output evaluations.
 import numpy as np
 import pytest
 
-from delta_twin.io.config import load_config
 from delta_twin.effects.clearance import SphericalJointClearance
 from delta_twin.effects.base import ModelSpec
 from delta_twin.plant.loop import simulate
-from delta_twin.study.scenarios import scenario_config
 from delta_twin.study.reproduce import deviation_series
 from delta_twin.twin.compare import unloaded_fraction
-
-
-def _cfg(name, overlay, **sim):
-    base = scenario_config(name)
-    return load_config([*base.sources[1:], overlay({"simulation": {"output_rate_hz": 2000.0, **sim}})])
-
-
-@pytest.fixture(scope="module")
-def reference_2k(tmp_path_factory):
-    import yaml
-
-    path = tmp_path_factory.mktemp("ref") / "o.yaml"
-    path.write_text(yaml.safe_dump({"simulation": {"output_rate_hz": 2000.0}}))
-    return simulate(load_config([path]))
 
 
 def test_hertz_stiffness_of_a_10mm_steel_ball_with_0p1mm_clearance(reference_cfg):
@@ -41,8 +25,8 @@ def test_hertz_stiffness_of_a_10mm_steel_ball_with_0p1mm_clearance(reference_cfg
 
 
 @pytest.mark.slow
-def test_no_preload_balls_cross_their_gaps(overlay, reference_2k):
-    run = simulate(_cfg("S3", overlay))
+def test_no_preload_balls_cross_their_gaps(at_2k, reference_2k):
+    run = simulate(at_2k("S3"))
     e = deviation_series(run, reference_2k)
     # at rest each ball sits on its socket wall: two gaps in series per rod, the start offset of P
     # is about 2 c (paper: 0.2 mm; an independent engine: 0.243 mm)
@@ -56,8 +40,8 @@ def test_no_preload_balls_cross_their_gaps(overlay, reference_2k):
 
 
 @pytest.mark.slow
-def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
-    run = simulate(_cfg("S3_preload", overlay))
+def test_preload_keeps_the_balls_on_their_walls(at_2k, reference_2k):
+    run = simulate(at_2k("S3_preload"))
     e = deviation_series(run, reference_2k)
     start = np.linalg.norm(run.p[0] - reference_2k.p[0])
     assert start < 5e-5                       # the springs hold the balls against the inner walls
@@ -69,12 +53,12 @@ def test_preload_keeps_the_balls_on_their_walls(overlay, reference_2k):
 
 
 @pytest.mark.slow
-def test_preloaded_clearance_at_its_scenario_tolerance_equals_the_tight_run(overlay):
+def test_preloaded_clearance_at_its_scenario_tolerance_equals_the_tight_run(at_2k):
     """S3_preload's rtol 1e-4 (its scenario file: smooth, stability-limited) against robot.yaml's 1e-7, the
     reference solution: issue 8's tolerances for a smooth model (torque maxima 0.5 %, P 1 um, v_P and a_P
     maxima 0.5 %) hold with a margin of orders of magnitude, in fewer evaluations."""
-    loose = simulate(_cfg("S3_preload", overlay))
-    tight = simulate(_cfg("S3_preload", overlay, rtol=1.0e-7, atol=1.0e-9))
+    loose = simulate(at_2k("S3_preload"))
+    tight = simulate(at_2k("S3_preload", rtol=1.0e-7, atol=1.0e-9))
     assert loose.info["rtol"] == 1.0e-4 and tight.info["rtol"] == 1.0e-7
     assert loose.info["n_evaluations"] < 0.5 * tight.info["n_evaluations"]
     peak = lambda x: np.abs(x).max(axis=0)      # noqa: E731
@@ -87,9 +71,9 @@ def test_preloaded_clearance_at_its_scenario_tolerance_equals_the_tight_run(over
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["S7_preload"])
-def test_s7_maxima_converge_when_the_tolerance_is_tightened_tenfold(overlay, reference_2k, name):
-    coarse = simulate(_cfg(name, overlay, rtol=1e-5, atol=1e-8))
-    fine = simulate(_cfg(name, overlay, rtol=1e-6, atol=1e-9))
+def test_s7_maxima_converge_when_the_tolerance_is_tightened_tenfold(at_2k, reference_2k, name):
+    coarse = simulate(at_2k(name, rtol=1e-5, atol=1e-8))
+    fine = simulate(at_2k(name, rtol=1e-6, atol=1e-9))
     ec, ef = deviation_series(coarse, reference_2k), deviation_series(fine, reference_2k)
     for ch in ec:
         mc, mf = np.abs(ec[ch]).max(), np.abs(ef[ch]).max()

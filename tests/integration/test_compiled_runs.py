@@ -9,23 +9,8 @@ import numpy as np
 import pytest
 
 from delta_twin.core.trajectory import QuinticTrajectory
-from delta_twin.io.config import load_config
 from delta_twin.plant.loop import Plant, simulate
 from delta_twin.study.scenarios import scenario_config
-
-
-def _cfg(name, overlay, **sim):
-    base = scenario_config(name)
-    return load_config([*base.sources[1:], overlay({"simulation": {"output_rate_hz": 2000.0, **sim}})])
-
-
-@pytest.fixture(scope="module")
-def reference_2k(tmp_path_factory):
-    import yaml
-
-    path = tmp_path_factory.mktemp("ref") / "o.yaml"
-    path.write_text(yaml.safe_dump({"simulation": {"output_rate_hz": 2000.0}}))
-    return simulate(load_config([path]))
 
 
 def _peak(x):
@@ -33,8 +18,8 @@ def _peak(x):
 
 
 @pytest.mark.slow
-def test_preloaded_clearance_compiled_equals_the_reference_path(overlay):
-    cfg = _cfg("S3_preload", overlay)
+def test_preloaded_clearance_compiled_equals_the_reference_path(at_2k):
+    cfg = at_2k("S3_preload")
     fast = simulate(cfg)
     slow = simulate(cfg.with_simulation(analysis="dynamic"))
     assert fast.info["analysis"] == "compiled" and slow.info["analysis"] == "dynamic"
@@ -70,11 +55,11 @@ def test_rattling_clearance_compiled_keeps_the_reference_statistics():
 
 
 @pytest.mark.slow
-def test_the_impacts_statistics_at_the_scenario_tolerance_are_those_at_the_tight_one(overlay, reference_2k):
+def test_the_impacts_statistics_at_the_scenario_tolerance_are_those_at_the_tight_one(at_2k, reference_2k):
     """Each run is one realisation of the impacts (a 1 % change of rtol gives another): the mean r_P offset and
     torque-deviation RMS of a few realisations at S3's rtol 1e-5 lie within the spread of those at 1e-7."""
     def stats(rtol, atol):
-        runs = [simulate(_cfg("S3", overlay, rtol=rtol * (1 + 0.01 * k), atol=atol)) for k in range(3)]
+        runs = [simulate(at_2k("S3", rtol=rtol * (1 + 0.01 * k), atol=atol)) for k in range(3)]
         off = [np.linalg.norm(r.p - reference_2k.p, axis=1).mean() for r in runs]
         rms = [np.sqrt(((r.tau - reference_2k.tau) ** 2).mean(axis=0)) for r in runs]
         return np.mean(off), np.std(off), np.mean(rms, axis=0), np.std(rms, axis=0)
@@ -86,10 +71,10 @@ def test_the_impacts_statistics_at_the_scenario_tolerance_are_those_at_the_tight
     assert np.all(np.abs(rms_l - rms_t) <= np.minimum(3 * np.maximum(sd_t, sd_l) + 0.01 * rms_t, 0.10 * rms_t))
 
 
-def test_the_compiled_run_streams_its_rows_before_the_end(overlay):
+def test_the_compiled_run_streams_its_rows_before_the_end(at_2k):
     """The plant publishes as it computes: the first batch of rows comes after a few milliseconds of motion,
     and the streamed rows are the batch run's."""
-    cfg = _cfg("S3_preload", overlay, rtol=1e-3, atol=1e-6)
+    cfg = at_2k("S3_preload", rtol=1e-3, atol=1e-6)
     plant = Plant.from_config(cfg)
     command = QuinticTrajectory.from_config(cfg)
     batches = plant.stream_batches(command)
@@ -101,11 +86,11 @@ def test_the_compiled_run_streams_its_rows_before_the_end(overlay):
     assert len(rows) == len(batch_run.t)
 
 
-def test_a_command_the_kernel_cannot_evaluate_runs_on_the_reference_path(overlay):
+def test_a_command_the_kernel_cannot_evaluate_runs_on_the_reference_path(at_2k):
     """A motor command of another kind (here: held still) is stepped by the reference path, not refused."""
     from delta_twin.plant.loop import _Hold
 
-    cfg = _cfg("S3_preload", overlay, rtol=1e-3, atol=1e-6)
+    cfg = at_2k("S3_preload", rtol=1e-3, atol=1e-6)
     plant = Plant.from_config(cfg)
     q0 = QuinticTrajectory.from_config(cfg).evaluate(0.0)[0]
     hold = _Hold(q0)
@@ -115,12 +100,12 @@ def test_a_command_the_kernel_cannot_evaluate_runs_on_the_reference_path(overlay
     assert np.all(np.isfinite(run.tau))
 
 
-def test_a_crawling_compiled_run_is_stopped_with_where_and_why(overlay):
+def test_a_crawling_compiled_run_is_stopped_with_where_and_why(at_2k):
     """The evaluation budget holds in the kernel as in the reference path (a stiff contact at a loose tolerance
     would otherwise take hours): the run stops with the evaluations done, where, and the setting to change."""
     from delta_twin.core.errors import SimulationError
 
-    cfg = _cfg("S3", overlay, evaluation_budget_per_s=20000.0)
+    cfg = at_2k("S3", evaluation_budget_per_s=20000.0)
     with pytest.raises(SimulationError, match=r"S3: the integrator is crawling: \d+ evaluations by t = 0\.\d+ s.*"
                                               r"simulation.evaluation_budget_per_s"):
         simulate(cfg)
