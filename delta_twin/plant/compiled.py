@@ -725,9 +725,12 @@ class CompiledDynamics:
         terms: dict = {}
         for effect in plant.effects:
             for key, value in (effect.compiled_terms() or {}).items():
-                if key in terms and key != "coordinate_springs":
+                if key == "coordinate_springs":         # several effects may spring coordinates
+                    terms.setdefault(key, []).append(value)
+                elif key in terms:
                     raise SimulationError(f"{plant.name}: two effects give the compiled term '{key}'")
-                terms.setdefault(key, []).append(value) if key == "coordinate_springs" else terms.__setitem__(key, value)
+                else:
+                    terms[key] = value
         contact = terms.get("contact")
         if contact is None:
             raise SimulationError(f"{plant.name}: the compiled kernel needs the clearance's contact term")
