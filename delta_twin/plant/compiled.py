@@ -672,20 +672,6 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
 
 
 # -- the glue: a Plant's model and effects as the kernel's arrays ---------------------------------------
-def compiled_obstacle(plant) -> str | None:
-    """Why the compiled kernel cannot integrate ``plant`` (None: it can); asked before the model is built."""
-    from delta_twin.effects.base import Effect
-
-    if not plant.spec.clearance:
-        return "the kernel integrates the models without loop constraints (clearance) only"
-    if plant.method != "RK45":
-        return f"the kernel integrates with RK45 only (simulation.method is {plant.method})"
-    for effect in plant.effects:
-        if type(effect).compiled_terms is Effect.compiled_terms and not effect.acts_on_measurement:
-            return f"effect '{effect.name}' has no compiled_terms (its force is known to the reference path only)"
-    return None
-
-
 def _command_polynomial(command):
     """(control points (6, n, 3), knots) of a command as a Bernstein quintic, or None for another kind."""
     from delta_twin.core.trajectory import QuinticTrajectory, SampledCommand

@@ -135,8 +135,6 @@ class Plant:
         if wanted == "linearised" and not flexible_ok:
             raise SimulationError(f"{self.name}: simulation.analysis 'linearised' cannot solve this plant: {why}; "
                                   "use 'auto' or 'dynamic'")
-        from delta_twin.plant.compiled import compiled_obstacle
-
         not_compiled = compiled_obstacle(self)
         if wanted == "compiled" and not_compiled:
             raise SimulationError(f"{self.name}: simulation.analysis 'compiled' cannot solve this plant: {not_compiled}; "
@@ -564,6 +562,19 @@ _ROW_KEYS = ("q", "dq", "ddq", "tau", "p", "v", "a", "energy", "joint_forces")
 #: the bodies' positions [m] where a plant gives them (ball and socket centres (12, 3), a flexible rod's
 #: joints), kept in PlantResult.info as KEY_m for drawing (core.drawing)
 _BODY_KEYS = ("balls", "sockets", "rod_nodes")
+
+
+def compiled_obstacle(plant) -> str | None:
+    """Why the compiled kernel (plant/compiled.py) cannot integrate ``plant`` (None: it can); asked before the
+    model is built, here rather than there so that choosing an analysis does not import numba (0.4 s)."""
+    if not plant.spec.clearance:
+        return "the kernel integrates the models without loop constraints (clearance) only"
+    if plant.method != "RK45":
+        return f"the kernel integrates with RK45 only (simulation.method is {plant.method})"
+    for effect in plant.effects:
+        if type(effect).compiled_terms is Effect.compiled_terms and not effect.acts_on_measurement:
+            return f"effect '{effect.name}' has no compiled_terms (its force is known to the reference path only)"
+    return None
 
 
 def _command_samples(command, t: np.ndarray):
