@@ -287,8 +287,8 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.
     return out
 
 
-def _spline_at(spline: CubicSpline, t: np.ndarray, nu: int = 0) -> np.ndarray:
-    """A scipy CubicSpline (axis 0, 2-D values) and its derivative nu at sorted t, one interval at a time
+def _spline_at(spline, t: np.ndarray, nu: int = 0) -> np.ndarray:
+    """A spline (a scipy CubicSpline or _NodeSpline: axis 0, 2-D values) and its derivative nu at sorted t, one interval at a time
     (a (points x 4) by (4 x values) product per interval: scipy's pointwise evaluation is ~10x slower here)."""
     x, c = spline.x, spline.c                              # c: (4, intervals, values), highest power first
     k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
@@ -306,12 +306,47 @@ def _spline_at(spline: CubicSpline, t: np.ndarray, nu: int = 0) -> np.ndarray:
     return out
 
 
+class _NodeSpline:
+    """``CubicSpline(nodes, y, axis=0)`` (scipy's, not-a-knot) as a linear map of the values y (n, ...).
+
+    A cubic spline is linear in its values, so on evenly spaced nodes its coefficients are those of the
+    identity's spline (built by scipy once per node count and spacing, cached) times y: one product instead
+    of scipy's input checks and banded solve, ~0.2 ms each and nine splines a chunk (measured: half of a
+    streamed chunk's fixed cost in splines and their checks). Equal to scipy's to rounding
+    (tests/unit/test_flexible_numerics.py). Uneven nodes go to scipy as they are."""
+
+    _basis: dict = {}
+
+    def __init__(self, nodes, y):
+        self.x = np.asarray(nodes, dtype=float)
+        y = np.asarray(y, dtype=float)
+        n = len(self.x)
+        self.shape = y.shape[1:]
+        flat = y.reshape(n, -1)
+        spacing = np.diff(self.x)
+        if n >= 4 and np.allclose(spacing, spacing[0], rtol=1e-9, atol=0.0):
+            key = (n, float(f"{spacing[0]:.12e}"))
+            basis = self._basis.get(key)
+            if basis is None:
+                basis = CubicSpline(self.x - self.x[0], np.eye(n), axis=0).c.reshape(-1, n)   # (4 (n-1), n)
+                if len(self._basis) > 256:
+                    self._basis.clear()
+                self._basis[key] = basis
+            self.c = (basis @ flat).reshape(4, n - 1, -1)
+        else:
+            self.c = CubicSpline(self.x, flat, axis=0).c
+
+    def __call__(self, t, nu: int = 0) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        return _spline_at(self, t, nu).reshape((len(t),) + self.shape)
+
+
 def _bundle(nodes, arrays: dict, t, derivatives=(0,)) -> list[dict]:
     """One cubic spline through many node arrays (n, ...) at once; [{name: value at t}] per derivative."""
     names = list(arrays)
     flat = [np.asarray(arrays[k]).reshape(len(nodes), -1) for k in names]
     sizes = np.cumsum([0] + [f.shape[1] for f in flat])
-    spline = CubicSpline(nodes, np.concatenate(flat, axis=1), axis=0)
+    spline = _NodeSpline(nodes, np.concatenate(flat, axis=1))
     out = []
     for nu in derivatives:
         y = _spline_at(spline, t, nu)
@@ -916,7 +951,7 @@ class FlexiblePlant:
         dv, bv, mv = self.dv, self.bv, self.mv
         nn = len(nodes)
         stack = lambda key: np.array([r[key] for r in rows])
-        spl = lambda y: CubicSpline(nodes, y, axis=0)
+        spl = lambda y: _NodeSpline(nodes, y)
         cols = [slice(i * nb, (i + 1) * nb) for i in range(n_rod)]
         # T, Tm, TL are nonzero on the dependent rows (18) only (T: plus the identity on the bending rows)
         Td_ = stack("T")[:, dv]                                          # (n, 18, 48)
@@ -1011,7 +1046,7 @@ class FlexiblePlant:
         G1 = P2[..., nb:] @ Minv
         # loads on the grid from the command's own rates and accelerations
         F_nodes = stack("F_parts")
-        sF = CubicSpline(nodes, F_nodes.reshape(nn, -1), axis=0)
+        sF = _NodeSpline(nodes, F_nodes.reshape(nn, -1))
         qg, dqg, ddqg = evaluate(grid)
         wg = self._weights(dqg, ddqg)
         Fg = np.einsum("nc,nco->no", wg, _spline_at(sF, grid).reshape(len(grid), 10, -1)).reshape(len(grid), n_rod, nb)
@@ -1089,7 +1124,7 @@ class FlexiblePlant:
         eT = (pm[:, None, dv] @ Td_)[:, 0] + pm[:, bv]
         eTd = (pm[:, None, dv] @ Tdot)[:, 0]
         # dE/dq = dKE/dq + g = d(M v)/dt + 2 g - RNEA (Lagrange's equations along the rigid motion)
-        pdot = CubicSpline(nodes, pm, axis=0)(nodes, 1)
+        pdot = _NodeSpline(nodes, pm)(nodes, 1)
         dEq = pdot + 2 * gr - stack("rnea_r")
         gT = (dEq[:, None, dv] @ Td_)[:, 0] + dEq[:, bv]
         (o,) = _bundle(nodes, {"tau_parts": stack("tau_parts"), "lam_parts": stack("lam_parts"),
