@@ -270,17 +270,44 @@ def _phi_functions(A: np.ndarray, h: float):
     return E, P1, P2
 
 
-def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, *xs: np.ndarray) -> np.ndarray:
-    """einsum(spec, M(t), *x) with M linear between nodes: (1 - s) f(M[k]) + s f(M[k + 1]), one interval
+def _rowwise(M, x):            # M (r, i, j), x (n, r, j) -> (n, r, i)
+    return (M @ x[..., None])[..., 0]
+
+
+def _rowwise_by_axis(M, x):    # M (r, x, i, j), x (n, r, j) -> (n, r, x, i)
+    return (M @ x[:, :, None, :, None])[..., 0]
+
+
+#: the products this module takes, as matmul: 2-3x faster than einsum on these small shapes (a (6, 16, 16)
+#: stack by (20, 6, 16): 17 against 39 us), the einsum spec kept as the name of what each computes
+_CONTRACTIONS = {
+    "rij,nrj->nri": _rowwise,
+    "jxi,nji->njx": _rowwise,
+    "rxij,nrj->nrxi": _rowwise_by_axis,
+    "rxoi,nri->nrxo": _rowwise_by_axis,
+    "de,ne->nd": lambda M, x: x @ M.T,
+    "oi,ni->no": lambda M, x: x @ M.T,
+    "jxd,njx->nd": lambda M, x: x.reshape(len(x), -1) @ M.reshape(-1, M.shape[-1]),
+}
+
+
+def _contract(spec: str, M: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """np.einsum(spec, M, x), through matmul where _CONTRACTIONS has the spec."""
+    form = _CONTRACTIONS.get(spec)
+    return form(M, x) if form is not None else np.einsum(spec, M, x)
+
+
+def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """einsum(spec, M(t), x) with M linear between nodes: (1 - s) f(M[k]) + s f(M[k + 1]), one interval
     at a time (the points are sorted, so each interval's points are one slice: no gathered copies of M)."""
     n = len(k)
     cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [n]])
     out = None
     for a, b in zip(cuts[:-1], cuts[1:]):
         kk = k[a]
-        parts = [x[a:b] for x in xs]
-        y0 = np.einsum(spec, Mn[kk], *parts)
-        y1 = np.einsum(spec, Mn[kk + 1], *parts)
+        part = x[a:b]
+        y0 = _contract(spec, Mn[kk], part)
+        y1 = _contract(spec, Mn[kk + 1], part)
         if out is None:
             out = np.empty((n,) + y0.shape[1:])
         out[a:b] = y0 + s[a:b].reshape((b - a,) + (1,) * (y0.ndim - 1)) * (y1 - y0)
@@ -377,7 +404,7 @@ def _const_apply(Mk: np.ndarray, spec: str, k: np.ndarray, x: np.ndarray) -> np.
     cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [n]])
     out = None
     for a, b in zip(cuts[:-1], cuts[1:]):
-        y = np.einsum(spec, Mk[k[a]], x[a:b])
+        y = _contract(spec, Mk[k[a]], x[a:b])
         if out is None:
             out = np.empty((n,) + y.shape[1:])
         out[a:b] = y
@@ -1031,15 +1058,23 @@ class FlexiblePlant:
         A[..., :nb, nb:] = np.eye(nb)
         A[..., nb:, :nb] = -Minv @ Km
         A[..., nb:, nb:] = -Minv @ Cm
-        span = nodes[-1] - (t0 + h * first_step)
-        n_steps = int(math.ceil(span / h - 1e-9))
+        # the steps: from first_step to one past the last output stamp and the next chunk's start (a chunk's
+        # margin nodes serve its splines; stepping over them was a third of a streamed chunk's steps)
+        t_need = nodes[-1]
+        needed = ([t0 + h * state_step] if state_step is not None else []) + ([float(t_out[-1])] if len(t_out) else [])
+        if needed:
+            t_need = min(t_need, max(needed) + h)
+        n_steps = max(1, int(math.ceil((t_need - (t0 + h * first_step)) / h - 1e-9)))
         grid = t0 + h * np.arange(first_step, first_step + n_steps + 1)
+        k_step = np.clip(np.searchsorted(nodes, 0.5 * (grid[1:] + grid[:-1])) - 1, 0, nn - 2)
+        stepped = slice(int(k_step[0]), int(k_step[-1]) + 1)          # the intervals the steps lie in
         # balanced first-order form [w b, b'] (w ~ the highest elastic frequency): ||A h|| drops from ~w^2 h
         # to ~w h, so the exponential needs a few squarings instead of ~14
         w_s = math.sqrt(float(np.max(np.abs(A[..., nb:, :nb]).sum(axis=-1))))
         D = np.concatenate([np.full(nb, w_s), np.ones(nb)])
         Ab = A * D[:, None] / D[None, :]
-        E, P1, P2 = _phi_functions(Ab, h)
+        E, P1, P2 = np.zeros_like(A), np.zeros_like(A), np.zeros_like(A)
+        E[stepped], P1[stepped], P2[stepped] = _phi_functions(Ab[stepped], h)
         E = E / D[:, None] * D[None, :]
         P1, P2 = P1 / D[:, None] * D[None, :], P2 / D[:, None] * D[None, :]
         G0 = (P1 - P2)[..., nb:] @ Minv                                     # input F, not M^-1 F
@@ -1050,7 +1085,6 @@ class FlexiblePlant:
         qg, dqg, ddqg = evaluate(grid)
         wg = self._weights(dqg, ddqg)
         Fg = np.einsum("nc,nco->no", wg, _spline_at(sF, grid).reshape(len(grid), 10, -1)).reshape(len(grid), n_rod, nb)
-        k_step = np.clip(np.searchsorted(nodes, 0.5 * (grid[1:] + grid[:-1])) - 1, 0, nn - 2)
         c = _const_apply(G0, "rij,nrj->nri", k_step, Fg[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Fg[1:])
         # start: static sag under gravity (as RodFlexibility.initial_state)
         x = np.zeros((n_rod, 2 * nb))
