@@ -27,7 +27,8 @@ the rigid robot's motion plus a small elastic correction:
   within 1 um) and changes the platform's and rods' inertial loads on the motors; (2) the elastic
   part of the loop forces acting on the bent rods (geometric stiffness of dlambda(t), bilinear in
   the bending: one more pass with it as forcing; without it the 33 Hz vibration drifts in phase
-  and r_P is off by 1.1 um instead of 0.3 um);
+  and r_P is off by 1.1 um instead of 0.3 um), from the balls' Jacobian derivatives in closed form
+  (``_point_jacobian_derivatives``: a revolute axis turns what lies beyond it);
 * outputs: torques, joint forces, P, v_P, a_P, energy are the rigid values plus these corrections,
   evaluated vectorised at the output stamps.
 
@@ -268,6 +269,48 @@ def _phi_functions(A: np.ndarray, h: float):
         P1 = E @ P1 + P1
         E = E @ E
     return E, P1, P2
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis, broadcast (np.cross takes ~5x longer on these small broadcast stacks)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _point_jacobian_derivatives(J_lin: np.ndarray, J_ang: np.ndarray, chain: np.ndarray, coords: np.ndarray
+                                ) -> np.ndarray:
+    """dJ/dq_c of points' world-aligned linear Jacobians, (points, 3, nv, len(c)) for the coordinates c of each
+    point's own chain (coords (points, nc)); J_lin, J_ang (points, 3, nv): Pinocchio's LOCAL_WORLD_ALIGNED frame
+    Jacobian rows; chain (points, n): the columns each point's Jacobian has (its chain's coordinates, in order,
+    coords among them). On a chain of one-axis joints numbered along it (Pinocchio's depth-first order; a universal
+    or Z-Y-X joint is its axes in series), a revolute axis w turns what lies beyond it, so column j's derivative
+    along c is w_min(j,c) x J_lin[:, max(j,c)] (a prismatic joint, w = 0, turns nothing). Exact; it replaces 20
+    finite-difference Jacobians a node (checked against central differences: tests/integration/test_flexible_fast.py)."""
+    pts = np.arange(len(chain))[:, None]
+    Jl = np.swapaxes(J_lin, 1, 2)[pts, chain]                              # (points, n, 3)
+    Jw = np.swapaxes(J_ang, 1, 2)[pts, chain]
+    Jl_c, Jw_c = np.swapaxes(J_lin, 1, 2)[pts, coords], np.swapaxes(J_ang, 1, 2)[pts, coords]   # (points, nc, 3)
+    before = chain[:, None, :] < coords[:, :, None]                        # column j before coordinate c
+    d = np.where(before[..., None], _cross(Jw[:, None], Jl_c[:, :, None]), _cross(Jw_c[:, :, None], Jl[:, None]))
+    out = np.zeros((len(chain), 3, J_lin.shape[2], coords.shape[1]))
+    out[pts, :, chain] = np.transpose(d, (0, 2, 3, 1))                     # (points, n) by (3, nc)
+    return out
+
+
+def _step_exactly(E: np.ndarray, k_step: np.ndarray, c: np.ndarray, X: np.ndarray) -> None:
+    """X[s + 1] = E[k_step[s]] X[s] + c[s] for every step s, in place from X[0] (E: (intervals, rods, n, n),
+    c: (steps, rods, n)); one interval's matrices taken once for all its steps."""
+    n = len(k_step)
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k_step)) + 1, [n]])
+    x = X[0][..., None]
+    cs = c[..., None]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        Ek = E[k_step[a]]
+        for s in range(a, b):
+            x = np.matmul(Ek, x)
+            x += cs[s]
+            X[s + 1] = x[..., 0]
 
 
 def _rowwise(M, x):            # M (r, i, j), x (n, r, j) -> (n, r, i)
@@ -556,6 +599,7 @@ class FlexiblePlant:
                            for i in range(len(self.rods))]
         arm_motor = {k: self.mv[k] for k in range(3)}
         self.rod_rows = [np.concatenate([[arm_motor[rod.arm]], self.rod_coords[i]]) for i, rod in enumerate(self.rods)]
+        self._rod_chain, self._rod_coords_arr = np.array(self.rod_rows), np.array(self.rod_coords)   # a ball's chain
         self.rod_coords_in_T = self.rod_coords        # rows of T that a rod's columns touch
         self.fd_groups = [[i for i, rod in enumerate(self.rods) if rod.rod == j] for j in sorted({r.rod for r in self.rods})]
         self._closure_frames = [(c.ball_frame, c.socket_frame) for c in dm.closures]
@@ -566,13 +610,12 @@ class FlexiblePlant:
         # the finite differences' perturbations: per group (its rods on different arms) and coordinate, the
         # coordinates moved at once; each rod's column of KqR/DvR takes its rows (rod_rows) of that perturbation
         nc = len(self.rod_coords[0])
-        self._fd_perturb, self._fd_group_of = [], []
+        self._fd_perturb = []
         fd_rows, fd_cols, fd_src = [], [], []
         for group in self.fd_groups:
             for c_ in range(nc):
                 k = len(self._fd_perturb)
                 self._fd_perturb.append(np.array([self.rod_coords[i][c_] for i in group]))
-                self._fd_group_of.append((np.array(group), c_))
                 for i in group:
                     rows = self.rod_rows[i]
                     fd_rows.append(rows)
@@ -620,9 +663,11 @@ class FlexiblePlant:
         Phi = np.empty((3 * n_rod, nv))
         U = np.zeros((3 * n_rod, n_rod))
         L = self.robot.rod_length_m
-        Jb0 = []
+        Jb0, Jw0 = [], []
         for i, (ball, socket) in enumerate(self._closure_frames):
-            Jb0.append(pin.getFrameJacobian(m, d, ball, LWA)[:3].copy())
+            Jb = pin.getFrameJacobian(m, d, ball, LWA)
+            Jb0.append(Jb[:3].copy())
+            Jw0.append(Jb[3:].copy())
             Phi[3 * i:3 * i + 3] = Jb0[i] - pin.getFrameJacobian(m, d, socket, LWA)[:3]
         oMf, oMi = d.oMf, d.oMi
         balls = np.array([oMf[b].translation for b, _s in self._closure_frames])
@@ -715,11 +760,9 @@ class FlexiblePlant:
         R0 = pin.rnea(m, d, q, v_r, a_r, fext).copy()
         dRs = np.empty((len(self._fd_perturb), nv))
         dDs = np.empty((len(self._fd_perturb), nv))
-        qps = []                                        # the perturbed configurations (the Gq loop below too)
         for k, idx in enumerate(self._fd_perturb):
             qp = q.copy()
             qp[idx] += eps
-            qps.append(qp)
             dRs[k] = (pin.rnea(m, d, qp, v_r, a_r, fext) - R0) / eps
             vp = v_r.copy()
             vp[idx] += FD_STEP_V
@@ -741,11 +784,7 @@ class FlexiblePlant:
             KqR[:, i * nc:(i + 1) * nc] -= Jl.T @ (G @ Jl[3:, self.rod_coords[i]])
         # geometric stiffness of a unit world-fixed force at each rod's platform-side ball (x, y, z): the
         # elastic part of the loop forces (second pass of _solve) acting on the bent rods
-        Gq = np.zeros((n_rod, 3, nv, nc))
-        for (group, c_), qp in zip(self._fd_group_of, qps):
-            pin.computeJointJacobians(m, d, qp)
-            Gq[group, :, :, c_] = (np.array([pin.getFrameJacobian(m, d, self._closure_frames[i][0], LWA)[:3]
-                                             for i in group]) - Jb0_arr[group]) / eps
+        Gq = _point_jacobian_derivatives(Jb0_arr, np.array(Jw0), self._rod_chain, self._rod_coords_arr)
         row.update({"KqR": KqR, "DvR": DvR, "DvP": DvP, "Gq": Gq})
         return row
 
@@ -1097,11 +1136,7 @@ class FlexiblePlant:
             self.flex.stats["static_sag_max_joint_angle_rad"] = float(np.max(np.abs(x[:, :nb])))
         X = np.empty((len(grid), n_rod, 2 * nb))
         X[0] = x
-        xs = x[..., None]
-        cs = c[..., None]
-        for s in range(n_steps):
-            xs = E[k_step[s]] @ xs + cs[s]
-            X[s + 1, :, :] = xs[..., 0]
+        _step_exactly(E, k_step, c, X)
         k_grid = np.clip(np.searchsorted(nodes, grid, side="right") - 1, 0, nn - 2)
         acc_grid = self._acc(X, Fg, Minv, Cm, Km, k_grid, nb)
         # second pass: the elastic part of the loop forces acting on the bent rods (geometric stiffness
@@ -1120,11 +1155,7 @@ class FlexiblePlant:
             F_extra = np.einsum("nrxi,nrx->nri", _lin_apply(Gt_n, "rxij,nrj->nrxi", k_grid, s_grid, bg), dlam_g)
             Ft = Fg + F_extra
             c = _const_apply(G0, "rij,nrj->nri", k_step, Ft[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Ft[1:])
-            xs = x[..., None]
-            cs = c[..., None]
-            for s in range(n_steps):
-                xs = E[k_step[s]] @ xs + cs[s]
-                X[s + 1, :, :] = xs[..., 0]
+            _step_exactly(E, k_step, c, X)
             acc_grid = self._acc(X, Ft, Minv, Cm, Km, k_grid, nb)
         Fg = Ft if SECOND_ORDER_PASSES else Fg
         # states at the output stamps: on the grid, or quintic Hermite (b, b', b'') between grid points

@@ -18,8 +18,12 @@ def _peak(x):
 
 
 @pytest.mark.slow
-def test_preloaded_clearance_compiled_equals_the_reference_path(at_2k):
-    cfg = at_2k("S3_preload")
+@pytest.mark.parametrize("name", ["S3_preload", "S5_preload", "S6_preload", "S7_preload"])
+def test_preloaded_clearance_compiled_equals_the_reference_path(at_2k, name):
+    """Every preloaded scenario: clearance alone, with friction (S5), with flexible rods (S6), all three (S7).
+    Measured (2 kHz): torque maxima within 1.6e-6, P within 1.5e-11 m, a_P maxima within 2.6e-5 (S5), and
+    to 1e-10 / 1e-9 with the rods; the reference runs take 12-30 s each."""
+    cfg = at_2k(name)
     fast = simulate(cfg)
     slow = simulate(cfg.with_simulation(analysis="dynamic"))
     assert fast.info["analysis"] == "compiled" and slow.info["analysis"] == "dynamic"
@@ -33,42 +37,84 @@ def test_preloaded_clearance_compiled_equals_the_reference_path(at_2k):
     np.testing.assert_allclose(fast.info["energy_J"], slow.info["energy_J"], rtol=0, atol=1e-6)
 
 
+def _impact_statistics(cfg, realisations, reference):
+    """Mean r_P offset [m] and mean torque-deviation RMS [N m] (3,) from ``reference`` over ``realisations`` runs
+    of ``cfg``, each at its rtol changed by 1 % more (one realisation of the impacts each), and the RMS's spread
+    (standard deviation of one realisation); the runs last."""
+    rtol = cfg.simulation.rtol
+    runs = [simulate(cfg.with_simulation(rtol=rtol * (1 + 0.01 * k))) for k in range(realisations)]
+    analyses = {r.info["analysis"] for r in runs}
+    assert len(analyses) == 1, analyses
+    off = [np.linalg.norm(r.p - reference.p, axis=1).mean() for r in runs]
+    rms = np.array([np.sqrt(((r.tau - reference.tau) ** 2).mean(axis=0)) for r in runs])
+    return float(np.mean(off)), rms.mean(axis=0), rms.std(axis=0), runs
+
+
+#: realisations of the impacts a statistic is averaged over: one realisation's torque-deviation RMS spreads by
+#: 3-5 % (sd; S3, S5 at 10 kHz, 8 realisations), so one run against one run can differ by 10 % by chance. That
+#: happened: both the runs of one CPU (AMD EPYC, 2026-12-21) gave S3's compiled run 11 % below the reference
+#: path's, where another CPU's rounding gave 3 %: numba and BLAS round differently per CPU, so each machine sees
+#: its own realisations. Means over these many keep a 10 % bound at more than 3 standard deviations
+FAST_REALISATIONS = 8
+REFERENCE_REALISATIONS = 3
+
+
 @pytest.mark.slow
 def test_rattling_clearance_compiled_keeps_the_reference_statistics():
     """S3 as the study runs it (compiled, its scenario's rtol 1e-5, its 10 kHz output) against the reference
-    solution (the reference path at robot.yaml's 1e-7). At the scenario's own output rate: the impacts last
-    about 0.1 ms, so a 2 kHz sampling of their spikes adds a sampling spread of its own to the torque RMS
-    (measured: 7-10 % between these two runs at 2 kHz, 2.6-3.3 % at 10 kHz)."""
+    solution (the reference path at robot.yaml's 1e-7), each averaged over realisations of the impacts. At the
+    scenario's own output rate: the impacts last about 0.1 ms, so a 2 kHz sampling of their spikes adds a
+    spread of its own to the torque RMS. Measured (8 compiled, 10 kHz): the means 1.2-1.7 % apart."""
     cfg = scenario_config("S3")
     reference = simulate(scenario_config("reference"))
-    fast = simulate(cfg)
-    slow = simulate(cfg.with_simulation(analysis="dynamic", rtol=1e-7, atol=1e-9))
-    assert fast.info["analysis"] == "compiled" and fast.info["rtol"] == 1e-5
+    off_fast, rms_fast, _, (fast, *_) = _impact_statistics(cfg, FAST_REALISATIONS, reference)
+    off_slow, rms_slow, _, (slow, *_) = _impact_statistics(
+        cfg.with_simulation(analysis="dynamic", rtol=1e-7, atol=1e-9), REFERENCE_REALISATIONS, reference)
+    assert fast.info["analysis"] == "compiled" and fast.info["rtol"] == 1e-5 and slow.info["analysis"] == "dynamic"
     assert fast.info["n_evaluations"] < 0.5 * slow.info["n_evaluations"]
-    offset = lambda run: np.linalg.norm(run.p - reference.p, axis=1).mean()      # noqa: E731
-    assert offset(fast) == pytest.approx(offset(slow), rel=0.05)
-    rms = lambda run: np.sqrt(((run.tau - reference.tau) ** 2).mean(axis=0))      # noqa: E731
-    np.testing.assert_allclose(rms(fast), rms(slow), rtol=0.10)
     # before the first impacts the two are the same solution (to the looser tolerance)
     early = fast.t < 0.005
     assert np.abs(fast.p[early] - slow.p[early]).max() < 1e-7
+    print(f"S3: r_P offset {1e6 * off_fast:.2f} / {1e6 * off_slow:.2f} um, torque RMS {rms_fast.round(1)} / "
+          f"{rms_slow.round(1)} N m (compiled / reference path)")
+    assert off_fast == pytest.approx(off_slow, rel=0.05)
+    np.testing.assert_allclose(rms_fast, rms_slow, rtol=0.10)
 
 
 @pytest.mark.slow
-def test_the_impacts_statistics_at_the_scenario_tolerance_are_those_at_the_tight_one(at_2k, reference_2k):
-    """Each run is one realisation of the impacts (a 1 % change of rtol gives another): the mean r_P offset and
-    torque-deviation RMS of a few realisations at S3's rtol 1e-5 lie within the spread of those at 1e-7."""
-    def stats(rtol, atol):
-        runs = [simulate(at_2k("S3", rtol=rtol * (1 + 0.01 * k), atol=atol)) for k in range(3)]
-        off = [np.linalg.norm(r.p - reference_2k.p, axis=1).mean() for r in runs]
-        rms = [np.sqrt(((r.tau - reference_2k.tau) ** 2).mean(axis=0)) for r in runs]
-        return np.mean(off), np.std(off), np.mean(rms, axis=0), np.std(rms, axis=0)
+@pytest.mark.parametrize("name", ["S5", "S6", "S7"])
+def test_rattling_combined_scenarios_compiled_keep_the_reference_statistics(name):
+    """S5 (with friction), S6 (with flexible rods), S7 (all three) as the study runs them (their scenario's rtol
+    1e-5, 10 kHz): the compiled analysis against the reference path at the same settings, the mean r_P offset
+    within 5 % and the mean torque-deviation RMS within 10 %. Measured: S5's realisations spread by 3-5 %
+    (friction makes its impacts the most irregular), S6's and S7's by 0.1-0.4 % (the rods' ringing dominates the
+    deviation), one run of each path within 0.5 % there. The reference runs take ~25 s each."""
+    reference = simulate(scenario_config("reference"))
+    cfg = scenario_config(name)
+    few = name != "S5"
+    off_fast, rms_fast, _, (fast, *_) = _impact_statistics(cfg, 1 if few else FAST_REALISATIONS, reference)
+    off_slow, rms_slow, _, (slow, *_) = _impact_statistics(cfg.with_simulation(analysis="dynamic"),
+                                                          1 if few else REFERENCE_REALISATIONS, reference)
+    assert fast.info["analysis"] == "compiled" and slow.info["analysis"] == "dynamic"
+    print(f"{name}: r_P offset {1e6 * off_fast:.2f} / {1e6 * off_slow:.2f} um, torque RMS {rms_fast.round(1)} / "
+          f"{rms_slow.round(1)} N m (compiled / reference path)")
+    assert off_fast == pytest.approx(off_slow, rel=0.05)
+    np.testing.assert_allclose(rms_fast, rms_slow, rtol=0.10)
 
-    off_l, _, rms_l, sd_l = stats(1e-5, 1e-7)
-    off_t, _, rms_t, sd_t = stats(1e-7, 1e-9)
+
+@pytest.mark.slow
+def test_the_impacts_statistics_at_the_scenario_tolerance_are_those_at_the_tight_one():
+    """Each run is one realisation of the impacts (a 1 % change of rtol gives another): the mean r_P offset and
+    torque-deviation RMS over realisations at S3's rtol 1e-5 are those at 1e-7 (both compiled, 10 kHz).
+    Measured: offsets 0.1 % apart, RMS 1.2-1.7 % (issue 8's bound for the impacting runs: 10 %)."""
+    reference = simulate(scenario_config("reference"))
+    cfg = scenario_config("S3")
+    off_l, rms_l, sd_l, _ = _impact_statistics(cfg, FAST_REALISATIONS, reference)
+    off_t, rms_t, sd_t, _ = _impact_statistics(cfg.with_simulation(rtol=1e-7, atol=1e-9), FAST_REALISATIONS, reference)
+    print(f"S3 at rtol 1e-5 / 1e-7: r_P offset {1e6 * off_l:.2f} / {1e6 * off_t:.2f} um, torque RMS {rms_l.round(1)} "
+          f"/ {rms_t.round(1)} N m (sd of one realisation {sd_l.round(1)} / {sd_t.round(1)})")
     assert off_l == pytest.approx(off_t, rel=0.02)
-    # within three standard deviations of the tight runs' spread (and 10 % at most, issue 8's bound)
-    assert np.all(np.abs(rms_l - rms_t) <= np.minimum(3 * np.maximum(sd_t, sd_l) + 0.01 * rms_t, 0.10 * rms_t))
+    np.testing.assert_allclose(rms_l, rms_t, rtol=0.10)
 
 
 def test_the_compiled_run_streams_its_rows_before_the_end(at_2k):

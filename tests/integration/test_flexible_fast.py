@@ -127,6 +127,31 @@ def test_linearisation_matches_finite_differences_of_the_full_residual():
     assert np.max(np.abs(ours - fd)) < 1e-4 * np.max(np.abs(fd))
 
 
+def test_ball_jacobian_derivatives_equal_central_differences():
+    """The balls' Jacobian derivatives along their rods' coordinates (the geometric stiffness of the loop forces)
+    in closed form (flexible._point_jacobian_derivatives) against central differences of Pinocchio's Jacobian,
+    at a bent, moving pose: the closed form's rule for universal joints (their two axes in series) holds."""
+    cfg = scenario_config("S2")
+    plant = FlexiblePlant.from_config(cfg)
+    m, data = plant.model, plant.model.createData()
+    q = plant.dm.q_start + np.random.default_rng(3).normal(size=m.nq) * 0.05
+    pin.computeJointJacobians(m, data, q)
+    pin.updateFramePlacements(m, data)
+    balls = [b for b, _s in plant._closure_frames]
+    J = np.array([pin.getFrameJacobian(m, data, b, pin.LOCAL_WORLD_ALIGNED) for b in balls])
+    ours = flexible._point_jacobian_derivatives(J[:, :3], J[:, 3:], plant._rod_chain, plant._rod_coords_arr)
+    eps = 1e-6
+    for i, coords in enumerate(plant.rod_coords):
+        for c_, c in enumerate(coords):
+            def jac(qq):
+                pin.computeJointJacobians(m, data, qq)
+                return pin.getFrameJacobian(m, data, balls[i], pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+            dq = np.zeros(m.nq)
+            dq[c] = eps
+            fd = (jac(q + dq) - jac(q - dq)) / (2 * eps)
+            assert np.max(np.abs(ours[i, :, :, c_] - fd)) < 1e-7 * max(1.0, np.max(np.abs(fd))), (i, c)
+
+
 def test_pinocchio_rnea_derivatives_disagree_for_universal_joints():
     """Why the fast path takes finite differences: pin 4.1's RNEA derivatives differ from them on a chain
     of universal joints (the rods' joints). If this starts to fail, Pinocchio's derivatives can be used."""
