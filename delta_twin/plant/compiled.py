@@ -30,7 +30,7 @@ boundaries), so that a run takes the same steps as ``analysis: dynamic`` up to r
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
@@ -92,6 +92,11 @@ class CompiledModel:
     point_body: np.ndarray      # (n_points,) coordinate whose body carries each point
     point_local: np.ndarray     # (n_points, 3) the point in that body's frame [m]
     gravity: np.ndarray         # (3,) [m/s^2]
+
+    def as_tuple(self) -> tuple:
+        """The fields in their declared order: the kernel's ``tree`` (``_evaluate`` unpacks it so; numba takes
+        tuples of arrays, not dataclasses)."""
+        return tuple(getattr(self, f.name) for f in fields(self))
 
     @classmethod
     def from_pinocchio(cls, model, points: list[tuple[int, np.ndarray]], motor_v, u_v) -> "CompiledModel":
@@ -329,15 +334,10 @@ def _add_force(f_ext, body, r, F, sign):
 
 
 @njit(cache=_CACHE, error_model="numpy")
-def _ltdl_solve(H, b, lam):
-    """x with H x = b for H (n, n) symmetric positive definite whose sparsity follows the tree lam
-    (H_ij nonzero only where one is an ancestor of the other): H = L^T D L (Featherstone 6.3), on a copy."""
-    return _ltdl_solve_in_place(H.copy(), b.copy(), lam)
-
-
-@njit(cache=_CACHE, error_model="numpy")
 def _ltdl_solve_in_place(H, b, lam):
-    """``_ltdl_solve`` overwriting H with its factors and b with the solution."""
+    """(x, ok): x with H x = b for H (n, n) symmetric positive definite whose sparsity follows the tree lam
+    (H_ij nonzero only where one is an ancestor of the other): H = L^T D L (Featherstone 6.3), H overwritten
+    with its factors and b with the solution; ok False where a pivot is not positive."""
     n = len(b)
     for k in range(n - 1, -1, -1):
         i = lam[k]
@@ -398,10 +398,9 @@ def _command(t, ctrl, knots):
 
 # -- one evaluation --------------------------------------------------------------------------------------
 @njit(cache=_CACHE, error_model="numpy")
-def _workspace(tree, n_joints):
-    """The arrays one evaluation works in, allocated once per run (an evaluation allocates nothing)."""
-    parent, u_v, point_body = tree[0], tree[11], tree[13]
-    nv, nu, n_pts = len(parent), len(u_v), len(point_body)
+def _workspace(nv, nu, n_pts, n_joints):
+    """The arrays one evaluation works in (nv coordinates, nu of them free, n_pts points, n_joints spherical
+    joints), allocated once per run (an evaluation allocates nothing)."""
     return (np.zeros(nv), np.zeros(nv), np.zeros((nv, 3, 3)), np.zeros((nv, 3)), np.zeros((nv, 6)),
             np.zeros((nv, 6, 6)), np.zeros((nv, 3)), np.zeros((nv, 6)), np.zeros((n_pts, 3)), np.zeros((n_pts, 3)),
             np.zeros((nv, 6)), np.zeros((n_joints, 3)), np.zeros((nv, nv)), np.zeros((nv, 6)), np.zeros(nv),
@@ -418,7 +417,7 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
      point_body, point_local, gravity) = tree
     (q, v, oR, op, S, I6, c_w, V, pts, vel, f_ext, on_ball, M, A, tau0, M_uu, rhs, dy, out, a0, a_full, A_true,
      F6, W33, W3a, W3b, W6) = ws
-    (n_joints, ball_point, socket_point, law, clearance, stiffness, damping, k_imp, e_imp, c_imp, d_imp,
+    (n_joints, law, clearance, stiffness, damping, k_imp, e_imp, c_imp, d_imp,
      preload, pair_a, pair_b, mu_s, mu_k, lever, v_s, v_eps, spring_v, spring_k, spring_d) = forces
     nv = len(parent)
     nu = len(u_v)
@@ -448,7 +447,7 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
     f_ext[:, :] = 0.0
     F = W3a
     for i in range(n_joints):
-        bi, si = ball_point[i], socket_point[i]
+        bi, si = i, n_joints + i              # the points: every joint's ball, then every joint's socket
         dx, dy_, dz = pts[bi, 0] - pts[si, 0], pts[bi, 1] - pts[si, 1], pts[bi, 2] - pts[si, 2]
         dist = np.sqrt(dx * dx + dy_ * dy_ + dz * dz)
         inv = 1.0 / max(dist, 1e-300)
@@ -469,7 +468,7 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
         _add_force(f_ext, point_body[si], pts[si], F, -1.0)
     if preload > 0.0:
         for k in range(len(pair_a)):
-            ia, ib = ball_point[pair_a[k]], ball_point[pair_b[k]]
+            ia, ib = pair_a[k], pair_b[k]                   # (balls: the first n_joints points)
             for j in range(3):
                 F[j] = pts[ib, j] - pts[ia, j]
             scale = preload / np.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
@@ -479,7 +478,7 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
             _add_force(f_ext, point_body[ib], pts[ib], F, -1.0)
     if lever > 0.0:
         for i in range(n_joints):
-            b, s_ = point_body[ball_point[i]], point_body[socket_point[i]]
+            b, s_ = point_body[i], point_body[n_joints + i]
             wx, wy, wz = V[b, 0] - V[s_, 0], V[b, 1] - V[s_, 1], V[b, 2] - V[s_, 2]
             speed = np.sqrt(wx * wx + wy * wy + wz * wz)
             if speed > 0.0:
@@ -694,6 +693,8 @@ class CompiledDynamics:
         dm = plant.dm
         m = dm.model
         self.n_joints = len(dm.spherical)
+        # the points, in the order the kernel reads them: every joint's ball, every joint's socket (so joint i's
+        # are points i and n_joints + i), the rods' joints where the rods bend, the tool point last
         points = [(m.frames[sj.ball_frame].parentJoint, m.frames[sj.ball_frame].placement.translation)
                   for sj in dm.spherical]
         points += [(m.frames[sj.socket_frame].parentJoint, m.frames[sj.socket_frame].placement.translation)
@@ -706,8 +707,7 @@ class CompiledDynamics:
         self.n_points = len(points)
         self.model = CompiledModel.from_pinocchio(m, points, dm.motor_v, dm.u_v)
         cm = self.model
-        self.tree = (cm.parent, cm.kind, cm.axis, cm.R0, cm.p0, cm.placed, cm.mass, cm.com, cm.inertia, cm.armature,
-                     cm.motor_v, cm.u_v, cm.u_parent, cm.point_body, cm.point_local, cm.gravity)
+        self.tree = cm.as_tuple()
         terms: dict = {}
         for effect in plant.effects:
             for key, value in (effect.compiled_terms() or {}).items():
@@ -732,7 +732,7 @@ class CompiledDynamics:
         spring_d = np.concatenate([np.broadcast_to(np.asarray(s[2], float), np.shape(s[0])) for s in springs]) \
             if springs else np.zeros(0)
         n = self.n_joints
-        self.forces = (n, np.arange(n, dtype=np.int64), np.arange(n, 2 * n, dtype=np.int64), law,
+        self.forces = (n, law,
                        float(contact["clearance_m"]), float(contact.get("stiffness", 0.0)),
                        float(contact.get("damping_per_m_s", 0.0)), float(contact.get("impact_stiffness", 0.0)),
                        float(contact.get("impact_exponent", 1.0)), float(contact.get("impact_damping", 0.0)),
@@ -743,10 +743,14 @@ class CompiledDynamics:
                        np.ascontiguousarray(spring_v), np.ascontiguousarray(spring_k), np.ascontiguousarray(spring_d))
         self.nu = len(cm.u_v)
 
+    def _workspace(self) -> tuple:
+        cm = self.model
+        return _workspace(len(cm.parent), len(cm.u_v), len(cm.point_body), self.n_joints)
+
     def evaluate(self, t: float, y: np.ndarray, command) -> tuple[np.ndarray, dict]:
         """One evaluation (dy/dt, outputs) at (t, y), as ``Plant.evaluate`` gives it (for tests)."""
         ctrl, knots = self._polynomial(command)
-        ws = _workspace(self.tree, self.n_joints)
+        ws = self._workspace()
         dy, out, jf, pts = _evaluate(float(t), np.ascontiguousarray(y, dtype=float), self.tree, self.forces,
                                      ctrl, knots, True, ws)
         return dy.copy(), self._row(out, jf, pts)
@@ -781,7 +785,7 @@ class CompiledDynamics:
         rtol, atol, max_step = float(plant.rtol), float(plant.atol), float(plant.max_step)
         budget = float(sim.evaluation_budget_per_s * (t_end - t0))
         y = np.ascontiguousarray(y0, dtype=float).copy()
-        ws = _workspace(self.tree, self.n_joints)
+        ws = self._workspace()
         f, h_abs = _start(float(t0), float(t_end), y, rtol, atol, max_step, self.tree, self.forces, ctrl, knots, ws)
         f = f.copy()
         sv = np.array([t0, h_abs, t0, 1.0, 2.0, 0.0, 0.0])

@@ -1,7 +1,8 @@
 """Clearance in the 12 spherical joints: contact law, start offset, impacts, preload, S7 convergence.
 
-These runs integrate stiff steel contact (steps of a few microseconds): each takes tens of
-seconds. Outputs are sampled at 2 kHz here to save the output evaluations.
+These runs integrate stiff steel contact (steps of a few microseconds), by the compiled analysis
+(plant/compiled.py): 1-4 s each (tens of seconds on the reference path). Outputs are sampled at 2 kHz here
+to save the output evaluations.
 """
 import numpy as np
 import pytest

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from delta_twin.core.trajectory import QuinticTrajectory, SampledCommand
-from delta_twin.plant.compiled import _command_polynomial, _ltdl_solve
+from delta_twin.plant.compiled import CompiledModel, _command_polynomial, _evaluate, _ltdl_solve_in_place
 from delta_twin.plant.loop import Plant
 from delta_twin.study.scenarios import scenario_config
 
@@ -88,9 +88,22 @@ def test_the_tree_factorisation_solves_like_a_dense_solver(seed, n):
             j = lam[j]
     H = J.T @ J + n * np.eye(n)
     b = rng.normal(size=n)
-    x, ok = _ltdl_solve(H, b, lam)
+    x, ok = _ltdl_solve_in_place(H.copy(), b.copy(), lam)
     assert ok
     np.testing.assert_allclose(x, np.linalg.solve(H, b), rtol=1e-10, atol=1e-12)
+
+
+def test_the_kernel_unpacks_the_model_in_its_fields_order():
+    """The kernel takes the model as a tuple (CompiledModel.as_tuple, the dataclass's field order) and names its
+    parts by unpacking it: a field added, removed or moved in one and not the other is caught here, not by a
+    run that reads the wrong array."""
+    import inspect
+    import re
+    from dataclasses import fields
+
+    source = inspect.getsource(_evaluate.py_func)
+    unpacked = re.search(r"\(([^()]*)\) = tree", source).group(1)
+    assert [name.strip() for name in unpacked.split(",")] == [f.name for f in fields(CompiledModel)]
 
 
 @settings(max_examples=30, deadline=None)
