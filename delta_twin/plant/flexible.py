@@ -313,16 +313,18 @@ def _step_exactly(E: np.ndarray, k_step: np.ndarray, c: np.ndarray, X: np.ndarra
             X[s + 1] = x[..., 0]
 
 
-def _rowwise(M, x):            # M (r, i, j), x (n, r, j) -> (n, r, i)
-    return (M @ x[..., None])[..., 0]
+def _rowwise(M, x):            # M (r, i, j), x (n, r, j) -> (n, r, i): one (n, j) by (j, i) product per r
+    return np.matmul(x.transpose(1, 0, 2), M.transpose(0, 2, 1)).transpose(1, 0, 2)
 
 
-def _rowwise_by_axis(M, x):    # M (r, x, i, j), x (n, r, j) -> (n, r, x, i)
-    return (M @ x[:, :, None, :, None])[..., 0]
+def _rowwise_by_axis(M, x):    # M (r, x, i, j), x (n, r, j) -> (n, r, x, i), as _rowwise over (x, i) at once
+    r, nx, ni, nj = M.shape
+    return _rowwise(M.reshape(r, nx * ni, nj), x).reshape(len(x), r, nx, ni)
 
 
-#: the products this module takes, as matmul: 2-3x faster than einsum on these small shapes (a (6, 16, 16)
-#: stack by (20, 6, 16): 17 against 39 us), the einsum spec kept as the name of what each computes
+#: the products this module takes, as matmul, one matrix product per rod: 4-8x faster than einsum on these
+#: small shapes (a (6, 16, 16) stack by (100, 6, 16): 16 against 48 us by broadcasting, ~120 by einsum), the
+#: einsum spec kept as the name of what each computes
 _CONTRACTIONS = {
     "rij,nrj->nri": _rowwise,
     "jxi,nji->njx": _rowwise,
@@ -373,6 +375,24 @@ def _spline_at(spline, t: np.ndarray, nu: int = 0) -> np.ndarray:
     cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [len(t)]])
     for a, b in zip(cuts[:-1], cuts[1:]):
         out[a:b] = basis[a:b] @ c[:, k[a], :]
+    return out
+
+
+def _weighted_spline_at(spline, t: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """sum_c w[:, c] y_c(t) (len(t), m) for a spline of values y (nodes, parts c, m) flattened to (nodes, c m), at
+    sorted t, with weights w (len(t), parts): the weights enter the interval's product with the spline basis, so
+    the parts are never evaluated one by one (10 parts by 180 values at 2001 stamps: a 29 MB array before)."""
+    x, c = spline.x, spline.c                              # c: (4, intervals, parts m), highest power first
+    n_parts = w.shape[1]
+    m = c.shape[2] // n_parts
+    k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
+    ds = (t - x[k])[:, None]
+    basis = np.hstack([ds**3, ds**2, ds, np.ones_like(ds)])
+    B = (basis[:, :, None] * w[:, None, :]).reshape(len(t), 4 * n_parts)
+    out = np.empty((len(t), m))
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [len(t)]])
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        out[a:b] = B[a:b] @ c[:, k[a], :].reshape(4 * n_parts, m)
     return out
 
 
@@ -1123,7 +1143,7 @@ class FlexiblePlant:
         sF = _NodeSpline(nodes, F_nodes.reshape(nn, -1))
         qg, dqg, ddqg = evaluate(grid)
         wg = self._weights(dqg, ddqg)
-        Fg = np.einsum("nc,nco->no", wg, _spline_at(sF, grid).reshape(len(grid), 10, -1)).reshape(len(grid), n_rod, nb)
+        Fg = _weighted_spline_at(sF, grid, wg).reshape(len(grid), n_rod, nb)
         c = _const_apply(G0, "rij,nrj->nri", k_step, Fg[:-1]) + _const_apply(G1, "rij,nrj->nri", k_step, Fg[1:])
         # start: static sag under gravity (as RodFlexibility.initial_state)
         x = np.zeros((n_rod, 2 * nb))
@@ -1192,11 +1212,16 @@ class FlexiblePlant:
         pdot = _NodeSpline(nodes, pm)(nodes, 1)
         dEq = pdot + 2 * gr - stack("rnea_r")
         gT = (dEq[:, None, dv] @ Td_)[:, 0] + dEq[:, bv]
-        (o,) = _bundle(nodes, {"tau_parts": stack("tau_parts"), "lam_parts": stack("lam_parts"),
-                               "fc_parts": stack("fc_parts"), "Ha": Ha, "Hv": Hv, "Hq": Hq, "Mm": stack("Mm"),
+        (o,) = _bundle(nodes, {"Ha": Ha, "Hv": Hv, "Hq": Hq, "Mm": stack("Mm"),
                                "Vg": stack("Vg"), "eT": eT, "eTdgT": eTd + gT}, t_out)
+        # the rigid loads at the stamps from their parts (gravity, d2q/dt2, dq/dt dq/dt) and the command's rates
+        parts = {key: stack(key).reshape(nn, 10, -1) for key in ("tau_parts", "lam_parts", "fc_parts")}
+        sizes = np.cumsum([0] + [v.shape[2] for v in parts.values()])
+        rigid = _weighted_spline_at(_NodeSpline(nodes, np.concatenate(list(parts.values()), axis=2).reshape(nn, -1)),
+                                    t_out, wo)
+        tau_rigid, lam_rigid, fc_rigid = (rigid[:, sizes[i]:sizes[i + 1]] for i in range(3))
         o0, o1, o2 = _bundle(nodes, {"GP": stack("GP"), "Jloc": Jloc}, t_out, (0, 1, 2))
-        tau = (np.einsum("nc,nco->no", wo, o["tau_parts"])
+        tau = (tau_rigid
                + _lin_apply(np.concatenate([Ga, Gv, Gq], axis=2), "oi,ni->no", ko, so, np.concatenate([Bdd, Bd, B], 1))
                + mv_(o["Ha"], dLdd) + mv_(o["Hv"], dLd) + mv_(o["Hq"], dL))
         p_r, v_r, a_r, serial, parallel = kin.motion(qo, dqo, ddqo)
@@ -1211,11 +1236,11 @@ class FlexiblePlant:
         U3 = np.concatenate([Ua, Uv, Uq], axis=3)
         dRu = _lin_apply(U3, "rij,nrj->nri", ko, so, np.concatenate([bdd, bd, b], axis=2)).reshape(N, -1)
         dlam = _lin_apply(PdTu, "de,ne->nd", ko, so, dRu).reshape(N, n_rod, 3)
-        lam3 = np.einsum("nc,nco->no", wo, o["lam_parts"]).reshape(N, n_rod, 3) + dlam
+        lam3 = lam_rigid.reshape(N, n_rod, 3) + dlam
         tau = tau - np.einsum("nrxo,nrx->no", _lin_apply(stack("Gtau"), "rxoi,nri->nrxo", ko, so, b), dlam)
         dacom = (np.einsum("nrxi,nri->nrx", o0["Jloc"], bdd) + 2 * np.einsum("nrxi,nri->nrx", o1["Jloc"], bd)
                  + np.einsum("nrxi,nri->nrx", o2["Jloc"], b))
-        fc = (np.einsum("nc,ncrx->nrx", wo, o["fc_parts"]) + self.rod_mass[None, :, None] * dacom - dlam)
+        fc = (fc_rigid.reshape(N, n_rod, 3) + self.rod_mass[None, :, None] * dacom - dlam)
         forces = self._joint_forces(fc, lam3)
         stretch = None
         if math.isfinite(self.rod_axial_stiffness_N_m):
