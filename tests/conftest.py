@@ -59,7 +59,7 @@ LONG_FILES_S = {
     "test_independent_engine_beams.py": 2520,
     "test_independent_engine.py": 400,
     "test_independent_engine_clearance.py": 260,
-    "test_diagnose.py": 150,
+    "test_diagnose.py": 180,
     "test_compiled_runs.py": 250,
 }
 

@@ -285,6 +285,22 @@ def test_clearance_hidden_whole_library(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("realisation", [1, 2, 3])
+def test_rattling_clearance_alone_is_selected_alone_over_realisations(tmp_path, realisation):
+    """Issue 9: one verdict over the realisations of the robot's impacts (each recording's rtol changed by 1 %
+    more, made by the compiled path). Measured 2026-12-21 (AMD EPYC; another CPU rounds to other realisations):
+    without the realisation spread rule, realisations 2 and 3 selected a payload error too (-0.51 +- 3.0 kg,
+    +0.37 +- 4.0 kg), fitted to the low-passed difference two realisations leave; with it, clearance alone in
+    all five tried (0 to 4), "explained", its gap within 5 %."""
+    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.15e-3}},
+                   simulation={"rtol": 1e-5 * (1 + 0.01 * realisation), "atol": 1e-8, "analysis": "compiled"})
+    d = diagnose(m, config_with(), run_cache=RUNS)
+    assert d.selected == ["clearance"], d.notes
+    assert d.as_json()["ranking"][0]["parameters"]["clearance_m"] == pytest.approx(0.15e-3, rel=0.1)
+    assert d.verdict == "explained", d.as_json()["standing_out"]
+
+
+@pytest.mark.slow
 def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
     """Issue 9: joints held closed by a preload (the balls stay on their walls, the platform rocks in its gaps):
     the candidate fits the preload with the gap, so it does not rattle where the robot does not. Off the

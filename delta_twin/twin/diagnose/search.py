@@ -24,7 +24,14 @@ or jointly when added) are all below the smallest sizes its class declares (``fi
 found negligible; the selection goes on with the others.
 
 A chaotic effect (impacts) is fitted on the residual low-passed at LOWPASS_HZ; the criterion
-always uses the raw residual, so that candidates compare on the same data.
+always uses the raw residual, so that candidates compare on the same data. Once a chaotic effect is
+selected, what is left is partly its own irreproducible part: two runs of the selected model that differ
+only in the realisation of their impacts (rtol changed by REALISATION_RTOL_STEPS) leave a low-passed residual
+between them (``realisation_spread``) as large as what is left against the robot (measured on rattling
+clearance: the tool point 1.2-6.5 x its low-passed floor either way). A further effect is selected only if it
+lowers the low-passed residual power by more than that spread's (``lowpassed_power``, the largest of the
+realisations): one fitted to the realisations' difference (a payload error of -0.5 +- 3 kg with clearance hidden
+alone, in two recordings of four: power 16 and 25 removed against spreads of 33 and 38) is not; the notes say so.
 """
 from __future__ import annotations
 
@@ -36,14 +43,20 @@ import numpy as np
 from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.effects import FitSpec
 from delta_twin.twin.compare import ModelSamples
-from delta_twin.twin.diagnose.fit import (Candidate, bounds, linear_step, linearise, lowpassed_columns, screened_out,
+from delta_twin.twin.diagnose.fit import (Candidate, bounds, effects_of, linear_step, linearise, lowpassed_columns,
+                                          screened_out,
                                           parameter_std, refine, split_theta, start_parameters, verify)
 from delta_twin.twin.diagnose.objective import Objective
-from delta_twin.twin.diagnose.runner import Runner
+from delta_twin.twin.diagnose.runner import Runner, merge_simulation
 from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, harmed_blocks, significant
 
 #: a candidate predicted more than this behind the best is not verified with a run
 VERIFY_MARGIN = 50.0
+#: CHOSEN: the relative changes of rtol that give other realisations of a chaotic model's impacts (the same
+#: model otherwise; a 1 % change parts the runs after the first impacts, test_compiled_runs); their largest
+#: low-passed difference from the selected run, per channel, is the realisation spread (two runs: ~1 s with
+#: clearance on the compiled analysis)
+REALISATION_RTOL_STEPS = (0.01, 0.02)
 #: CHOSEN: at most this many Gauss-Newton steps (fresh sensitivities each) of a second form fitted again on its
 #: full analysis (``polish_stated_form``), stopping when one lowers the criterion by less than MIN_BIC_DROP. On
 #: the independent engine's beams 30 % softer (tests/integration/test_independent_engine_beams.py) the criterion
@@ -295,6 +308,31 @@ def _sizes(c: Candidate, theta: np.ndarray) -> str:
                      for n, s in c.spec.significant.items() if n in values)
 
 
+def realisation_spread(sel: "Selection", runner: Runner, obj: Objective) -> float | None:
+    """The low-passed residual power (sum over blocks of (RMS / floor)^2) that runs of the selected (chaotic) model
+    at other realisations of its impacts (REALISATION_RTOL_STEPS) leave against the selected run, the largest of
+    them; None if one fails."""
+    group = sel.selected
+    sim = merge_simulation([c.spec for c in group])
+    rtol = float(sim.get("rtol", runner.cfg.simulation.rtol))
+    y = obj.vector(sel.model)
+    names = " + ".join(c.name for c in group)
+    powers = []
+    for step in REALISATION_RTOL_STEPS:
+        try:
+            model, _ = runner.run(effects_of(group, sel.thetas), {**sim, "rtol": rtol * (1.0 + step)},
+                                  f"{names}: another realisation of its impacts")
+        except DeltaTwinError:
+            return None
+        powers.append(lowpassed_power(obj, y - obj.vector(model)))
+    return max(powers)
+
+
+def lowpassed_power(obj: Objective, residual: np.ndarray) -> float:
+    """Sum over the blocks of (low-passed RMS / floor)^2 of a weighted residual."""
+    return float(sum(v * v for v in obj.lowpass_ratio(residual).values()))
+
+
 @dataclass
 class Selection:
     """What the greedy selection kept: the effects, their scaled parameters, the model they make."""
@@ -313,6 +351,7 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
     r_base = obj.data - y0
     sel = Selection([], [], r_base, base, [("ideal model", rms_of(r_base))], [r_base])
     current_bic = obj.bic(r_base, 0)
+    spread = None           # once a chaotic effect is selected: its realisation spread (realisation_spread)
     pool = []
     for c in cands:                 # statistically strong but physically nothing: named, never selected
         if c.screened:
@@ -344,11 +383,24 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
                          "their noise on the nominal model (an effect the robot has leaves those as they were)")
             pool.remove(group[-1])
             continue
+        if significant(current_bic, bic_new, fraction) and spread is not None:
+            fall = lowpassed_power(obj, sel.residual) - lowpassed_power(obj, res_new)
+            if fall <= spread:
+                chaotic = ", ".join(c.name for c in sel.selected if c.spec.chaotic)
+                group[-1].note = ((group[-1].note + "; " if group[-1].note else "")
+                                  + "not selected: within the realisation spread")
+                notes.append(f"{group[-1].name}: not selected: with {chaotic} selected it lowers the low-passed "
+                             f"residual power by {fall:.1f} (sum over channels of (RMS / floor)^2), not more than "
+                             f"another realisation of the impacts leaves ({spread:.1f})")
+                pool.remove(group[-1])
+                continue
         if significant(current_bic, bic_new, fraction):
             sel.selected, sel.thetas = group, thetas
             sel.residual, current_bic, sel.model = res_new, bic_new, model_new
             sel.ladder.append((f"+ {group[-1].name}", rms_of(res_new)))
             sel.ladder_residuals.append(res_new)
+            if spread is None and any(c.spec.chaotic for c in group) and len(sel.selected) < max_effects:
+                spread = realisation_spread(sel, runner, obj)
         else:
             where = ("at the noise floor (every fitted channel within its limit)" if at_noise_floor(obj, sel.residual)
                      else "residual left above the noise floor")
