@@ -133,7 +133,8 @@ def test_flexible_plant_paced_at_real_time(harness_factory, processes):
     process), with the robot markers drawn (bent rods) at their default rate. Measured on this 2-core
     machine: the first sample 25-51 ms after the command, the median tick 7-17 ms behind, the largest lag
     the first sample's (in one CI run, the median 50 ms): the 50 ms requirement is met in most runs, not in
-    every one (issue 11 stays open on it). Asserted: the median tick within FLEXIBLE_MEDIAN_LAG_S, none more
+    every one (issue 11 stays open on it). After the linearised path's speed-ups (2026-12-21, later; 4 runs):
+    the first sample 32-37 ms after the command, the largest lag 32-40 ms, within 50 ms in all four. Asserted: the median tick within FLEXIBLE_MEDIAN_LAG_S, none more
     than FLEXIBLE_MAX_LAG_S late."""
     _t, lag = _paced_run(harness_factory(68), processes, 68, 1.0, "S2.yaml", "flexible rods (S2)")
     assert np.median(lag) <= FLEXIBLE_MEDIAN_LAG_S, f"the plant ran {1e3 * np.median(lag):.1f} ms behind (median)"
@@ -267,7 +268,9 @@ def test_twin_in_lockstep_with_a_played_measurement(harness_factory, processes, 
     through the whole motion: asserted for the rigid-joint model (measured: median 6-13 ms, largest
     9-26 ms). The flexible model (each sample's lag printed) does not meet it reliably on this 2-core
     machine, where the player, this collector, the plant and its compute process share the cores
-    (measured over 8 runs: median 9-52 ms, largest 34-70 ms, within 50 ms in 2): asserted, it stays
+    (measured over 8 runs: median 9-52 ms, largest 34-70 ms, within 50 ms in 2; after the linearised path's
+    speed-ups, 2026-12-21 later, 4 runs: largest 35-67 ms, within 50 ms in 3, the fourth 54 ms behind at its
+    median, an offset through the whole run rather than one chunk late): asserted, it stays
     within FLEXIBLE_MEDIAN_LAG_S (median) and FLEXIBLE_MAX_LAG_S; issue 11 stays open on it."""
     from delta_twin.testing.synthetic import config_with, make_measurement, write_bag
 
