@@ -271,6 +271,26 @@ def _phi_functions(A: np.ndarray, h: float):
     return E, P1, P2
 
 
+def _runs(k: np.ndarray):
+    """(start, stop) of each run of equal values in k (sorted: one interval's points, or steps, each run)."""
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [len(k)]])
+    return zip(cuts[:-1], cuts[1:])
+
+
+def _interval_basis(x: np.ndarray, t: np.ndarray, nu: int = 0):
+    """(interval of each t among the knots x, the cubic's basis (len(t), 4), highest power first, for derivative
+    nu at t): a spline's value is basis[i] @ c[:, k[i], :]."""
+    k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
+    ds = (t - x[k])[:, None]
+    if nu == 0:
+        basis = np.hstack([ds**3, ds**2, ds, np.ones_like(ds)])
+    elif nu == 1:
+        basis = np.hstack([3 * ds**2, 2 * ds, np.ones_like(ds), np.zeros_like(ds)])
+    else:
+        basis = np.hstack([6 * ds, 2 * np.ones_like(ds), np.zeros_like(ds), np.zeros_like(ds)])
+    return k, basis
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b over the last axis, broadcast (np.cross takes ~5x longer on these small broadcast stacks)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -301,11 +321,9 @@ def _point_jacobian_derivatives(J_lin: np.ndarray, J_ang: np.ndarray, chain: np.
 def _step_exactly(E: np.ndarray, k_step: np.ndarray, c: np.ndarray, X: np.ndarray) -> None:
     """X[s + 1] = E[k_step[s]] X[s] + c[s] for every step s, in place from X[0] (E: (intervals, rods, n, n),
     c: (steps, rods, n)); one interval's matrices taken once for all its steps."""
-    n = len(k_step)
-    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k_step)) + 1, [n]])
     x = X[0][..., None]
     cs = c[..., None]
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in _runs(k_step):
         Ek = E[k_step[a]]
         for s in range(a, b):
             x = np.matmul(Ek, x)
@@ -346,9 +364,8 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, x: np.nd
     """einsum(spec, M(t), x) with M linear between nodes: (1 - s) f(M[k]) + s f(M[k + 1]), one interval
     at a time (the points are sorted, so each interval's points are one slice: no gathered copies of M)."""
     n = len(k)
-    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [n]])
     out = None
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in _runs(k):
         kk = k[a]
         part = x[a:b]
         y0 = _contract(spec, Mn[kk], part)
@@ -362,18 +379,10 @@ def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, x: np.nd
 def _spline_at(spline, t: np.ndarray, nu: int = 0) -> np.ndarray:
     """A spline (a scipy CubicSpline or _NodeSpline: axis 0, 2-D values) and its derivative nu at sorted t, one interval at a time
     (a (points x 4) by (4 x values) product per interval: scipy's pointwise evaluation is ~10x slower here)."""
-    x, c = spline.x, spline.c                              # c: (4, intervals, values), highest power first
-    k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
-    ds = (t - x[k])[:, None]
-    if nu == 0:
-        basis = np.hstack([ds**3, ds**2, ds, np.ones_like(ds)])
-    elif nu == 1:
-        basis = np.hstack([3 * ds**2, 2 * ds, np.ones_like(ds), np.zeros_like(ds)])
-    else:
-        basis = np.hstack([6 * ds, 2 * np.ones_like(ds), np.zeros_like(ds), np.zeros_like(ds)])
+    c = spline.c                                            # (4, intervals, values), highest power first
+    k, basis = _interval_basis(spline.x, t, nu)
     out = np.empty((len(t), c.shape[2]))
-    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [len(t)]])
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in _runs(k):
         out[a:b] = basis[a:b] @ c[:, k[a], :]
     return out
 
@@ -382,16 +391,13 @@ def _weighted_spline_at(spline, t: np.ndarray, w: np.ndarray) -> np.ndarray:
     """sum_c w[:, c] y_c(t) (len(t), m) for a spline of values y (nodes, parts c, m) flattened to (nodes, c m), at
     sorted t, with weights w (len(t), parts): the weights enter the interval's product with the spline basis, so
     the parts are never evaluated one by one (10 parts by 180 values at 2001 stamps: a 29 MB array before)."""
-    x, c = spline.x, spline.c                              # c: (4, intervals, parts m), highest power first
+    c = spline.c                                            # (4, intervals, parts m), highest power first
     n_parts = w.shape[1]
     m = c.shape[2] // n_parts
-    k = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
-    ds = (t - x[k])[:, None]
-    basis = np.hstack([ds**3, ds**2, ds, np.ones_like(ds)])
+    k, basis = _interval_basis(spline.x, t)
     B = (basis[:, :, None] * w[:, None, :]).reshape(len(t), 4 * n_parts)
     out = np.empty((len(t), m))
-    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [len(t)]])
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in _runs(k):
         out[a:b] = B[a:b] @ c[:, k[a], :].reshape(4 * n_parts, m)
     return out
 
@@ -464,9 +470,8 @@ def _quintic_hermite(p0, v0, a0, p1, v1, a1, s, h):
 def _const_apply(Mk: np.ndarray, spec: str, k: np.ndarray, x: np.ndarray) -> np.ndarray:
     """einsum(spec, M[k(n)], x[n]) for M constant on each interval (the frozen elastic matrices)."""
     n = len(k)
-    cuts = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [n]])
     out = None
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in _runs(k):
         y = _contract(spec, Mk[k[a]], x[a:b])
         if out is None:
             out = np.empty((n,) + y.shape[1:])
