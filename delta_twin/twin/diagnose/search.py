@@ -44,8 +44,7 @@ from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.effects import FitSpec
 from delta_twin.twin.compare import ModelSamples
 from delta_twin.twin.diagnose.fit import (Candidate, bounds, effects_of, linear_step, linearise, lowpassed_columns,
-                                          screened_out,
-                                          parameter_std, refine, split_theta, start_parameters, verify)
+                                          parameter_std, refine, screened_out, split_theta, start_parameters, verify)
 from delta_twin.twin.diagnose.objective import Objective
 from delta_twin.twin.diagnose.runner import Runner, merge_simulation
 from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, harmed_blocks, significant
