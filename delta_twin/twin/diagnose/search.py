@@ -367,14 +367,15 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
             break
         group, thetas, res_new, bic_new, model_new = trial
         fraction = excess_fraction(obj, sel.residual, res_new)
-        if significant(current_bic, bic_new, fraction) and negligible(group[-1], thetas[-1]):
+        keep = significant(current_bic, bic_new, fraction)          # the stop rule
+        if keep and negligible(group[-1], thetas[-1]):
             notes.append(f"{group[-1].name}: not selected, found negligible with "
                          f"{', '.join(c.name for c in group[:-1])} ({_sizes(group[-1], thetas[-1])})")
             pool.remove(group[-1])
             continue
         # an effect fitted to another cause makes up for it on channels it should leave as they were
         harmed = {} if any(c.spec.chaotic for c in group) else harmed_blocks(obj, r_base, res_new)
-        if significant(current_bic, bic_new, fraction) and harmed:
+        if keep and harmed:
             worse = ", ".join(f"{k} from {b:.2g} to {a:.2g} x its noise floor" for k, (b, a) in harmed.items())
             group[-1].note = (group[-1].note + "; " if group[-1].note else "") + f"not selected: its fit takes {worse}"
             others = "".join(f" and {c.name}" for c in group[:-1])
@@ -382,7 +383,7 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
                          "their noise on the nominal model (an effect the robot has leaves those as they were)")
             pool.remove(group[-1])
             continue
-        if significant(current_bic, bic_new, fraction) and spread is not None:
+        if keep and spread is not None:
             fall = lowpassed_power(obj, sel.residual) - lowpassed_power(obj, res_new)
             if fall <= spread:
                 chaotic = ", ".join(c.name for c in sel.selected if c.spec.chaotic)
@@ -393,7 +394,7 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
                              f"another realisation of the impacts leaves ({spread:.1f})")
                 pool.remove(group[-1])
                 continue
-        if significant(current_bic, bic_new, fraction):
+        if keep:
             sel.selected, sel.thetas = group, thetas
             sel.residual, current_bic, sel.model = res_new, bic_new, model_new
             sel.ladder.append((f"+ {group[-1].name}", rms_of(res_new)))
