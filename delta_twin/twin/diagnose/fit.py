@@ -22,7 +22,9 @@ What is fitted is what the effect class declares (``delta_twin.effects.FitSpec``
   Jacobian kept up to date by Broyden rank-one updates (no further difference runs).
 
 Uncertainty: cov = s^2 (J^T J)^-1 with J the (Broyden-updated) weighted Jacobian at the solution
-and s^2 = RSS_w / (N - k).
+and s^2 = RSS_w / (N - k); for a chaotic effect, fitted on the low-passed residual (its samples
+correlated over the kernel and the impacts' low-frequency part), the same with each block's samples
+counted by their autocorrelation time (``parameter_std``'s blocks).
 """
 from __future__ import annotations
 
@@ -142,20 +144,54 @@ def linear_step(r: np.ndarray, J: np.ndarray, u0: np.ndarray, bounds) -> np.ndar
     return res.x
 
 
-def parameter_std(J: np.ndarray, residual: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """1-sigma of the parameters: s^2 (J^T J)^-1, s^2 = RSS / (N - k); infinite where the data do not see one."""
+def parameter_std(J: np.ndarray, residual: np.ndarray, scale: np.ndarray,
+                  blocks: Sequence[slice] | None = None) -> np.ndarray:
+    """1-sigma of the parameters; infinite where the data do not see one.
+
+    blocks None (independent residual samples): s^2 (J^T J)^-1, s^2 = RSS / (N - k). blocks given (a
+    low-passed residual, whose neighbouring samples are correlated): the sandwich
+    A^-1 (sum over blocks of tau_b s_b^2 J_b^T J_b) A^-1, A = J^T J, with s_b^2 the block's mean square and
+    tau_b its integrated autocorrelation time in samples (``autocorrelation_time``): a block of n correlated
+    samples weighs as n / tau_b independent ones.
+    """
     n, k = J.shape
-    s2 = float(residual @ residual) / max(n - k, 1)
     seen = np.linalg.norm(J, axis=0) > 0
     std = np.full(k, np.inf)
     if seen.any():
         Js = J[:, seen]
         try:
-            cov = np.linalg.inv(Js.T @ Js) * s2
+            inv = np.linalg.inv(Js.T @ Js)
+            if blocks is None:
+                cov = inv * (float(residual @ residual) / max(n - k, 1))
+            else:
+                inflation = n / max(n - k, 1)
+                middle = sum(autocorrelation_time(residual[sl]) * float(np.mean(residual[sl] ** 2)) * inflation
+                             * (Js[sl].T @ Js[sl]) for sl in blocks if sl.stop > sl.start)
+                cov = inv @ middle @ inv
             std[seen] = np.sqrt(np.clip(np.diag(cov), 0, None))
         except np.linalg.LinAlgError:
             pass
     return std * scale
+
+
+def autocorrelation_time(x: np.ndarray) -> float:
+    """Integrated autocorrelation time [samples] of a series, 1 + 2 sum_k rho_k (about zero: an offset counts as
+    correlation), the sum cut by Geyer's initial positive sequence (pairs rho_2m + rho_2m+1 summed while
+    positive); 1 for white noise, about the correlation length for a low-passed series."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    c0 = float(x @ x)
+    if n < 4 or c0 == 0:
+        return 1.0
+    f = np.fft.rfft(x, 2 * n)
+    rho = np.fft.irfft(f * np.conj(f))[:n] / c0
+    tau = -1.0                      # 1 + 2 sum_{k>=1} rho_k = -1 + 2 sum_{k>=0} rho_k
+    for m in range(n // 2):
+        pair = rho[2 * m] + rho[2 * m + 1]
+        if pair <= 0:
+            break
+        tau += 2.0 * pair
+    return float(min(max(tau, 1.0), n))
 
 
 def lowpassed_columns(obj: Objective, J: np.ndarray) -> np.ndarray:
@@ -461,7 +497,8 @@ def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int
         c = group[0]
         c.theta, c.residual, c.criterion = u, r, bic
         c.J = Jfinal if not chaotic else c.J
-        c.std = parameter_std(c.J if not chaotic else Jw, fun(u), c.scale)
+        c.std = (parameter_std(Jw, fun(u), c.scale, [sl for (_n, _k, sl) in obj.blocks]) if chaotic
+                 else parameter_std(c.J, fun(u), c.scale))
         c.runs += runner.runs - runs0
         c.predicted = False
     return split_theta(u, group), r, bic, model
