@@ -291,7 +291,7 @@ def test_rattling_clearance_alone_is_selected_alone_over_realisations(tmp_path, 
     more, made by the compiled path). Measured 2026-12-21 (AMD EPYC; another CPU rounds to other realisations):
     without the realisation spread rule, realisations 2 and 3 selected a payload error too (-0.51 +- 3.0 kg,
     +0.37 +- 4.0 kg), fitted to the low-passed difference two realisations leave; with it, clearance alone in
-    all five tried (0 to 4), "explained", its gap within 5 %. The gap's 1-sigma: 0.2-0.5 um until 2026-12-22 (the
+    all five tried (0 to 4), "explained", its gap within 5 %. The gap's 1-sigma: 0.2-0.5 um until 2026-12-21 (the
     low-passed samples counted as independent), 10x below the realisations' scatter (3.2 um sd over five); counted
     by their autocorrelation time, 1.3-3.6 um. Measured over eight realisations (these three: 0.14809 +- 0.00218,
     0.14618 +- 0.00323, 0.15719 +- 0.00253 mm) the error's RMS is 1.6 sigma: still somewhat small, not 10x."""
