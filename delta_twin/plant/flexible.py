@@ -361,19 +361,11 @@ def _contract(spec: str, M: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _lin_apply(Mn: np.ndarray, spec: str, k: np.ndarray, s: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """einsum(spec, M(t), x) with M linear between nodes: (1 - s) f(M[k]) + s f(M[k + 1]), one interval
-    at a time (the points are sorted, so each interval's points are one slice: no gathered copies of M)."""
-    n = len(k)
-    out = None
-    for a, b in _runs(k):
-        kk = k[a]
-        part = x[a:b]
-        y0 = _contract(spec, Mn[kk], part)
-        y1 = _contract(spec, Mn[kk + 1], part)
-        if out is None:
-            out = np.empty((n,) + y0.shape[1:])
-        out[a:b] = y0 + s[a:b].reshape((b - a,) + (1,) * (y0.ndim - 1)) * (y1 - y0)
-    return out
+    """einsum(spec, M(t), x) with M linear between nodes: (1 - s) f(M[k]) + s f(M[k + 1]) (``_const_apply`` at
+    both ends of each point's interval: no gathered copies of M)."""
+    y0 = _const_apply(Mn, spec, k, x)
+    y1 = _const_apply(Mn, spec, k + 1, x)
+    return y0 + s.reshape((len(k),) + (1,) * (y0.ndim - 1)) * (y1 - y0)
 
 
 def _spline_at(spline, t: np.ndarray, nu: int = 0) -> np.ndarray:
@@ -468,7 +460,8 @@ def _quintic_hermite(p0, v0, a0, p1, v1, a1, s, h):
 
 
 def _const_apply(Mk: np.ndarray, spec: str, k: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """einsum(spec, M[k(n)], x[n]) for M constant on each interval (the frozen elastic matrices)."""
+    """einsum(spec, M[k(n)], x[n]) for M constant on each interval (the frozen elastic matrices), one interval at
+    a time (the points are sorted, so each interval's points are one slice)."""
     n = len(k)
     out = None
     for a, b in _runs(k):
@@ -1263,7 +1256,7 @@ class FlexiblePlant:
             stretch = dLs
         fric_info = {}
         if self.friction is not None:
-            tau, forces, fric_info = self._friction(rows, (ko, so), spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
+            tau, forces, fric_info = self._friction(rows, (ko, so), t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd,
                                                     tau, fc, lam3)
         # energy (kinetic + gravity, as Plant reports it): rigid, to first order in the bending
         energy = (0.5 * np.einsum("ni,ni->n", np.einsum("nij,nj->ni", o["Mm"], dqo), dqo) + o["Vg"]
@@ -1335,7 +1328,7 @@ class FlexiblePlant:
         out[:, ~crank] = lam3[:, self.sph_rod[~crank]]
         return out
 
-    def _friction(self, rows, lin, spl, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd, tau, fc, lam3):
+    def _friction(self, rows, lin, t_out, Td_, Tdot, Tmd_, cols, dqo, b, bd, tau, fc, lam3):
         """Ball-joint friction on the linearised motion (the law and parameters of effects/friction.py).
 
         Relative angular velocities W (Tm dq + T b' + dT/dt b) at every stamp; joint forces as
