@@ -33,7 +33,7 @@ RIGID = ["friction", "payload_mass", "motor_viscous_friction", "motor_coulomb_fr
 TORQUES = tuple(c for c in PAPER_CHANNELS if c not in VECTOR_CHANNELS)      # TA, TB, TC: one per arm
 POSITION = VECTOR_CHANNELS[0]                                                 # r_P
 JSON_KEYS = {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected", "verdict",
-             "standing_out", "plant_runs"}                                    # issue 9: added, none renamed
+             "standing_out", "plant_runs", "noise_floor_final"}               # issue 9: added, none renamed
 RUNS: dict = {}               # plant runs shared by the diagnoses (same command and stamps)
 
 
@@ -118,6 +118,10 @@ def test_outputs_json_overlay_and_the_error_falls(tmp_path):
     assert set(doc) == JSON_KEYS
     assert set(doc["noise_floor"]) == set(doc["residual_rms_before"]) == set(doc["residual_rms_final"]) == set(CHANNELS)
     assert len(CHANNELS) == 9
+    # the floors re-estimated from the final model's residual: a rigid effect's model error is smooth, so they are
+    # the nominal model's to within the estimate's scatter
+    for ch, floor in doc["noise_floor_final"].items():
+        assert floor == pytest.approx(doc["noise_floor"][ch], rel=0.25), ch
     assert [r["effect"] for r in doc["ranking"]][0] == "motor_viscous_friction" and len(doc["ranking"]) == 4
     for r in doc["ranking"]:
         assert set(r) == {"effect", "parameters", "uncertainty", "criterion", "residual_rms_after", "plant_runs",

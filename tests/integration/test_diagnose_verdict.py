@@ -239,3 +239,48 @@ def test_an_impact_effect_whose_balls_are_held_is_not_explained_by_its_level(tmp
         blocks = judged_blocks(obj, r_before, r_after, ["clearance"], True, lp_noise, levels, held=held)
         assert blocks[TORQUES[0]]["explained"] is explained, held
         assert blocks[TORQUES[0]]["ratio_after"] == pytest.approx(0.5 * blocks[TORQUES[0]]["ratio_before"], rel=0.05)
+
+
+def test_a_floor_that_held_the_effects_own_vibration_is_re_estimated_from_the_final_residual(tmp_path):
+    """Issue 9: the nominal model's noise floor can hold the effect's own high-frequency content (held clearance's
+    contact vibration, aliased at 1 kHz: 32-50 N m on the torques against the sensor's 0.2 N m), which hides a
+    failure. Measured: the nominal model plus a 230 Hz vibration of 30 x the sensor's noise and a smooth
+    deviation of 4 x it; the final model reproduces the vibration and makes the smooth part three times larger (a
+    preloaded clearance fitted on the wrong ridge: the rocking right, the balls' quasi-static place wrong). Against
+    the nominal floor (the vibration's) the channel never stood out and is not judged; against the floor from the
+    final residual (the sensor's) it stood out at ~30 x, is left at ~12 x, down 60 %: not explained."""
+    from delta_twin.twin.compare import residuals
+    from delta_twin.twin.diagnose.diagnosis import final_floors, objective_noise
+    from delta_twin.twin.diagnose.objective import Objective
+    from delta_twin.twin.diagnose.verdict import FLOOR_DROP, floor_scales, judged_blocks
+
+    m, _ = measure(tmp_path)
+    base = evaluate_model(config_with(), m)
+    rng = np.random.default_rng(5)
+    noise = objective_noise(residuals(m, base, windows=False))
+    obj0 = Objective(m, base, noise)
+    (sl, t), = [(sl, t) for (name, _k, sl), t in zip(obj0.blocks, obj0.times) if name == TORQUES[0]]
+    sensor = float(obj0.sigma[sl.start])                      # the sensor's floor [N m], from the nominal residual
+    vibration = 30.0 * sensor * np.sin(2 * np.pi * 230.0 * (t - t[0]))
+    smooth = 4.0 * sensor * np.sin(np.pi * (t - t[0]) / (t[-1] - t[0])) ** 2 * np.sqrt(8 / 3)   # RMS 4 x sensor
+    white = rng.normal(0.0, sensor, len(t))
+    measured_with = base.values[TORQUES[0]] + vibration + smooth + white
+    obj = Objective(m, base, {**noise, TORQUES[0]: {"value": float(np.std(vibration))}})   # the inflated floor
+    sigma = obj.sigma[sl]
+    y0 = obj.vector(base)
+    obj.data = y0.copy()
+    obj.data[sl] = measured_with / sigma
+    r_before = obj.data - y0
+    r_after = r_before.copy()                                  # elsewhere: the nominal residual (noise)
+    r_after[sl] = (3.0 * smooth + white) / sigma               # the vibration reproduced, the smooth part 3x worse
+    scales = floor_scales(obj, r_after)
+    assert scales[TORQUES[0]] < FLOOR_DROP
+    assert scales[TORQUES[0]] * float(sigma[0]) == pytest.approx(sensor, rel=0.2)     # the sensor's floor again
+    assert final_floors(obj, r_after)[TORQUES[0]] == pytest.approx(sensor, rel=0.2)
+    assert all(s == 1.0 for k, s in scales.items() if k != TORQUES[0])   # elsewhere nothing changed
+    lp_noise = obj.lowpass_noise()
+    as_before = judged_blocks(obj, r_before, r_after, ["payload_mass"], False, lp_noise, {})
+    now = judged_blocks(obj, r_before, r_after, ["payload_mass"], False, lp_noise, {}, scales=scales)
+    assert TORQUES[0] not in as_before                        # within the vibration's floor: never stood out
+    assert now[TORQUES[0]]["explained"] is False
+    assert now[TORQUES[0]]["ratio_after"] == pytest.approx(np.sqrt(9 * 16 + 1), rel=0.2)

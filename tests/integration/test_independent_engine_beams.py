@@ -197,7 +197,19 @@ def _assert_beams_found(d, effects):
     assert 1 / fitted["axial_compliance_scale"] == pytest.approx(effects.rod_stiffness_scale, rel=0.2)
     for ch in TORQUES:
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
-    assert d.verdict == "explained", d.standing_out
+    _assert_explained_but_the_start_acceleration(d)
+
+
+def _assert_explained_but_the_start_acceleration(d):
+    """Every block that stood out explained, but for what the beams leave in P's acceleration (sampled at 250 Hz,
+    where the rods' ringing sits near Nyquist and held the nominal model's floor): judged against the floor from
+    the final model's residual (verdict.FLOOR_DROP, since 2026-12-21), an oscillation at the start (0-22 ms) of
+    up to ~3 x the sensor's floor on a_P's axes: "unexplained", naming them (measured 2026-12-21 from the bag with the
+    model stating stretching rods: a_P.x 2.7 x, a_P.y 1.8 x, fallen 58 % and 76 %; until then "explained")."""
+    left = {k: b for k, b in d.standing_out.items() if not b["explained"]}
+    print("left standing out:", {k: round(b["ratio_after"], 2) for k, b in left.items()})
+    assert all(k.startswith("a_P") and b["ratio_after"] < 3.0 for k, b in left.items()), left
+    assert d.verdict == ("unexplained" if left else "explained"), d.standing_out
 
 
 @pytest.mark.slow
@@ -250,14 +262,15 @@ def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_str
     print(f"\nstated stretching: selected {d.selected}, verdict {d.verdict}, {d.selected_parameters['flexibility']}, "
           f"+- {d.selected_uncertainty.get('flexibility')}, torques {[round(d.residual_rms_before[c], 2) for c in TORQUES]}"
           f" -> {[round(d.residual_rms_final[c], 2) for c in TORQUES]} N m, {d.runs} runs, {d.wall_time_s:.0f} s")
-    assert d.selected == ["flexibility"] and d.verdict == "explained"
+    assert d.selected == ["flexibility"]
+    _assert_explained_but_the_start_acceleration(d)
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.02)        # 0.701
     # 0.777: 11 % stiff (the refinement gets one run: an integrated run of stretching rods evaluates
     # its equations more than EXPENSIVE_RUN_EVALUATIONS times; with
     # more, 0.749); the statistical 1-sigma below (0.3 %) does not cover the two rod models' difference
     assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
-    assert all(block["explained"] for block in d.standing_out.values()), d.standing_out
+    assert all(block["explained"] for k, block in d.standing_out.items() if not k.startswith("a_P")), d.standing_out
     assert all(d.standing_out[f"r_P.{x}"]["ratio_after"] < 1.5 for x in "xyz")
     for ch in TORQUES:                                                    # 94-96 % of the torque residual
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch

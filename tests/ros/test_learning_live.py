@@ -129,7 +129,7 @@ def test_diagnosis_on_the_wire(two_passes):
     # /delta/diagnosis: the JSON of diagnosis.json, the same numbers
     doc = json.loads(r.col.msgs[contract.DIAGNOSIS][0].data)
     assert set(doc) == {"noise_floor", "residual_rms_before", "residual_rms_final", "ranking", "selected",
-                        "verdict", "standing_out", "plant_runs"}
+                        "verdict", "standing_out", "plant_runs", "noise_floor_final"}
     assert doc["verdict"] == "explained" and doc["selected"] == ["payload_mass"]
     assert doc["residual_rms_before"]["TA"] == pytest.approx(float(v["residual_rms_before.TA"]), rel=1e-12)
     # one diagnosis per motion: two passes, two diagnoses

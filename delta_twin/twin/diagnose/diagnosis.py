@@ -14,10 +14,11 @@ from delta_twin.effects import available_effects, build_effects
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
 from delta_twin.twin.diagnose.fit import Candidate, lowpassed_columns, parameter_std
-from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, fitted_channels
+from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
 from delta_twin.twin.diagnose.search import linearised_pass, rank, select, try_stated_forms
-from delta_twin.twin.diagnose.verdict import correlations, describe, deviation_levels, judge, judged_blocks
+from delta_twin.twin.diagnose.verdict import (correlations, describe, deviation_levels, floor_scales, judge,
+                                              judged_blocks)
 
 
 @dataclass
@@ -43,6 +44,7 @@ class Diagnosis:
     plugins: list
     final_model: ModelSamples | None = None
     standing_out: dict = field(default_factory=dict)   # block -> ratios, explained, what its residual looks like
+    noise_floor_final: dict = field(default_factory=dict)   # channel -> floor re-estimated from the final residual
 
     def as_json(self) -> dict:
         """diagnosis.json: the keys of issue 4 item 8, the plant runs in all and per candidate (``plant_runs``:
@@ -64,6 +66,7 @@ class Diagnosis:
             "verdict": self.verdict,
             "standing_out": self.standing_out,
             "plant_runs": int(self.runs),
+            "noise_floor_final": self.noise_floor_final,
         }
 
     def details(self) -> dict:
@@ -82,6 +85,16 @@ class Diagnosis:
             "plant_runs": self.runs, "wall_time_s": self.wall_time_s, "notes": self.notes,
             "criterion": "BIC = N ln(RSS_w/N) + k ln N over the noise-weighted residual",
         }
+
+
+def final_floors(obj: Objective, residual: np.ndarray) -> dict:
+    """Per fitted channel the noise floor re-estimated from a weighted residual (the final model's), in the
+    channel's unit; a vector channel's as sqrt(sum of its axes' squared), like the nominal floor."""
+    floors = obj.block_floors(residual)
+    ms: dict = {}
+    for (name, k, sl) in obj.blocks:
+        ms[name] = ms.get(name, 0.0) + (floors[block_key(name, k)] * float(obj.sigma[sl.start])) ** 2
+    return {n: math.sqrt(v) for n, v in ms.items()}
 
 
 def objective_noise(res0: Mapping) -> dict:
@@ -155,8 +168,14 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     if held:
         notes.append("the selected model's balls never leave their socket walls (held): its deviation is smooth "
                      "and is judged as it is, not by the level of impacts")
-    verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held)
-    standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held)
+    scales = floor_scales(obj, sel.residual)
+    floor_final = final_floors(obj, sel.residual)
+    lowered = {k: g for k, g in scales.items() if g < 1.0}
+    if sel.selected and lowered:
+        notes.append("noise floors from the final model's residual, where the nominal model's held the effect's own "
+                     "high-frequency content: " + ", ".join(f"{k} {g:.2g} x the nominal floor" for k, g in lowered.items()))
+    verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
+    standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
     for key, b in standing.items():
         b.update(describe(obj, sel.residual, key, measurement.command))
     if verdict == "unexplained":
@@ -178,4 +197,4 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     return Diagnosis(noise_floor, rms_before, rms_of(sel.residual), cands, [c.name for c in sel.selected],
                      sel_parameters, sel_unc, verdict, correlations(measurement, obj, sel.residual), sel.ladder,
                      ladder_lp, lp_noise, levels, runner.runs, time.perf_counter() - wall0, notes,
-                     list(cfg.plugins), sel.model, standing)
+                     list(cfg.plugins), sel.model, standing, floor_final)

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 
 from delta_twin.core.contract import ANGLE_CHANNELS, AXES, CHANNELS, VECTOR_CHANNELS
-from delta_twin.io.measurement import Measurement
+from delta_twin.io.measurement import Measurement, noise_std
 from delta_twin.twin.compare import ModelSamples
 
 #: cut-off [Hz] of the low-pass a chaotic effect is fitted and judged on
@@ -141,6 +141,11 @@ class Objective:
     def block_ratio(self, residual: np.ndarray) -> dict[str, float]:
         """Per channel and axis RMS / noise floor of a weighted residual."""
         return {block_key(name, k): float(np.sqrt(np.mean(residual[sl] ** 2))) for (name, k, sl) in self.blocks}
+
+    def block_floors(self, residual: np.ndarray) -> dict[str, float]:
+        """Per channel and axis the noise floor of a weighted residual, re-estimated from it (``noise_std``):
+        ~1 where the weights' floor is the residual's noise, below 1 where that floor held model error."""
+        return {block_key(name, k): noise_std(residual[sl], t) for (name, k, sl), t in zip(self.blocks, self.times)}
 
     def block_sizes(self) -> dict[str, int]:
         """Per channel and axis the number of fitted samples."""

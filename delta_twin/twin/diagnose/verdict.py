@@ -16,7 +16,8 @@ selected (``harmed_blocks``; not for chaotic effects, whose impacts the twin put
 instants). "explained" when effects were selected and on every fitted
 channel whose residual stood out (RMS > ``EXPLAINED_RATIO`` = 1.5 x noise floor, or 1 + 5 / sqrt(n)
 for few samples: ``SPREAD``) the residual RMS fell by at least ``EXPLAINED_FALL`` (80 %) or to
-within that limit. With a
+within that limit. The floor is the nominal model's residual's, or the final model's where that is below
+``FLOOR_DROP`` (half) of it (``floor_scales``: the nominal floor held the effect's own vibrations). With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
 position offset, slow levels) on the channels whose residual stands out as measured, and on
 channels where impacts dominate, the level of the deviation from the nominal model is: the model's RMS deviation within a factor
@@ -43,6 +44,11 @@ MIN_EXCESS_FRACTION = 0.10
 EXPLAINED_RATIO = 1.5
 EXPLAINED_FALL = 0.8
 LEVEL_FACTOR = 1.5
+#: CHOSEN: a block's noise floor re-estimated from the final model's residual replaces the nominal model's where
+#: it is below half of it: the nominal floor then held the effect's own high-frequency content (clearance's
+#: contact vibrations aliased at 1 kHz: 32-50 N m on the torques of held balls, against the sensor's 0.2 N m, which
+#: the fitted model's residual gives back: 0.21-0.28 N m). Noise alone moves the estimate by ~14 % (56 samples).
+FLOOR_DROP = 0.5
 #: CHOSEN: an effect is not selected where its fit takes a channel that was within its noise on the nominal model
 #: above HARM_RATIO times its noise floor (``harmed_blocks``): an effect the robot has leaves the channels it
 #: does not act on as they were, and one fitted to another cause (a drive's torque constant 0.8 % low on A, in
@@ -98,12 +104,21 @@ def significant(bic_before: float, bic_after: float, fraction: float) -> bool:
 
 
 # -- verdict ------------------------------------------------------------------------------------
+def floor_scales(obj: Objective, r_after) -> dict[str, float]:
+    """Per fitted block the factor on its noise floor the verdict judges by: the floor re-estimated from the
+    final model's residual over the nominal model's, where it fell below FLOOR_DROP; else 1. Motor angles keep
+    theirs (their floor is raised to an encoder's quantisation, which the differences do not see at rest)."""
+    return {key: (f if 0.0 < f < FLOOR_DROP and not key.startswith(ANGLE_CHANNELS) else 1.0)
+            for key, f in obj.block_floors(r_after).items()}
+
+
 def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict,
-                  held: bool = False) -> dict:
+                  held: bool = False, scales: dict | None = None) -> dict:
     """Per fitted block (channel, or channel.axis) that stands out: its RMS / floor before and after, and
     whether the final model explains it (module docstring). With nothing selected a block stands out above
     the noise (NOISE_STOP); with a selection, above EXPLAINED_RATIO (low-passed for a chaotic effect).
-    held: the chaotic effect's final run has no impacts (no ball left its wall): no level rule."""
+    held: the chaotic effect's final run has no impacts (no ball left its wall): no level rule. scales: per block
+    the factor on its floor (``floor_scales``; default 1)."""
     sizes = obj.block_sizes()
     raw_b, raw_a = obj.block_ratio(r_before), obj.block_ratio(r_after)
     out = {}
@@ -121,7 +136,7 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
             # of white noise, and an encoder's quantisation error is constant while a motor rests (an offset
             # that no low-pass lowers): a clearance run's q_b, at 0.97 x its floor, stood out at 1.64 low-passed
             continue
-        floor = lp_noise[key] if chaotic else 1.0
+        floor = (lp_noise[key] if chaotic else 1.0) * (1.0 if scales is None else scales[key])
         stood = lp_b[key] > limit * floor                   # a (low-frequency) residual stood out
         impacts = chaotic and not held                      # (it stands out as measured: above)
         if not (stood or impacts):
@@ -138,9 +153,9 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
 
 
 def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict,
-          held: bool = False) -> str:
+          held: bool = False, scales: dict | None = None) -> str:
     """nominal / explained / unexplained (module docstring); levels: {block: (measured, model)} for chaotic effects."""
-    blocks = judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels, held)
+    blocks = judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels, held, scales)
     if not selected:
         return "nominal" if not blocks else "unexplained"
     return "explained" if all(b["explained"] for b in blocks.values()) else "unexplained"
