@@ -135,7 +135,7 @@ def test_outputs_json_overlay_and_the_error_falls(tmp_path):
     assert crit == sorted(crit)
     assert doc["selected"] == ["motor_viscous_friction"] and doc["verdict"] == "explained"
     assert (tmp_path / "diag" / "ladder.png").stat().st_size > 1000
-    assert "## Ladder" in paths["report"].read_text()
+    assert "## Ladder" in paths["report"].read_text() and "| noise floor, final residual |" in paths["report"].read_text()
     # --apply: an overlay that compare stacks; the error falls
     overlay = write_overlay(tmp_path / "fitted.yaml", d, "rec")
     data = yaml.safe_load(overlay.read_text())

@@ -105,6 +105,9 @@ def report_markdown(d: Diagnosis, measurement: Measurement, sources: Sequence[st
               "| noise floor | " + " | ".join(f(d.noise_floor[c]) for c in chans) + " |"]
     for label, rms in d.ladder:
         lines.append(f"| {label} | " + " | ".join(f(rms.get(c)) for c in chans) + " |")
+    if d.selected and d.noise_floor_final:
+        # from the final model's residual: below the nominal floor where that held the effect's own vibration
+        lines.append("| noise floor, final residual | " + " | ".join(f(d.noise_floor_final.get(c)) for c in chans) + " |")
     if any(c.spec.chaotic for c in d.ranking if c.name in d.selected):
         lines += ["", "An impact effect (chaotic timing) is selected: what is compared is the residual low-passed "
                   f"at {LOWPASS_HZ:.0f} Hz (levels, envelope, the position offset), RMS / its noise level:", "",
@@ -115,7 +118,8 @@ def report_markdown(d: Diagnosis, measurement: Measurement, sources: Sequence[st
     lines += ["", f"![ladder]({ladder_name})", "", f"![residuals after]({residual_name})", "",
               "## Method", "",
               "Residuals weighted by their channel's noise floor (MAD-clipped RMS of 4th divided differences); "
-              "parameters by a "
+              "the verdict judges a channel by the floor of the final model's residual where that is below half of it "
+              "(the nominal floor then held the effect's own vibration); parameters by a "
               "linearised least-squares pass (secant to the nominal run, or forward differences), verified with the "
               "plant, the best refined with scipy least_squares (Broyden-updated Jacobian); criterion "
               "BIC = N ln(RSS_w/N) + k ln N; greedy selection while the BIC falls by more than "
