@@ -335,6 +335,23 @@ def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_small_gap_with_a_stiff_preload_is_found_off_the_ridge(tmp_path):
+    """Issue 9: gap and preload trade along a ridge (the balls' quasi-static place is nearly the same for a larger gap
+    and a stiffer preload); only the rocking at 50 Hz tells them apart. 0.08 mm / 1.4 kN, far below the gap's start
+    (0.1 mm): until 2026-12-21 the fit ended on the ridge at 0.120 mm and 2214 N, the torques 17-32 % down,
+    "unexplained"; the fine grid from 0.6 x the coarse bottom finds 0.0797 mm and 1388 N, the torques 97 % down."""
+    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.08e-3, "preload_N": 1400.0}},
+                   simulation={"rtol": 1e-5, "atol": 1e-8})
+    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    assert d.selected == ["clearance"] and d.verdict == "explained", d.as_json()["standing_out"]
+    fit = d.as_json()["ranking"][0]
+    assert fit["parameters"]["clearance_m"] == pytest.approx(0.08e-3, rel=0.05)
+    assert fit["parameters"]["preload_N"] == pytest.approx(1400.0, rel=0.05)
+    for ch in TORQUES:
+        assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
+
+
+@pytest.mark.slow
 def test_preloaded_clearance_of_another_contact_law_is_found_with_its_gap_and_preload(tmp_path):
     """Issue 9 item 5, a contact law other than the candidate's: the robot's balls press on their walls by
     ADAMS' IMPACT law (exponent 2.2, a damping that ramps in over 0.1 mm; its stiffness CHOSEN to carry 1 kN

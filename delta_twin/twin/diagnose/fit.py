@@ -66,8 +66,14 @@ GRID_SIZE_TRUST = 2.0
 #: search puts the preload within 3-13 % (engine's held balls: 1.60 kN for 1.5 kN; our 0.12 mm / 700 N case:
 #: 610 N, its 10 Hz valley flat from 600 to 700 N); at 50 Hz the rocking's valley is about +-1 % wide at a fixed
 #: gap, and the linearisation (0.5 % differences in gap and preload) converges from 3 % off (engine: from
-#: 0.0975 mm and 1457 N to 0.1001 mm and 1504 N, torques 99 % down); steps of 5 % put one run within that
-FINE_GRID = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15)
+#: 0.0975 mm and 1457 N to 0.1001 mm and 1504 N, torques 99 % down); steps of 5 % put one run within that.
+#: Where gap and preload trade along the quasi-static ridge the coarse search can be far off: for our 0.08 mm /
+#: 1400 N the grid's earlier span, 0.85-1.15, ended on the ridge (0.120 mm, 2214 N: the truth at 0.63 x that;
+#: torques 17-32 % down, "unexplained"); from 0.6 it finds 0.0797 mm and 1388 N, the torques 97 % down, in 12 runs
+#: more (measured 2026-12-21; a held run costs ~0.4 s here). Above the bottom, steps of
+#: 10 % to 1.65. The landing in a +-1 % valley depends on the points sampled: 5 % steps in log (1.05^k) with a
+#: line search after put our 0.12 mm / 700 N case at 703 N with 4.5 N m of torque residual left (0.38 N m here)
+FINE_GRID = (0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.25, 1.35, 1.45, 1.55, 1.65)
 
 
 def evaluations(model) -> int:
