@@ -312,16 +312,21 @@ def test_rattling_clearance_alone_is_selected_alone_over_realisations(tmp_path, 
     assert abs(gap - 0.15e-3) < 4 * sigma
 
 
+def diagnose_held(tmp_path, law):
+    """A recording of clearance ``law`` (held balls: a preload) diagnosed over clearance, friction and payload:
+    (the diagnosis, its first-ranked fit as diagnosis.json gives it)."""
+    m, _ = measure(tmp_path, {"clearance": law}, simulation={"rtol": 1e-5, "atol": 1e-8})
+    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    return d, d.as_json()["ranking"][0]
+
+
 @pytest.mark.slow
 def test_preloaded_clearance_hidden_is_fitted_with_its_preload(tmp_path):
     """Issue 9: joints held closed by a preload (the balls stay on their walls, the platform rocks in its gaps):
     the candidate fits the preload with the gap, so it does not rattle where the robot does not. Off the
     preload grid (700 N between its 500 N and 1 kN) and off the gap's start (0.12 mm against 0.1 mm)."""
-    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.12e-3, "preload_N": 700.0}},
-                   simulation={"rtol": 1e-5, "atol": 1e-8})
-    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    d, fit = diagnose_held(tmp_path, {"clearance_m": 0.12e-3, "preload_N": 700.0})
     assert d.selected == ["clearance"] and d.verdict == "explained", d.as_json()["standing_out"]
-    fit = d.as_json()["ranking"][0]
     assert fit["parameters"]["clearance_m"] == pytest.approx(0.12e-3, rel=0.2)
     assert fit["parameters"]["preload_N"] == pytest.approx(700.0, rel=0.2)      # held: not the rattling 0
     assert any("(held)" in n for n in d.notes)            # and the fitted balls never leave their walls
@@ -340,11 +345,8 @@ def test_a_small_gap_with_a_stiff_preload_is_found_off_the_ridge(tmp_path):
     and a stiffer preload); only the rocking at 50 Hz tells them apart. 0.08 mm / 1.4 kN, far below the gap's start
     (0.1 mm): until 2026-12-21 the fit ended on the ridge at 0.120 mm and 2214 N, the torques 17-32 % down,
     "unexplained"; the fine grid from 0.6 x the coarse bottom finds 0.0797 mm and 1388 N, the torques 97 % down."""
-    m, _ = measure(tmp_path, {"clearance": {"clearance_m": 0.08e-3, "preload_N": 1400.0}},
-                   simulation={"rtol": 1e-5, "atol": 1e-8})
-    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    d, fit = diagnose_held(tmp_path, {"clearance_m": 0.08e-3, "preload_N": 1400.0})
     assert d.selected == ["clearance"] and d.verdict == "explained", d.as_json()["standing_out"]
-    fit = d.as_json()["ranking"][0]
     assert fit["parameters"]["clearance_m"] == pytest.approx(0.08e-3, rel=0.05)
     assert fit["parameters"]["preload_N"] == pytest.approx(1400.0, rel=0.05)
     for ch in TORQUES:
@@ -364,10 +366,8 @@ def test_preloaded_clearance_of_another_contact_law_is_found_with_its_gap_and_pr
     that level). With exponent 2.0 instead (2026-12-20): 0.115 mm and 742 N, the torques down 21-61 %."""
     law = {"clearance_m": 0.12e-3, "preload_N": 700.0, "contact_law": "adams_impact",
            "impact_stiffness_N_m_e": 1.0e15, "impact_exponent": 2.2}
-    m, _ = measure(tmp_path, {"clearance": law}, simulation={"rtol": 1e-5, "atol": 1e-8})
-    d = diagnose(m, config_with(), candidates=["clearance", "friction", "payload_mass"], run_cache=RUNS)
+    d, fit = diagnose_held(tmp_path, law)
     assert d.selected == ["clearance"]
-    fit = d.as_json()["ranking"][0]
     assert fit["parameters"]["clearance_m"] == pytest.approx(0.12e-3, rel=0.2)
     assert fit["parameters"]["preload_N"] == pytest.approx(700.0, rel=0.2)
     assert any("(held)" in n for n in d.notes)            # the fitted balls never leave their walls

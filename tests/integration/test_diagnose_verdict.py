@@ -273,10 +273,10 @@ def test_a_floor_that_held_the_effects_own_vibration_is_re_estimated_from_the_fi
     r_before = obj.data - y0
     r_after = r_before.copy()                                  # elsewhere: the nominal residual (noise)
     r_after[sl] = (3.0 * smooth + white) / sigma               # the vibration reproduced, the smooth part 3x worse
-    scales = floor_scales(obj, r_after)
+    scales = floor_scales(obj.block_floors(r_after))
     assert scales[TORQUES[0]] < FLOOR_DROP
     assert scales[TORQUES[0]] * float(sigma[0]) == pytest.approx(sensor, rel=0.2)     # the sensor's floor again
-    assert final_floors(obj, r_after)[TORQUES[0]] == pytest.approx(sensor, rel=0.2)
+    assert final_floors(obj, obj.block_floors(r_after))[TORQUES[0]] == pytest.approx(sensor, rel=0.2)
     assert all(s == 1.0 for k, s in scales.items() if k != TORQUES[0])   # elsewhere nothing changed
     lp_noise = obj.lowpass_noise()
     as_before = judged_blocks(obj, r_before, r_after, ["payload_mass"], False, lp_noise, {})

@@ -87,10 +87,10 @@ class Diagnosis:
         }
 
 
-def final_floors(obj: Objective, residual: np.ndarray) -> dict:
-    """Per fitted channel the noise floor re-estimated from a weighted residual (the final model's), in the
-    channel's unit; a vector channel's as sqrt(sum of its axes' squared), like the nominal floor."""
-    floors = obj.block_floors(residual)
+def final_floors(obj: Objective, floors: dict) -> dict:
+    """Per fitted channel the noise floor from the block floors of a weighted residual (``Objective.block_floors``
+    of the final model's), in the channel's unit; a vector channel's as sqrt(sum of its axes' squared), like the
+    nominal floor."""
     ms: dict = {}
     for (name, k, sl) in obj.blocks:
         ms[name] = ms.get(name, 0.0) + (floors[block_key(name, k)] * float(obj.sigma[sl.start])) ** 2
@@ -168,8 +168,9 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     if held:
         notes.append("the selected model's balls never leave their socket walls (held): its deviation is smooth "
                      "and is judged as it is, not by the level of impacts")
-    scales = floor_scales(obj, sel.residual)
-    floor_final = final_floors(obj, sel.residual)
+    floors = obj.block_floors(sel.residual)
+    scales = floor_scales(floors)
+    floor_final = final_floors(obj, floors)
     lowered = {k: g for k, g in scales.items() if g < 1.0}
     if sel.selected and lowered:
         notes.append("noise floors from the final model's residual, where the nominal model's held the effect's own "

@@ -104,12 +104,13 @@ def significant(bic_before: float, bic_after: float, fraction: float) -> bool:
 
 
 # -- verdict ------------------------------------------------------------------------------------
-def floor_scales(obj: Objective, r_after) -> dict[str, float]:
-    """Per fitted block the factor on its noise floor the verdict judges by: the floor re-estimated from the
-    final model's residual over the nominal model's, where it fell below FLOOR_DROP; else 1. Motor angles keep
-    theirs (their floor is raised to an encoder's quantisation, which the differences do not see at rest)."""
+def floor_scales(floors: dict[str, float]) -> dict[str, float]:
+    """Per fitted block the factor on its noise floor the verdict judges by, from the block floors of the final
+    model's residual (``Objective.block_floors``: over the nominal model's): that, where it fell below FLOOR_DROP;
+    else 1. Motor angles keep theirs (their floor is raised to an encoder's quantisation, which the differences
+    do not see at rest)."""
     return {key: (f if 0.0 < f < FLOOR_DROP and not key.startswith(ANGLE_CHANNELS) else 1.0)
-            for key, f in obj.block_floors(r_after).items()}
+            for key, f in floors.items()}
 
 
 def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict,
