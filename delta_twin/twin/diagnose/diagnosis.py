@@ -13,7 +13,7 @@ from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.effects import available_effects, build_effects
 from delta_twin.io.measurement import Measurement
 from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
-from delta_twin.twin.diagnose.fit import Candidate, lowpassed_columns, parameter_std
+from delta_twin.twin.diagnose.fit import Candidate, fitted_std
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
 from delta_twin.twin.diagnose.search import linearised_pass, rank, select, try_stated_forms
@@ -185,11 +185,7 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     if sel.selected:
         J = np.column_stack([c.J for c in sel.selected])
         scale = np.concatenate([c.scale for c in sel.selected])
-        if chaotic:         # fitted low-passed: so are its sensitivities, and its samples are correlated
-            std = parameter_std(lowpassed_columns(obj, J), obj.lowpass(sel.residual), scale,
-                                [sl for (_n, _k, sl) in obj.blocks])
-        else:
-            std = parameter_std(J, sel.residual, scale)
+        std = fitted_std(obj, J, sel.residual, scale, chaotic)
         k = 0
         for c, th in zip(sel.selected, sel.thetas):
             sel_parameters[c.name] = c.parameters(th)

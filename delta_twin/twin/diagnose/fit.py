@@ -200,6 +200,14 @@ def autocorrelation_time(x: np.ndarray) -> float:
     return float(min(max(tau, 1.0), n))
 
 
+def fitted_std(obj: Objective, J: np.ndarray, residual: np.ndarray, scale: np.ndarray, chaotic: bool) -> np.ndarray:
+    """``parameter_std`` of a fit as it was made: J and the residual as they are, or, for a chaotic effect, both
+    low-passed, each block's samples counted by their autocorrelation time."""
+    if not chaotic:
+        return parameter_std(J, residual, scale)
+    return parameter_std(lowpassed_columns(obj, J), obj.lowpass(residual), scale, [sl for (_n, _k, sl) in obj.blocks])
+
+
 def lowpassed_columns(obj: Objective, J: np.ndarray) -> np.ndarray:
     """J with each column low-passed (the sensitivities of the low-passed residual)."""
     return np.column_stack([obj.lowpass(J[:, j]) for j in range(J.shape[1])])
@@ -503,8 +511,7 @@ def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int
         c = group[0]
         c.theta, c.residual, c.criterion = u, r, bic
         c.J = Jfinal if not chaotic else c.J
-        c.std = (parameter_std(Jw, fun(u), c.scale, [sl for (_n, _k, sl) in obj.blocks]) if chaotic
-                 else parameter_std(c.J, fun(u), c.scale))
+        c.std = fitted_std(obj, J if chaotic else c.J, r, c.scale, chaotic)
         c.runs += runner.runs - runs0
         c.predicted = False
     return split_theta(u, group), r, bic, model
