@@ -62,10 +62,14 @@ CASES = {
     "encoder_B": (Effects(encoder_offset_rad=(0.0, 6e-4, 0.0)), OTHER_MOTION, 115, 0.0, {"encoder_offset"}),
     "friction+viscous": (Effects(friction_r_m=2.5e-3, viscous_N_m_s=0.2), Motion(), 116, 0.0,
                          {"friction", "motor_viscous_friction"}),
-    # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
     "encoder_gain_C": (Effects(encoder_gain=(0.0, 0.0, 1.5e-3)), Motion(), 118, 0.0, {"encoder_gain"}),
     "encoder_gain_A+viscous": (Effects(encoder_gain=(-8e-4, 0.0, 0.0), viscous_N_m_s=0.15), OTHER_MOTION, 119, 0.0,
                                {"encoder_gain", "motor_viscous_friction"}),
+    # an offset on one encoder and a gain on another: from the CSV (the command rebuilt from the angles) the offset
+    # fitted alone makes up for C's gain on TC (1.3 -> 2.2 x its floor); fitted jointly with the gain it harms nothing
+    "encoder_offset_A+gain_C": (Effects(encoder_offset_rad=(1e-3, 0.0, 0.0), encoder_gain=(0.0, 0.0, -1e-3)), Motion(),
+                                211, 0.0, {"encoder_offset", "encoder_gain"}),
+    # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
     "torque_gain_A": (Effects(torque_gain=(0.992, 1.0, 1.0)), OTHER_MOTION, 117, 0.0, None),
 }

@@ -351,6 +351,7 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
     sel = Selection([], [], r_base, base, [("ideal model", rms_of(r_base))], [r_base])
     current_bic = obj.bic(r_base, 0)
     spread = None           # once a chaotic effect is selected: its realisation spread (realisation_spread)
+    deferred = []           # not selected for harm (harmed_blocks): back in the pool once another effect is
     pool = []
     for c in cands:                 # statistically strong but physically nothing: named, never selected
         if c.screened:
@@ -380,8 +381,11 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
             group[-1].note = (group[-1].note + "; " if group[-1].note else "") + f"not selected: its fit takes {worse}"
             others = "".join(f" and {c.name}" for c in group[:-1])
             notes.append(f"{group[-1].name}: not selected: with it{others} the fit takes {worse}, channels within "
-                         "their noise on the nominal model (an effect the robot has leaves those as they were)")
+                         "their noise on the nominal model (an effect the robot has leaves those as they were)"
+                         + ("; tried again, jointly, if another effect is selected" if group[-1] not in deferred else ""))
             pool.remove(group[-1])
+            if group[-1] not in deferred:
+                deferred.append(group[-1])
             continue
         if keep and spread is not None:
             fall = lowpassed_power(obj, sel.residual) - lowpassed_power(obj, res_new)
@@ -395,6 +399,12 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
                 pool.remove(group[-1])
                 continue
         if keep:
+            # a candidate that harmed a channel fitted alone (or with fewer effects) may have been making up for
+            # this one: fitted jointly with it, it may leave those channels as they were
+            pool += [c for c in deferred if c not in pool and c not in group]
+            if group[-1] in deferred:
+                notes.append(f"{group[-1].name}: selected, fitted jointly with "
+                             f"{', '.join(c.name for c in group[:-1])}, with which it harms no channel")
             sel.selected, sel.thetas = group, thetas
             sel.residual, current_bic, sel.model = res_new, bic_new, model_new
             sel.ladder.append((f"+ {group[-1].name}", rms_of(res_new)))
