@@ -20,7 +20,9 @@ springs (ours: constant forces). What holds, and is asserted here:
   axis (measured 86-93 % from the bag, 88-95 % from the CSV), and reproduces the impact level within 1.5 x;
 * diagnose on the engine's held-ball recording (a bag) names clearance, its gap and preload within 20 % (measured
   0.1003 mm and 1509 N for 0.1 mm and 1.5 kN), the low-passed tool point down 80 % and the torques' residual RMS
-  down 80 % (measured 97-98 %).
+  down 80 % (measured 97-98 %);
+* held balls with an extra payload of 0.5 kg (a bag): both named, clearance first, each within 20 % (measured
+  0.0995 mm, 1497 N, +0.499 kg), the torques down 80 % (measured 81-89 %), "explained".
 
 Noted, not asserted: the noise floors the residual engine estimates on these recordings are the impacts' own
 high-frequency content aliased at 1 kHz, not the sensor's 0.2 N m: 230-260 N m rattling, 3.6-4.7 N m held.
@@ -147,3 +149,27 @@ def test_diagnose_finds_held_balls_with_their_preload_on_the_engine(tmp_path, cf
         assert after[axis] <= 0.2 * before[axis], axis
     for ch in TORQUES:      # held: the torque deviation is smooth and repeatable, its residual falls as it is
         assert d.residual_rms_final[ch] < 0.2 * d.residual_rms_before[ch], ch      # measured: 59 -> 1.4 N m on TA
+
+
+@pytest.mark.slow
+def test_held_balls_beside_a_payload_error_are_both_found(tmp_path, cfg, engine):
+    """Held balls (0.1 mm, 1.5 kN springs) and an extra payload of 0.5 kg in the same robot: the payload's smooth
+    torques pulled the clearance fit to 0.067 mm / 808 N, its criterion behind the payload's alone, and nothing was
+    selected ("unexplained") until 2026-12-22. The clearance's grid and linear step are now scored without what the
+    smooth candidates' sensitivities fit (``fit.without_nuisance``), and the joint fit of held balls with another
+    effect gets fit.JOINT_HELD_REFINE_RUNS runs: measured 0.0995 mm, 1497 N and +0.499 kg, "explained", the torque
+    residual RMS 65.1 / 41.5 / 51.6 -> 7.3 / 7.7 / 7.3 N m (81-89 % down; 1.1-1.4 N m with the held balls alone: what
+    is left is not traced)."""
+    effects = Effects(clearance_m=1.0e-4, preload_N=1500.0, payload_error_kg=0.5)
+    m = record(engine(effects), Motion(), effects, seed=302)
+    d = diagnose(load_measurement(write_bag(tmp_path / "held_payload", m)), config_with(),
+                 candidates=["clearance", "friction", "payload_mass"])
+    assert d.ranking[0].name == "clearance"
+    assert set(d.selected) == {"clearance", "payload_mass"}, d.notes
+    assert d.verdict == "explained", d.as_json()["standing_out"]
+    p = d.selected_parameters
+    assert p["clearance"]["clearance_m"] == pytest.approx(effects.clearance_m, rel=0.2)
+    assert p["clearance"]["preload_N"] == pytest.approx(effects.preload_N, rel=0.2)
+    assert p["payload_mass"]["mass_error_kg"] == pytest.approx(effects.payload_error_kg, rel=0.2)
+    for ch in TORQUES:
+        assert d.residual_rms_final[ch] < 0.2 * d.residual_rms_before[ch], ch

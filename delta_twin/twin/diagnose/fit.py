@@ -47,6 +47,13 @@ from delta_twin.twin.residuals import NOISE_STOP, noise_limit
 #: rods 21, rods integrated ~3 700 (axially rigid) and ~18 000 (stretching), clearance 32 000-64 000
 EXPENSIVE_RUN_EVALUATIONS = 10_000
 EXPENSIVE_REFINE_RUNS = 1
+#: CHOSEN: a group fitted jointly with held balls (clearance with a preload: smooth, in a valley +-1 % wide) gets this
+#: many runs: the other effect moves the balls' loads, and one step leaves the preload off its valley. Measured
+#: 2026-12-22 on the engine's held balls (0.1 mm, 1.5 kN) with +0.5 kg: one run, 1458 N and TB 41.5 -> 9.4 N m RMS;
+#: four, 1497 N and 7.7 N m (a held run ~0.4 s here). What is left (7.3-7.7 N m on each drive, against 1.1-1.4 N m
+#: with the held balls alone) is not traced; a guess: the engine's extra mass is a cylinder of its own inertia under
+#: the platform that rocks in its gaps, ours a mass at the payload's centre
+JOINT_HELD_REFINE_RUNS = 4
 #: [s] what EXPENSIVE_RUN_EVALUATIONS came to on this project's 2-core machine (the rule's earlier form, a wall
 #: time; kept for scripts that read it)
 EXPENSIVE_RUN_S = 5.0
@@ -213,6 +220,20 @@ def lowpassed_columns(obj: Objective, J: np.ndarray) -> np.ndarray:
     return np.column_stack([obj.lowpass(J[:, j]) for j in range(J.shape[1])])
 
 
+def without_nuisance(N: np.ndarray | None, *xs: np.ndarray) -> list[np.ndarray]:
+    """Each of xs (vectors or matrices over the residual's samples) less its least-squares fit by the columns of N
+    (None or no columns: as they are). A chaotic effect's coarse grid is scored so (``grid_start``) with N the
+    smooth candidates' sensitivities: what a payload in the robot adds to the residual then does not pull the gap
+    and the preload along (held balls 0.1 mm / 1.5 kN with +0.5 kg: 0.067 mm / 808 N, nothing
+    selected, until 2026-12-22)."""
+    if N is None or N.shape[1] == 0:
+        return list(xs)
+    Q, R = np.linalg.qr(N)
+    keep = np.abs(np.diag(R)) > 1e-10 * max(float(np.max(np.abs(np.diag(R)))), 1e-300)
+    Q = Q[:, keep]
+    return [x - Q @ (Q.T @ x) for x in xs]
+
+
 def split_theta(u: np.ndarray, group: Sequence[Candidate]) -> list[np.ndarray]:
     """A group's stacked scaled parameters, split per candidate."""
     out, k = [], 0
@@ -259,7 +280,8 @@ def screened_out(c: Candidate, obj: Objective, r_base: np.ndarray) -> bool:
     return stands_out(c.spec.screen_channels, obj, r_base, lowpassed=c.spec.chaotic) is False
 
 
-def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | None = None) -> None:
+def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | None = None,
+               nuisance: np.ndarray | None = None) -> None:
     """Move theta0 to the best value of each declared grid (one run per value, the others at their start),
     then, where declared, refine it by a line search between its neighbours (``_line_search``, in log scale).
     A chaotic effect's runs are scored low-passed at GRID_LOWPASS_HZ.
@@ -268,8 +290,21 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
     and the nominal model vector y0, each grid run is scored after the best scaling of its deviation from
     the nominal model (the size profiled out, as if the deviation were linear in it, within a factor
     GRID_SIZE_TRUST of its start), and that size's start moves with the best: at a wrong size the raw
-    residual favours the grid value that deviates least (the stiffest preload), not the right one."""
+    residual favours the grid value that deviates least (the stiffest preload), not the right one.
+
+    nuisance: columns (the sensitivities of the smooth candidates significant alone) whose least-squares fit is taken
+    off each residual scored at GRID_LOWPASS_HZ (``without_nuisance``), so that an effect of another kind in the robot
+    does not move the coarse grid's best. Not at the fine grid's cut-off: there the preload's valley is +-1 % wide, and
+    projected (our 0.12 mm / 700 N with the payload's column: 0.119 mm / 684 N, 95 N m left on TA) it was missed."""
     r_base = None if y0 is None else obj.data - y0
+    projected: dict = {}
+
+    def off_nuisance(hz, *xs):
+        if nuisance is None or not c.spec.chaotic or hz != GRID_LOWPASS_HZ:
+            return list(xs)
+        if hz not in projected:
+            projected[hz] = np.column_stack([obj.lowpass(nuisance[:, i], hz) for i in range(nuisance.shape[1])])
+        return without_nuisance(projected[hz], *xs)
     if not _grid_worthwhile(c, obj, r_base):
         return
     sim = dict(c.spec.simulation)
@@ -294,6 +329,9 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
             if c.spec.chaotic:          # the low-passed residual, at the cut-off asked for
                 r = obj.lowpass(r, hz)
                 base = None if r_base is None else obj.lowpass(r_base, hz)
+                r, = off_nuisance(hz, r)
+                if base is not None:
+                    base, = off_nuisance(hz, base)
             gain = 1.0
             if k_size is not None and profile:
                 dev = base - r                           # the run's deviation from the nominal model
@@ -371,14 +409,14 @@ def _line_search(f, a: float, b: float, x: float, fx: float, k: int) -> float:
     return best if seen and seen[best] < fx else x
 
 
-def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
+def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray, nuisance: np.ndarray | None = None) -> None:
     """Run at theta0 and the sensitivities: the secant to the nominal run if possible, else forward differences.
 
     A declared grid (``grid_start``) first moves theta0 to its best value."""
     sim = dict(c.spec.simulation)
     grid_runs = 0
     if c.spec.grid:
-        grid_start(c, runner, obj, y0)
+        grid_start(c, runner, obj, y0, nuisance)
         grid_runs = c.runs
     runs0 = runner.runs
     model, dt = runner.run({c.name: c.parameters(c.theta0)}, sim, f"{c.name}: start values")
@@ -391,7 +429,7 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
     cols = []
     # a chaotic effect whose grid chose a regime off its bound (clearance: balls held by a preload, not rattling)
     # is smooth there, in a valley narrower than a secant from the nominal run: every sensitivity is a difference
-    held = c.spec.chaotic and any(n in c.spec.grid and c.theta0[k] * c.scale[k] > 0 for k, n in enumerate(c.fitted))
+    held = is_held(c, c.theta0)
     for j, name in enumerate(c.fitted):
         u = c.theta0.copy()
         if name in c.spec.grid and u[j] == 0 and c.bounds[0][j] >= 0:
@@ -416,6 +454,12 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> N
         c.runs += runner.runs - runs0
         cols.append((obj.vector(m) - y_start) / h)
     c.J = np.column_stack(cols)
+
+
+def is_held(c: Candidate, u: np.ndarray) -> bool:
+    """Whether a chaotic candidate at scaled values u sits off its grid's bound (clearance: balls held on their walls
+    by a preload, not rattling): smooth and repeatable there."""
+    return c.spec.chaotic and any(n in c.spec.grid and u[k] * c.scale[k] > 0 for k, n in enumerate(c.fitted))
 
 
 def start_beats(c: Candidate, obj: Objective, residual: np.ndarray) -> bool:
@@ -466,7 +510,8 @@ def refine(group: list[Candidate], runner: Runner, obj: Objective, max_runs: int
     sim = merge_simulation([c.spec for c in group])
     chaotic = any(c.spec.chaotic for c in group)
     if max(c.run_evaluations for c in group) > EXPENSIVE_RUN_EVALUATIONS:
-        max_runs = min(max_runs, EXPENSIVE_REFINE_RUNS)
+        joint_held = len(group) > 1 and any(is_held(c, t) for c, t in zip(group, thetas))
+        max_runs = min(max_runs, JOINT_HELD_REFINE_RUNS if joint_held else EXPENSIVE_REFINE_RUNS)
     J = np.column_stack([c.J for c in group]) if J is None else J
     Jw = lowpassed_columns(obj, J) if chaotic else J
     models: dict = {}

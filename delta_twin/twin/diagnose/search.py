@@ -4,7 +4,9 @@
    one per parameter) and stepped to theta1; one run at theta1 gives the true residual after
    and the criterion. A candidate whose prediction is not significant (criterion not at least
    MIN_BIC_DROP below the nominal model's) or far behind the best (by more than VERIFY_MARGIN)
-   keeps the linearised values (marked so in the report) and costs no further run.
+   keeps the linearised values (marked so in the report) and costs no further run. The smooth candidates
+   are linearised first: a chaotic one's coarse grid is scored without what the sensitivities of those whose
+   own step is significant fit (``fit.without_nuisance``), so that a payload beside a clearance does not pull it.
 2. *Refinement.* The best candidate (and any within MIN_BIC_DROP of its criterion) is refined
    on real plant runs (``fit.refine``).
    *Second form* (``try_stated_forms``): where the best candidate leaves a part off that the model
@@ -93,11 +95,24 @@ def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner
                     y0: np.ndarray, notes: list[str]) -> list[Candidate]:
     """Step 1 before verification: each candidate linearised and stepped, its criterion predicted (no run more)."""
     r_base = obj.data - y0
-    cands: list[Candidate] = []
+    made = {}
     for n in names:
         c = make_candidate(n, library[n], cfg, notes)
-        if c is None:
-            continue
+        if c is not None:
+            made[n] = c
+    # the smooth candidates first: their sensitivities are what a chaotic one's fit leaves out (without_nuisance)
+    order = sorted(made, key=lambda n: made[n].spec.chaotic)
+    cands: list[Candidate] = []
+    bic0 = obj.bic(r_base, 0)
+    for n in order:
+        c = made[n]
+        # the smooth candidates whose own linear step is significant: a chaotic fit leaves their part out
+        smooth = [s for s in cands if not s.spec.chaotic and not s.screened and s.J is not None
+                  and s.criterion < bic0 - MIN_BIC_DROP]
+        nuisance = np.column_stack([s.J for s in smooth]) if (c.spec.chaotic and smooth) else None
+        if nuisance is not None and c.spec.grid:
+            notes.append(f"{c.name}: its grid scored without what the sensitivities of "
+                         f"{', '.join(s.name for s in smooth)} fit (each significant alone)")
         if screened_out(c, obj, r_base):
             # it must show on channels that are within their noise: no run (its start run alone can cost
             # most of a whole-library diagnosis: clearance, ~45 000 evaluations of the equations of motion)
@@ -112,7 +127,7 @@ def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner
             cands.append(c)
             continue
         try:
-            linearise(c, runner, obj, y0)
+            linearise(c, runner, obj, y0, nuisance)
         except DeltaTwinError as exc:
             notes.append(f"{c.name}: skipped, its plant run failed: {exc}")
             continue
@@ -124,7 +139,7 @@ def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner
         cands.append(c)
     if not cands:
         raise DeltaTwinError("diagnose: no candidate effect could be tried (" + "; ".join(notes) + ")")
-    return cands
+    return sorted(cands, key=lambda c: names.index(c.name))
 
 
 def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, refine_runs: int,
