@@ -33,6 +33,9 @@ plant:
     diagnostics_rate_hz: 1.0    # [Hz] plant status (commands run, dropped, failed) on /diagnostics
     real_time_factor: 0.0       # sim time per wall-clock time of the ticks (1.0 = real time; the live
                                 # twin beside a robot); 0 = as fast as possible (publish_rate_hz then applies)
+    pace_clock_topic: ""        # pace the ticks by this Clock instead (the robot's or the player's, e.g.
+                                # "/measured/clock"): stamp t goes out once it has reached t; "" = off
+    pace_clock_quiet_s: 0.2     # [s] with pace_clock_topic: ticks go out without it once it was still this long
     overlay_files: []           # overlays after config_files, settable at run time (ros2 param set):
                                 # learning live, from the next motion on
     auto_apply: false           # take the diagnosis on /diagnostics when its verdict is "explained"
@@ -58,6 +61,8 @@ plant_measured:                 # the same plant as a stand-in measurement (rema
     reference_topic: "delta/joint_reference"
     diagnostics_rate_hz: 1.0
     real_time_factor: 0.0
+    pace_clock_topic: ""
+    pace_clock_quiet_s: 0.2
     overlay_files: []
     auto_apply: false
     markers_rate_hz: 50.0

@@ -52,6 +52,14 @@ Learning live, from the next motion on (a run already going keeps its model):
   ``delta_twin/diagnosis``, its ``overlay`` value) when its verdict is "explained": the overlay is
   written to a file of the node's own and appended to ``overlay_files``.
 
+Pacing by the robot's clock: ``pace_clock_topic`` (e.g. ``/measured/clock``, a player's or a robot's
+rosgraph_msgs/Clock) puts out the tick for stamp t once that clock has reached t (as soon as it is computed
+after that), in place of ``real_time_factor``'s wall-clock schedule from the command's arrival: the twin then
+keeps to the measurement's own time, whatever the command's delivery took (a 221-point JointTrajectory came
+~30 ms after the first measured samples it was recorded beside) or however the two clocks drift. Where that
+clock stays still for ``pace_clock_quiet_s`` (0.2 s: the recording ended, the robot stopped) the rest of the run
+goes out as computed, with a warning.
+
 Pacing: each tick's lag (its publication minus its due wall-clock time) is kept for the last
 run (``tick_lags_s``, ``first_sample_lag_s``: from the command's arrival to the first tick) and
 reported on /diagnostics (``max_tick_lag_s``, ``first_sample_lag_s``).
@@ -99,6 +107,11 @@ REFERENCE_TOPIC = contract.relative(contract.JOINT_REFERENCE)
 #: CHOSEN: how long the node waits at its start for its plant process (imports: ~0.5-1.5 s here) [s]; a
 #: command before then is computed in a thread (slower beside the publishing thread)
 PROCESS_START_S = 20.0
+#: CHOSEN: with ``pace_clock_topic``, how long that clock may stay still before the ticks go out without it [s]
+#: (wall clock): ten times a 50 Hz clock's period, well beyond a player's or a robot's jitter
+PACE_CLOCK_QUIET_S = 0.2
+#: the pace clock's last values kept (clock, arrival): a few seconds at 1 kHz, more than a run is behind
+PACE_CLOCK_KEPT = 4096
 TOPICS = {
     "clock": contract.CLOCK,
     "joint_states": contract.JOINT_STATES,
@@ -148,6 +161,12 @@ class PlantNode(Node):
         self.follow_batch_s = declare(self, "follow_batch_s", FOLLOW_BATCH_S, "solve the followed samples at "
                                       "most this often [s] (wall clock): what arrived meanwhile at once",
                                       minimum=0.0)
+        pace_clock = declare(self, "pace_clock_topic", "", "pace the ticks by this rosgraph_msgs/Clock (the "
+                             "robot's or the player's, e.g. /measured/clock): stamp t goes out once that clock "
+                             "has reached t; '' = by real_time_factor from the command's arrival")
+        self.pace_clock_quiet_s = declare(self, "pace_clock_quiet_s", PACE_CLOCK_QUIET_S, "with pace_clock_topic: "
+                                          "publish without it once it has not advanced for this long [s] "
+                                          "(wall clock; the recording or the robot stopped)", minimum=1e-3)
 
         self.prefix = prefix
         self._cfg_lock = threading.Lock()
@@ -200,6 +219,12 @@ class PlantNode(Node):
         self._follow_wake, self._follow_stop = threading.Event(), threading.Event()
         self._angles = contract.relative(angles) if angles else ""
         self._follow_thread = None
+        self.pace_clock_topic_set = bool(pace_clock)
+        self._pace_clock = threading.Condition()
+        self._pace_clock_seen: list[tuple[int, float]] = []     # (clock [ns], wall arrival), increasing clock
+        self._pace_clock_last_wall = float("-inf")
+        if pace_clock:
+            self.create_subscription(Clock, contract.relative(pace_clock), self._on_pace_clock, CLOCK_QOS)
         if angles:
             self.create_subscription(JointState, self._angles, self._on_angles, STREAM_QOS)
             self._follow_thread = threading.Thread(target=self._follow_loop, name="plant-follow", daemon=True)
@@ -318,6 +343,37 @@ class PlantNode(Node):
         self.received += 1
         if not self._worker.submit((command, stamp_ns(msg.header.stamp), time.monotonic())):
             self.get_logger().warning("a newer command replaced one still waiting")
+
+    # -- pacing by a clock ---------------------------------------------------------------------------
+    def _on_pace_clock(self, msg: Clock) -> None:
+        ns, now = stamp_ns(msg.clock), time.monotonic()
+        with self._pace_clock:
+            seen = self._pace_clock_seen
+            if seen and ns < seen[-1][0]:         # the clock jumped back: a replay starts over
+                seen.clear()
+            if not seen or ns > seen[-1][0]:
+                seen.append((ns, now))
+                del seen[:-PACE_CLOCK_KEPT]
+            self._pace_clock_last_wall = now
+            self._pace_clock.notify_all()
+
+    def _clock_reached(self, stamp_int: int, since: float, stop) -> float | None:
+        """Wait until the pace clock has reached stamp_int [ns]: the wall time (time.monotonic) it did; None where it
+        has been still for ``pace_clock_quiet_s`` (counted from ``since`` at the latest: the run's start) or the run
+        was stopped."""
+        with self._pace_clock:
+            while not stop.is_set():
+                seen = self._pace_clock_seen
+                if seen and seen[-1][0] >= stamp_int:
+                    i = len(seen) - 1
+                    while i > 0 and seen[i - 1][0] >= stamp_int:
+                        i -= 1
+                    return seen[i][1]
+                quiet = time.monotonic() - max(self._pace_clock_last_wall, since)
+                if quiet > self.pace_clock_quiet_s:
+                    return None
+                self._pace_clock.wait(min(0.05, max(self.pace_clock_quiet_s - quiet, 1e-3)))
+        return None
 
     # -- following measured angles -----------------------------------------------------------------
     def _on_angles(self, msg: JointState) -> None:
@@ -466,30 +522,44 @@ class PlantNode(Node):
         log.info(f"simulating and publishing {len(command.t)} samples over {command.duration_s:.3f} s")
         wall0 = time.perf_counter()
         rtf = self.real_time_factor
-        ticks = TickPublisher(0.0 if rtf > 0 else self.publish_rate_hz, stop, self.context.ok)
+        ticks = TickPublisher(0.0 if (rtf > 0 or self.pace_clock_topic_set) else self.publish_rate_hz, stop,
+                              self.context.ok)
         samples = []
         lags = []
         self.tick_lags_s = lags
         self.first_sample_lag_s = float("nan")
         kin = DeltaKinematics(cfg.robot)
         t_first = None
+        by_clock = self.pace_clock_topic_set
+        clock_quiet = False
         try:
             for t, row in rows:
                 if t_first is None:
                     t_first = t
-                due = received + (t - t_first) / rtf if rtf > 0 else None
-                if due is not None:
-                    delay = due - time.monotonic()
-                    if delay > 0 and stop.wait(delay):
+                stamp_int = start_ns + to_ns(t)
+                if by_clock:                # the robot's clock: out once it has reached the stamp
+                    due = self._clock_reached(stamp_int, received, stop)
+                    if stop.is_set():
                         return
+                    if due is None and not clock_quiet:
+                        clock_quiet = True
+                        log.warning(f"{self.get_parameter('pace_clock_topic').value} still for "
+                                    f"{self.pace_clock_quiet_s:g} s before stamp {stamp_int} ns: the rest of the run "
+                                    "goes out as computed")
+                else:
+                    due = received + (t - t_first) / rtf if rtf > 0 else None
+                    if due is not None:
+                        delay = due - time.monotonic()
+                        if delay > 0 and stop.wait(delay):
+                            return
                 if not ticks.tick():
                     return
-                stamp_int = start_ns + to_ns(t)
                 self._publish_row(ticks, t, stamp_int, row)
                 now = time.monotonic()
                 if not samples:
                     self.first_sample_lag_s = now - received
-                lags.append(now - (received if due is None else due))
+                if not (by_clock and due is None):
+                    lags.append(now - (received if due is None else due))
                 samples.append((t, row))
                 if row.get("draw") and self.marker_pub is not None:
                     self._publish_pose(ticks, RobotPose.from_row(cfg.robot, row, kin), stamp_int)
@@ -500,8 +570,9 @@ class PlantNode(Node):
             return
         self.last_result = result(samples, time.perf_counter() - wall0)
         self.runs_published += 1
-        pace = (f"; real time x{rtf:g}: first sample {1e3 * self.first_sample_lag_s:.1f} ms after the command, "
-                f"largest tick lag {1e3 * max(lags):.1f} ms") if rtf > 0 and lags else ""
+        how = f"paced by {self.get_parameter('pace_clock_topic').value}" if by_clock else f"real time x{rtf:g}"
+        pace = (f"; {how}: first sample {1e3 * self.first_sample_lag_s:.1f} ms after the command, "
+                f"largest tick lag {1e3 * max(lags):.1f} ms") if (rtf > 0 or by_clock) and lags else ""
         log.info(f"simulated ({self.last_compute}) and published {len(samples)} ticks of '{cfg.scenario_name}' on "
                  f"{self.joint_pub.topic_name} and {self.pos_pub.topic_name.rsplit('/', 1)[0]}/ee_* in "
                  f"{time.perf_counter() - wall0:.2f} s{pace}")

@@ -16,6 +16,7 @@ from delta_twin.ros.env import confine_dds_to_loopback
 confine_dds_to_loopback()
 
 import rclpy  # noqa: E402  (after the DDS environment is set)
+from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -205,6 +206,33 @@ def test_plant_survives_malformed_commands(harness_factory):
     pub.publish(good)
     h.wait_for(lambda: plant.runs_published == 1, what="run after the bad commands")
     h.wait_for(lambda: col.count(contract.JOINT_STATES) == len(good.points), what="joint states")
+
+
+def test_plant_paced_by_a_clock_follows_it_and_goes_on_when_it_stops(harness_factory):
+    """``pace_clock_topic``: no tick before the clock has reached its stamp; ticks up to where the clock stopped,
+    then, once it has been still for ``pace_clock_quiet_s``, the rest as computed (with a warning)."""
+    h = harness_factory(43)
+    plant = h.add(PlantNode(**h.kw(pace_clock_topic="/robot/clock", pace_clock_quiet_s=0.3)))
+    col = h.add(Collector([contract.JOINT_STATES], **h.kw()))
+    pub_node = h.add(rclpy.create_node("clocked_commander", context=h.context))
+    pub = pub_node.create_publisher(JointTrajectory, contract.JOINT_REFERENCE, LATCHED_QOS)
+    clock = pub_node.create_publisher(Clock, "/robot/clock", 10)
+    h.wait_for(lambda: pub.get_subscription_count() >= 1 and clock.get_subscription_count() >= 1,
+               what="plant subscribed")
+    command = command_to_trajectory(QuinticTrajectory.from_config(load_config()).sample(RATE_HZ))
+    n = len(command.points)
+    half_ns = int(0.1e9)                        # the command's stamps are 0 .. 0.2 s (stamp zero)
+    clock.publish(Clock(clock=Time(sec=0, nanosec=half_ns)))
+    h.wait_for(lambda: plant._pace_clock_seen, what="the clock heard")
+    sent = time.monotonic()
+    pub.publish(command)
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) >= n // 2, what="ticks up to the clock")
+    time.sleep(0.1)                             # within the quiet time: nothing beyond the clock goes out
+    stamps = [stamp_ns(m.header.stamp) for m in list(col.msgs[contract.JOINT_STATES])]
+    assert max(stamps) <= half_ns and len(stamps) == n // 2 + 1, (len(stamps), max(stamps))
+    h.wait_for(lambda: col.count(contract.JOINT_STATES) == n, what="the rest, once the clock was still")
+    assert time.monotonic() - sent >= 0.3
+    assert plant.runs_published == 1
 
 
 def test_trajectory_stream(harness_factory):

@@ -283,7 +283,8 @@ def test_twin_in_lockstep_with_a_played_measurement(harness_factory, processes, 
                             LATCHED_QOS)
     model = ["-p", f"config_files:=['{CONFIG / scenario}']"] if scenario else []
     processes.start("plant", "plant", domain, "-p", "real_time_factor:=1.0",
-                    "-p", f"reference_topic:={contract.MEASURED_PREFIX}{contract.JOINT_REFERENCE}", *model)
+                    "-p", f"reference_topic:={contract.MEASURED_PREFIX}{contract.JOINT_REFERENCE}",
+                    "-p", f"pace_clock_topic:={contract.MEASURED_PREFIX}{contract.CLOCK}", *model)
     h.wait_for(lambda: col.count_publishers(contract.JOINT_STATES) >= 1, what="the plant", on_fail=processes.logs)
     with no_gc_pauses():
         processes.start("player", "player", domain, "-p", f"bag_path:={bag}", "-p", f"topic_prefix:={contract.MEASURED_PREFIX}",
