@@ -23,6 +23,8 @@ springs (ours: constant forces). What holds, and is asserted here:
   down 80 % (measured 97-98 %);
 * held balls with an extra payload of 0.5 kg (a bag): both named, clearance first, each within 20 % (measured
   0.0995 mm, 1497 N, +0.499 kg), the torques down 80 % (measured 81-89 %), "explained".
+* held balls of 0.15 mm by 800 N springs: gap and preload within 2 % (measured 0.1494 mm, 807 N: polished from the
+  fit's 0.1485 mm, 821 N), the torques down 75 % (measured 80-93 %).
 
 Noted, not asserted: the noise floors the residual engine estimates on these recordings are the impacts' own
 high-frequency content aliased at 1 kHz, not the sensor's 0.2 N m: 230-260 N m rattling, 3.6-4.7 N m held.
@@ -173,3 +175,21 @@ def test_held_balls_beside_a_payload_error_are_both_found(tmp_path, cfg, engine)
     assert p["payload_mass"]["mass_error_kg"] == pytest.approx(effects.payload_error_kg, rel=0.2)
     for ch in TORQUES:
         assert d.residual_rms_final[ch] < 0.2 * d.residual_rms_before[ch], ch
+
+
+@pytest.mark.slow
+def test_held_balls_of_a_larger_gap_and_a_softer_preload_are_polished_into_their_valley(tmp_path, cfg, engine):
+    """0.15 mm held by 800 N springs (a viscous friction of 0.2 N m s beside them: ~2 N m, below what the held balls'
+    fit leaves, not asserted). The grid and its step ended at 0.1485 mm and 821 N (2.6 % off, outside the preload's
+    +-1 % valley), the torque residual RMS 154 / 74 / 138 -> 29 / 31 / 21 N m; Gauss-Newton steps from the fit with
+    fresh differences (``search.polish_held``) give 0.1494 mm and 807 N, 15 / 15 / 10 N m (measured 2026-12-22)."""
+    effects = Effects(clearance_m=1.5e-4, preload_N=800.0, viscous_N_m_s=0.2)
+    m = record(engine(effects), Motion(), effects, seed=401)
+    d = diagnose(load_measurement(write_bag(tmp_path / "held_wide", m)), config_with(),
+                 candidates=["clearance", "friction", "payload_mass", "motor_viscous_friction"])
+    assert d.ranking[0].name == "clearance" and "clearance" in d.selected
+    fit = d.selected_parameters["clearance"]
+    assert fit["clearance_m"] == pytest.approx(effects.clearance_m, rel=0.02)
+    assert fit["preload_N"] == pytest.approx(effects.preload_N, rel=0.02)
+    for ch in TORQUES:
+        assert d.residual_rms_final[ch] < 0.25 * d.residual_rms_before[ch], ch

@@ -16,7 +16,7 @@ from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
 from delta_twin.twin.diagnose.fit import Candidate, fitted_std
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
-from delta_twin.twin.diagnose.search import linearised_pass, rank, select, try_stated_forms
+from delta_twin.twin.diagnose.search import linearised_pass, polish_held, rank, select, try_stated_forms
 from delta_twin.twin.diagnose.verdict import (correlations, describe, deviation_levels, floor_scales, judge,
                                               judged_blocks)
 
@@ -156,6 +156,7 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     cands = linearised_pass(names, library, cfg, runner, obj, y0, notes)
     bic0 = obj.bic(r_base, 0)
     cands = rank(cands, runner, obj, bic0, refine_runs, rms_of)
+    cands = sorted([polish_held(cands[0], library, runner, obj, y0, rms_of)] + cands[1:], key=lambda c: c.criterion)
     cands = try_stated_forms(cands, library, runner, obj, y0, refine_runs, rms_of, notes)
     sel = select(cands, runner, obj, base, y0, max_effects, refine_runs, rms_of, notes)
 

@@ -409,13 +409,14 @@ def _line_search(f, a: float, b: float, x: float, fx: float, k: int) -> float:
     return best if seen and seen[best] < fx else x
 
 
-def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray, nuisance: np.ndarray | None = None) -> None:
+def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray, nuisance: np.ndarray | None = None,
+              grid: bool = True) -> None:
     """Run at theta0 and the sensitivities: the secant to the nominal run if possible, else forward differences.
 
-    A declared grid (``grid_start``) first moves theta0 to its best value."""
+    A declared grid (``grid_start``) first moves theta0 to its best value (``grid`` false: not run, theta0 kept)."""
     sim = dict(c.spec.simulation)
     grid_runs = 0
-    if c.spec.grid:
+    if c.spec.grid and grid:
         grid_start(c, runner, obj, y0, nuisance)
         grid_runs = c.runs
     runs0 = runner.runs
@@ -459,7 +460,9 @@ def linearise(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray, nuis
 def is_held(c: Candidate, u: np.ndarray) -> bool:
     """Whether a chaotic candidate at scaled values u sits off its grid's bound (clearance: balls held on their walls
     by a preload, not rattling): smooth and repeatable there."""
-    return c.spec.chaotic and any(n in c.spec.grid and u[k] * c.scale[k] > 0 for k, n in enumerate(c.fitted))
+    # off the bound by more than the 1e-12 a grid's bottom at 0 is pinned to (linearise): rattling is not held
+    return c.spec.chaotic and any(n in c.spec.grid and u[k] * c.scale[k] > 0 and u[k] - c.bounds[0][k] > 1e-9
+                                  for k, n in enumerate(c.fitted))
 
 
 def start_beats(c: Candidate, obj: Objective, residual: np.ndarray) -> bool:

@@ -45,8 +45,9 @@ import numpy as np
 from delta_twin.core.errors import ConfigError, DeltaTwinError
 from delta_twin.effects import FitSpec
 from delta_twin.twin.compare import ModelSamples
-from delta_twin.twin.diagnose.fit import (Candidate, bounds, effects_of, linear_step, linearise, lowpassed_columns,
-                                          parameter_std, refine, screened_out, split_theta, start_parameters, verify)
+from delta_twin.twin.diagnose.fit import (Candidate, bounds, effects_of, fitted_std, is_held, linear_step, linearise,
+                                          lowpassed_columns, parameter_std, refine, screened_out, split_theta,
+                                          start_parameters, verify)
 from delta_twin.twin.diagnose.objective import Objective
 from delta_twin.twin.diagnose.runner import Runner, merge_simulation
 from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, harmed_blocks, significant
@@ -58,6 +59,10 @@ VERIFY_MARGIN = 50.0
 #: low-passed difference from the selected run, per channel, is the realisation spread (two runs: ~1 s with
 #: clearance on the compiled analysis)
 REALISATION_RTOL_STEPS = (0.01, 0.02)
+#: CHOSEN: at most this many Gauss-Newton steps from the fit of held balls (``polish_held``: four runs each, ~2 s
+#: here). Measured 2026-12-22 on the engine's held balls 0.15 mm / 800 N (with a viscous friction of 0.2 N m s beside):
+#: the grid and its step ended at 0.1485 mm and 821 N, the torques 154 / 74 / 138 -> 29 / 31 / 21 N m RMS
+HELD_POLISH_PASSES = 2
 #: CHOSEN: at most this many Gauss-Newton steps (fresh sensitivities each) of a second form fitted again on its
 #: full analysis (``polish_stated_form``), stopping when one lowers the criterion by less than MIN_BIC_DROP. On
 #: the independent engine's beams 30 % softer (tests/integration/test_independent_engine_beams.py) the criterion
@@ -172,6 +177,34 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
             c.std = parameter_std(c.J, c.residual, c.scale)
     cands.sort(key=lambda c: c.criterion)
     return cands
+
+
+def polish_held(c: Candidate, library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
+                rms_of: Callable[[np.ndarray], dict]) -> Candidate:
+    """Held balls (a chaotic candidate fitted off its grid's bound: smooth, in a valley +-1 % wide in the preload):
+    Gauss-Newton steps from the fit with fresh differences (``linearise`` at the fitted values, no grid), at most
+    HELD_POLISH_PASSES, each kept while it lowers the criterion by MIN_BIC_DROP; the better candidate returned."""
+    for _ in range(HELD_POLISH_PASSES):
+        if c.predicted or not is_held(c, c.theta) or at_noise_floor(obj, c.residual):
+            return c
+        c2 = candidate_at(c.name, library[c.name], c.spec, c.parameters(), c.fitted)
+        try:
+            linearise(c2, runner, obj, y0, grid=False)
+            target = obj.lowpass(obj.data - y0 - c2.offset)
+            c2.theta = linear_step(target, lowpassed_columns(obj, c2.J), c2.theta0, c2.bounds)
+            verify(c2, runner, obj)
+        except DeltaTwinError:
+            return c
+        c2.runs += c.runs
+        if not c2.criterion < c.criterion - MIN_BIC_DROP:
+            c.runs = c2.runs
+            return c
+        c2.std = fitted_std(obj, c2.J, c2.residual, c2.scale, True)
+        c2.rms_after = rms_of(c2.residual)
+        c2.note = (c.note + "; " if c.note else "") + (f"a Gauss-Newton step from the fit (held balls): criterion "
+                                                       f"{c.criterion:.1f} -> {c2.criterion:.1f}")
+        c = c2
+    return c
 
 
 def gauss_newton_step(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
