@@ -105,6 +105,7 @@ class Effects:
     encoder_offset_rad: tuple = (0.0, 0.0, 0.0)
     encoder_gain: tuple = (0.0, 0.0, 0.0)  # measured / true angle - 1 per encoder (its rate read alike)
     torque_gain: tuple = (1.0, 1.0, 1.0)   # measured / true driving torque per drive (in no library of ours)
+    torque_delay_s: float = 0.0            # the drives report their torque this late [s] (in no library of ours)
     rod_elements: int = 0                  # ANCF cable elements per rod (0: rigid rods)
     rod_stiffness_scale: float = 1.0       # E of the elastic rods / the robot's E (bending and stretching)
     rod_axial_scale: float = 1.0           # EA / (E A) of the elastic rods: > 1 stiffens the stretching alone (a probe)
@@ -645,7 +646,10 @@ def record(run: EngineRun, motion: Motion, effects: Effects = Effects(), *, seed
     scale = 1.0 + np.asarray(effects.encoder_gain)
     q = np.round((run.q[ij] * scale + np.asarray(effects.encoder_offset_rad)) / quantum) * quantum
     dq = run.dq[ij] * scale + rng.normal(0.0, RATE_NOISE_RAD_S, (len(ij), 3))
-    tau = run.tau[ij] * np.asarray(effects.torque_gain) + rng.normal(0.0, TORQUE_NOISE_N_M, (len(ij), 3))
+    tau_true = run.tau[ij]
+    if effects.torque_delay_s:              # what the drive reports at t is its torque at t - delay
+        tau_true = np.column_stack([np.interp(t_j - effects.torque_delay_s, run.t, run.tau[:, k]) for k in range(3)])
+    tau = tau_true * np.asarray(effects.torque_gain) + rng.normal(0.0, TORQUE_NOISE_N_M, (len(ij), 3))
     ee = {"r_P": (t_e, run.p[ie] + rng.normal(0.0, TRACKER_NOISE_M, (len(ie), 3))),
           "v_P": (t_e, run.v[ie] + rng.normal(0.0, VELOCITY_NOISE_M_S, (len(ie), 3))),
           "a_P": (t_e, run.a[ie] + rng.normal(0.0, ACCELERATION_NOISE_M_S2, (len(ie), 3)))}

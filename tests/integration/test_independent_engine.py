@@ -72,6 +72,9 @@ CASES = {
     # in no library of ours: drive B reports 0.4 % more torque than it gives (its torque constant is off)
     "torque_gain_B": (Effects(torque_gain=(1.0, 1.004, 1.0)), Motion(), 110, 0.0, None),
     "torque_gain_A": (Effects(torque_gain=(0.992, 1.0, 1.0)), OTHER_MOTION, 117, 0.0, None),
+    # in no library either: every drive reports its torque 1 ms late (a viscous friction of 0.38 N m s took part of
+    # it, every torque left at 7-20 x its floor, until 2026-12-22: a selection that explains no channel is dropped)
+    "torque_delay": (Effects(torque_delay_s=1e-3), Motion(), 120, 0.0, None),
 }
 
 
@@ -185,17 +188,20 @@ def test_diagnose_names_the_hidden_effects_of_the_independent_engine(cfg, record
 
 @pytest.mark.slow
 @pytest.mark.parametrize("form", ["bag", "csv"])
-@pytest.mark.parametrize("name, channel", [("torque_gain_B", "TB"), ("torque_gain_A", "TA")])
+@pytest.mark.parametrize("name, channel", [("torque_gain_B", "TB"), ("torque_gain_A", "TA"),
+                                           ("torque_delay", ("TA", "TB", "TC"))])
 def test_an_effect_in_no_library_is_unexplained_naming_its_channel(cfg, recordings, form, name, channel):
-    """A torque-constant error on one drive (B 0.4 % high; A 0.8 % low, on the other motion): nothing of the
-    library explains it; nothing is selected and the verdict names that drive's torque. (On A a payload error of
-    -56 g halved TA's residual by raising TB's from its floor to 4.2 x it: not selected, verdict.HARM_RATIO.)"""
+    """A torque-constant error on one drive (B 0.4 % high; A 0.8 % low, on the other motion), or every drive's torque
+    reported 1 ms late: nothing of the library explains it; nothing is selected and the verdict names those torques.
+    (On A a payload error of -56 g halved TA's residual by raising TB's from its floor to 4.2 x it: not selected,
+    verdict.HARM_RATIO. The delay took a viscous friction of 0.38 N m s that explained no channel: dropped.)"""
     d = diagnose(load_measurement(recordings(name)[form]), cfg, candidates=CANDIDATES, run_cache=RUNS)
     assert d.verdict == "unexplained"
     assert d.selected == [], (d.selected, d.notes)
     unexplained = [k for k, v in d.standing_out.items() if not v["explained"]]
-    assert unexplained == [channel], d.standing_out
-    assert d.standing_out[channel]["ratio_before"] > 3
+    channels = [channel] if isinstance(channel, str) else list(channel)
+    assert unexplained == channels, d.standing_out
+    assert all(d.standing_out[ch]["ratio_before"] > 3 for ch in channels)
 
 
 @pytest.mark.slow

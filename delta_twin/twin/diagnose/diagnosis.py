@@ -16,7 +16,7 @@ from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
 from delta_twin.twin.diagnose.fit import Candidate, fitted_std
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
-from delta_twin.twin.diagnose.search import linearised_pass, polish_held, rank, select, try_stated_forms
+from delta_twin.twin.diagnose.search import Selection, linearised_pass, polish_held, rank, select, try_stated_forms
 from delta_twin.twin.diagnose.verdict import (correlations, describe, deviation_levels, floor_scales, judge,
                                               judged_blocks)
 
@@ -160,24 +160,37 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     cands = try_stated_forms(cands, library, runner, obj, y0, refine_runs, rms_of, notes)
     sel = select(cands, runner, obj, base, y0, max_effects, refine_runs, rms_of, notes)
 
-    chaotic = any(c.spec.chaotic for c in sel.selected)
+    def judged(sel):
+        chaotic = any(c.spec.chaotic for c in sel.selected)
+        ladder_lp = [(label, obj.lowpass_ratio(r)) for (label, _), r in zip(sel.ladder, sel.ladder_residuals)]
+        levels = deviation_levels(obj, y0, obj.data - sel.residual)
+        # an impact effect whose final run has no impacts (every ball on its wall throughout: held by a preload)
+        held = chaotic and sel.model.info.get("joints_unloaded_fraction") == 0.0
+        floors = obj.block_floors(sel.residual)
+        scales = floor_scales(floors)
+        verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
+        standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
+        return chaotic, ladder_lp, levels, held, floors, scales, verdict, standing
+
     lp_noise = obj.lowpass_noise()
-    ladder_lp = [(label, obj.lowpass_ratio(r)) for (label, _), r in zip(sel.ladder, sel.ladder_residuals)]
-    levels = deviation_levels(obj, y0, obj.data - sel.residual)
-    # an impact effect whose final run has no impacts (every ball on its wall throughout: held by a preload)
-    held = chaotic and sel.model.info.get("joints_unloaded_fraction") == 0.0
+    chaotic, ladder_lp, levels, held, floors, scales, verdict, standing = judged(sel)
+    if sel.selected and verdict == "unexplained" and standing and not any(b["explained"] for b in standing.values()):
+        # a selection that explains none of the channels that stood out is fitted to the shadow of another cause (a
+        # torque delay of 1 ms took a viscous friction of 0.38 N m s, every torque still 7-20 x its floor)
+        names = ", ".join(c.name for c in sel.selected)
+        notes.append(f"{names}: not selected: with {'it' if len(sel.selected) == 1 else 'them'} no channel that "
+                     f"stood out is explained ({', '.join(standing)} stay above their floors): the cause is likelier "
+                     "an effect of another kind, in no library")
+        sel = Selection([], [], r_base, base, sel.ladder[:1], sel.ladder_residuals[:1])
+        chaotic, ladder_lp, levels, held, floors, scales, verdict, standing = judged(sel)
     if held:
         notes.append("the selected model's balls never leave their socket walls (held): its deviation is smooth "
                      "and is judged as it is, not by the level of impacts")
-    floors = obj.block_floors(sel.residual)
-    scales = floor_scales(floors)
     floor_final = final_floors(obj, floors)
     lowered = {k: g for k, g in scales.items() if g < 1.0}
     if sel.selected and lowered:
         notes.append("noise floors from the final model's residual, where the nominal model's held the effect's own "
                      "high-frequency content: " + ", ".join(f"{k} {g:.2g} x the nominal floor" for k, g in lowered.items()))
-    verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
-    standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
     for key, b in standing.items():
         b.update(describe(obj, sel.residual, key, measurement.command))
     if verdict == "unexplained":

@@ -26,7 +26,10 @@ their walls (held by a preload: ``held``): there the deviation is smooth and rep
 must fall as for any effect, and a level matched by a fit on the wrong ridge explains nothing (our 0.08 mm /
 1.4 kN fitted as 0.12 mm / 2.2 kN, torques 17-32 % down, was "explained" by the level rule until 2026-12-21). Otherwise "unexplained", with what
 the remaining residual correlates with: joint position, velocity, acceleration, velocity sign,
-one arm, a dominant frequency.
+one arm, a dominant frequency. A selection under which no channel that stood out is explained is dropped before the
+verdict (``diagnosis.diagnose``): it was fitted to the shadow of a cause in no library (a torque delay of 1 ms took a
+viscous friction of 0.38 N m s, every torque left at 7-20 x its floor); the verdict is then "unexplained" with
+nothing selected.
 """
 from __future__ import annotations
 
