@@ -284,3 +284,18 @@ def test_a_floor_that_held_the_effects_own_vibration_is_re_estimated_from_the_fi
     assert TORQUES[0] not in as_before                        # within the vibration's floor: never stood out
     assert now[TORQUES[0]]["explained"] is False
     assert now[TORQUES[0]]["ratio_after"] == pytest.approx(np.sqrt(9 * 16 + 1), rel=0.2)
+
+
+def test_a_fit_the_model_refuses_is_not_selected_and_the_diagnosis_goes_on(tmp_path):
+    """A drive whose torque reading is 1e10 N m off (a CSV without its command; a broken sensor, a unit gone wrong):
+    the payload's linear step went to its bound, -100 kg, which leaves no payload, and the diagnosis ended in a
+    ConfigError traceback until 2026-12-22. The candidate is now marked as not runnable, never selected, and the
+    verdict names the channel."""
+    synth = make_measurement(config_with(), seed=11)
+    synth.tau[:, 2] += 1e10 + 10.0 * synth.t_joints
+    d = diagnose(load_measurement(write_csv(tmp_path / "runaway.csv", synth)), config_with(), candidates=RIGID)
+    assert d.verdict == "unexplained" and d.selected == []
+    assert [k for k, v in d.standing_out.items() if not v["explained"]] == ["TC"]
+    refused = [c for c in d.ranking if c.unrunnable]
+    assert refused and all(c.name not in d.selected for c in refused)
+    assert any("could not be run" in n for n in d.notes), d.notes

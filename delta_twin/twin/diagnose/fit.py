@@ -106,6 +106,7 @@ class Candidate:
     residual: np.ndarray | None = None  # weighted, after (alone on the nominal model)
     criterion: float = math.inf
     rms_after: dict = field(default_factory=dict)
+    unrunnable: str = ""               # why its fitted values could not be run (then never selected)
     run_s: float = 0.0
     run_evaluations: int = 0           # of the equations of motion, in the costliest of its start/sensitivity runs
     runs: int = 0

@@ -37,6 +37,7 @@ alone, in two recordings of four: power 16 and 25 removed against spreads of 33 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Sequence
 
@@ -47,7 +48,7 @@ from delta_twin.effects import FitSpec
 from delta_twin.twin.compare import ModelSamples
 from delta_twin.twin.diagnose.fit import (Candidate, bounds, effects_of, fitted_std, is_held, linear_step, linearise,
                                           lowpassed_columns, parameter_std, refine, screened_out, split_theta,
-                                          start_parameters, verify)
+                                          start_parameters, values_text, verify)
 from delta_twin.twin.diagnose.objective import Objective
 from delta_twin.twin.diagnose.runner import Runner, merge_simulation
 from delta_twin.twin.diagnose.verdict import MIN_BIC_DROP, at_noise_floor, excess_fraction, harmed_blocks, significant
@@ -160,16 +161,17 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
         elif worth and negligible(c, c.theta):
             c.note = "fitted below its smallest size worth reporting: not verified, not selectable"
         elif worth:
-            verify(c, runner, obj)
+            verify_or_mark(c, runner, obj)
         else:
             c.note = "criterion and residual after from the linearisation (prediction not competitive)"
         c.rms_after = rms_of(c.residual)
     cands.sort(key=lambda c: c.criterion)
     best = cands[0].criterion
     for c in cands:
-        if c.criterion <= best + MIN_BIC_DROP and not negligible(c, c.theta) and not c.screened:
-            if c.predicted:
-                verify(c, runner, obj)
+        if (c.criterion <= best + MIN_BIC_DROP and math.isfinite(c.criterion) and not negligible(c, c.theta)
+                and not c.screened and not c.unrunnable):
+            if c.predicted and not verify_or_mark(c, runner, obj):
+                continue
             refine([c], runner, obj, refine_runs)
             c.rms_after = rms_of(c.residual)
     for c in cands:
@@ -177,6 +179,20 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
             c.std = parameter_std(c.J, c.residual, c.scale)
     cands.sort(key=lambda c: c.criterion)
     return cands
+
+
+def verify_or_mark(c: Candidate, runner: Runner, obj: Objective) -> bool:
+    """``verify``; where the model refuses its fitted values or its run fails (a payload error fitted to -100 kg
+    leaves no payload), the candidate keeps its prediction, is marked ``unrunnable`` (never selected) and its
+    criterion is infinite. Returns whether it ran."""
+    try:
+        verify(c, runner, obj)
+        return True
+    except DeltaTwinError as exc:
+        c.unrunnable = str(exc)
+        c.note = f"its fitted values ({values_text(c, c.theta)}) could not be run: {exc}; not selectable"
+        c.criterion = math.inf
+        return False
 
 
 def polish_held(c: Candidate, library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
@@ -403,6 +419,9 @@ def select(cands: list[Candidate], runner: Runner, obj: Objective, base: ModelSa
     pool = []
     for c in cands:                 # statistically strong but physically nothing: named, never selected
         if c.screened:
+            continue
+        if c.unrunnable:
+            notes.append(f"{c.name}: not selected, {c.note}")
             continue
         if c.criterion < current_bic - MIN_BIC_DROP and negligible(c, c.theta):
             c.note = (c.note + "; " if c.note else "") + "negligible: " + _sizes(c, c.theta)
