@@ -212,7 +212,8 @@ def test_plant_paced_by_a_clock_follows_it_and_goes_on_when_it_stops(harness_fac
     """``pace_clock_topic``: no tick before the clock has reached its stamp; ticks up to where the clock stopped,
     then, once it has been still for ``pace_clock_quiet_s``, the rest as computed (with a warning)."""
     h = harness_factory(43)
-    plant = h.add(PlantNode(**h.kw(pace_clock_topic="/robot/clock", pace_clock_quiet_s=0.3)))
+    # a quiet time far above what 100 ticks take to go out on a slow machine (0.3 s was not, in a CI run)
+    plant = h.add(PlantNode(**h.kw(pace_clock_topic="/robot/clock", pace_clock_quiet_s=2.0)))
     col = h.add(Collector([contract.JOINT_STATES], **h.kw()))
     pub_node = h.add(rclpy.create_node("clocked_commander", context=h.context))
     pub = pub_node.create_publisher(JointTrajectory, contract.JOINT_REFERENCE, LATCHED_QOS)
@@ -227,12 +228,12 @@ def test_plant_paced_by_a_clock_follows_it_and_goes_on_when_it_stops(harness_fac
     sent = time.monotonic()
     pub.publish(command)
     h.wait_for(lambda: col.count(contract.JOINT_STATES) >= n // 2, what="ticks up to the clock")
-    time.sleep(0.1)                             # within the quiet time: nothing beyond the clock goes out
+    time.sleep(0.2)                             # within the quiet time: nothing beyond the clock goes out
     stamps = [stamp_ns(m.header.stamp) for m in list(col.msgs[contract.JOINT_STATES])]
     assert max(stamps) <= half_ns and len(stamps) == n // 2 + 1, (len(stamps), max(stamps))
     h.wait_for(lambda: col.count(contract.JOINT_STATES) == n, what="the rest, once the clock was still")
-    assert time.monotonic() - sent >= 0.3
-    assert plant.runs_published == 1
+    assert time.monotonic() - sent >= 2.0
+    h.wait_for(lambda: plant.runs_published == 1, what="the run counted (after its last tick)")
 
 
 def test_trajectory_stream(harness_factory):
