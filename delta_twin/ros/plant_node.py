@@ -219,7 +219,7 @@ class PlantNode(Node):
         self._follow_wake, self._follow_stop = threading.Event(), threading.Event()
         self._angles = contract.relative(angles) if angles else ""
         self._follow_thread = None
-        self.pace_clock_topic_set = bool(pace_clock)
+        self.pace_clock_topic = pace_clock
         self._pace_clock = threading.Condition()
         self._pace_clock_seen: list[tuple[int, float]] = []     # (clock [ns], wall arrival), increasing clock
         self._pace_clock_last_wall = float("-inf")
@@ -522,7 +522,7 @@ class PlantNode(Node):
         log.info(f"simulating and publishing {len(command.t)} samples over {command.duration_s:.3f} s")
         wall0 = time.perf_counter()
         rtf = self.real_time_factor
-        ticks = TickPublisher(0.0 if (rtf > 0 or self.pace_clock_topic_set) else self.publish_rate_hz, stop,
+        ticks = TickPublisher(0.0 if (rtf > 0 or self.pace_clock_topic) else self.publish_rate_hz, stop,
                               self.context.ok)
         samples = []
         lags = []
@@ -530,7 +530,7 @@ class PlantNode(Node):
         self.first_sample_lag_s = float("nan")
         kin = DeltaKinematics(cfg.robot)
         t_first = None
-        by_clock = self.pace_clock_topic_set
+        by_clock = bool(self.pace_clock_topic)
         clock_quiet = False
         try:
             for t, row in rows:
@@ -543,7 +543,7 @@ class PlantNode(Node):
                         return
                     if due is None and not clock_quiet:
                         clock_quiet = True
-                        log.warning(f"{self.get_parameter('pace_clock_topic').value} still for "
+                        log.warning(f"{self.pace_clock_topic} still for "
                                     f"{self.pace_clock_quiet_s:g} s before stamp {stamp_int} ns: the rest of the run "
                                     "goes out as computed")
                 else:
@@ -570,7 +570,7 @@ class PlantNode(Node):
             return
         self.last_result = result(samples, time.perf_counter() - wall0)
         self.runs_published += 1
-        how = f"paced by {self.get_parameter('pace_clock_topic').value}" if by_clock else f"real time x{rtf:g}"
+        how = f"paced by {self.pace_clock_topic}" if by_clock else f"real time x{rtf:g}"
         pace = (f"; {how}: first sample {1e3 * self.first_sample_lag_s:.1f} ms after the command, "
                 f"largest tick lag {1e3 * max(lags):.1f} ms") if (rtf > 0 or by_clock) and lags else ""
         log.info(f"simulated ({self.last_compute}) and published {len(samples)} ticks of '{cfg.scenario_name}' on "

@@ -205,10 +205,7 @@ def polish_held(c: Candidate, library: Mapping, runner: Runner, obj: Objective, 
             return c
         c2 = candidate_at(c.name, library[c.name], c.spec, c.parameters(), c.fitted)
         try:
-            linearise(c2, runner, obj, y0, grid=False)
-            target = obj.lowpass(obj.data - y0 - c2.offset)
-            c2.theta = linear_step(target, lowpassed_columns(obj, c2.J), c2.theta0, c2.bounds)
-            verify(c2, runner, obj)
+            gauss_newton_step(c2, runner, obj, y0, grid=False)
         except DeltaTwinError:
             return c
         c2.runs += c.runs
@@ -223,10 +220,14 @@ def polish_held(c: Candidate, library: Mapping, runner: Runner, obj: Objective, 
     return c
 
 
-def gauss_newton_step(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray) -> None:
-    """From c's start: its sensitivities (``linearise``), the bounded linear step, one run there (``verify``)."""
-    linearise(c, runner, obj, y0)
-    c.theta = linear_step(obj.data - y0 - c.offset, c.J, c.theta0, c.bounds)
+def gauss_newton_step(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray, grid: bool = True) -> None:
+    """From c's start: its sensitivities (``linearise``; ``grid`` false: its grid not run), the bounded linear step
+    (on the low-passed residual for a chaotic effect, as it is fitted), one run there (``verify``)."""
+    linearise(c, runner, obj, y0, grid=grid)
+    target, J = obj.data - y0 - c.offset, c.J
+    if c.spec.chaotic:
+        target, J = obj.lowpass(target), lowpassed_columns(obj, J)
+    c.theta = linear_step(target, J, c.theta0, c.bounds)
     verify(c, runner, obj)
 
 
