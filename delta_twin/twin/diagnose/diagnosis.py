@@ -17,8 +17,8 @@ from delta_twin.twin.diagnose.fit import Candidate, fitted_std
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
 from delta_twin.twin.diagnose.search import Selection, linearised_pass, polish_held, rank, select, try_stated_forms
-from delta_twin.twin.diagnose.verdict import (correlations, describe, deviation_levels, floor_scales, judge,
-                                              judged_blocks)
+from delta_twin.twin.diagnose.verdict import (correlations, describe, deviation_levels, floor_scales, judged_blocks,
+                                              verdict_of)
 
 
 @dataclass
@@ -168,9 +168,8 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
         held = chaotic and sel.model.info.get("joints_unloaded_fraction") == 0.0
         floors = obj.block_floors(sel.residual)
         scales = floor_scales(floors)
-        verdict = judge(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
         standing = judged_blocks(obj, r_base, sel.residual, sel.selected, chaotic, lp_noise, levels, held, scales)
-        return chaotic, ladder_lp, levels, held, floors, scales, verdict, standing
+        return chaotic, ladder_lp, levels, held, floors, scales, verdict_of(standing, sel.selected), standing
 
     lp_noise = obj.lowpass_noise()
     chaotic, ladder_lp, levels, held, floors, scales, verdict, standing = judged(sel)

@@ -221,18 +221,21 @@ def lowpassed_columns(obj: Objective, J: np.ndarray) -> np.ndarray:
     return np.column_stack([obj.lowpass(J[:, j]) for j in range(J.shape[1])])
 
 
-def without_nuisance(N: np.ndarray | None, *xs: np.ndarray) -> list[np.ndarray]:
-    """Each of xs (vectors or matrices over the residual's samples) less its least-squares fit by the columns of N
-    (None or no columns: as they are). A chaotic effect's coarse grid is scored so (``grid_start``) with N the
-    smooth candidates' sensitivities: what a payload in the robot adds to the residual then does not pull the gap
-    and the preload along (held balls 0.1 mm / 1.5 kN with +0.5 kg: 0.067 mm / 808 N, nothing
-    selected, until 2026-12-22)."""
+def nuisance_basis(N: np.ndarray | None) -> np.ndarray | None:
+    """An orthonormal basis of the columns of N (None, or no columns: None), for ``without_nuisance``."""
     if N is None or N.shape[1] == 0:
-        return list(xs)
+        return None
     Q, R = np.linalg.qr(N)
     keep = np.abs(np.diag(R)) > 1e-10 * max(float(np.max(np.abs(np.diag(R)))), 1e-300)
-    Q = Q[:, keep]
-    return [x - Q @ (Q.T @ x) for x in xs]
+    return Q[:, keep]
+
+
+def without_nuisance(Q: np.ndarray | None, x: np.ndarray) -> np.ndarray:
+    """x (over the residual's samples) less its least-squares fit by the columns of the basis Q (``nuisance_basis``;
+    None: as it is). A chaotic effect's coarse grid is scored so (``grid_start``) with Q from the smooth candidates'
+    sensitivities: what a payload in the robot adds to the residual then does not pull the gap and the preload along
+    (held balls 0.1 mm / 1.5 kN with +0.5 kg: 0.067 mm / 808 N, nothing selected, until 2026-12-22)."""
+    return x if Q is None else x - Q @ (Q.T @ x)
 
 
 def split_theta(u: np.ndarray, group: Sequence[Candidate]) -> list[np.ndarray]:
@@ -298,16 +301,11 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
     does not move the coarse grid's best. Not at the fine grid's cut-off: there the preload's valley is +-1 % wide, and
     projected (our 0.12 mm / 700 N with the payload's column: 0.119 mm / 684 N, 95 N m left on TA) it was missed."""
     r_base = None if y0 is None else obj.data - y0
-    projected: dict = {}
-
-    def off_nuisance(hz, *xs):
-        if nuisance is None or not c.spec.chaotic or hz != GRID_LOWPASS_HZ:
-            return list(xs)
-        if hz not in projected:
-            projected[hz] = np.column_stack([obj.lowpass(nuisance[:, i], hz) for i in range(nuisance.shape[1])])
-        return without_nuisance(projected[hz], *xs)
     if not _grid_worthwhile(c, obj, r_base):
         return
+    # the nuisance columns low-passed as the coarse grid's residuals are, as one basis (None: nothing taken off)
+    basis = (None if nuisance is None or not c.spec.chaotic else nuisance_basis(
+        np.column_stack([obj.lowpass(nuisance[:, i], GRID_LOWPASS_HZ) for i in range(nuisance.shape[1])])))
     sim = dict(c.spec.simulation)
     sizes = [i for i, n in enumerate(c.fitted) if n in c.spec.null and n not in c.spec.grid]
     k_size = sizes[0] if sizes and r_base is not None else None
@@ -330,9 +328,9 @@ def grid_start(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarray | No
             if c.spec.chaotic:          # the low-passed residual, at the cut-off asked for
                 r = obj.lowpass(r, hz)
                 base = None if r_base is None else obj.lowpass(r_base, hz)
-                r, = off_nuisance(hz, r)
-                if base is not None:
-                    base, = off_nuisance(hz, base)
+                if hz == GRID_LOWPASS_HZ:
+                    r = without_nuisance(basis, r)
+                    base = None if base is None else without_nuisance(basis, base)
             gain = 1.0
             if k_size is not None and profile:
                 dev = base - r                           # the run's deviation from the nominal model

@@ -168,8 +168,8 @@ def rank(cands: list[Candidate], runner: Runner, obj: Objective, bic0: float, re
     cands.sort(key=lambda c: c.criterion)
     best = cands[0].criterion
     for c in cands:
-        if (c.criterion <= best + MIN_BIC_DROP and math.isfinite(c.criterion) and not negligible(c, c.theta)
-                and not c.screened and not c.unrunnable):
+        if (c.criterion <= best + MIN_BIC_DROP and not negligible(c, c.theta) and not c.screened
+                and not c.unrunnable):
             if c.predicted and not verify_or_mark(c, runner, obj):
                 continue
             refine([c], runner, obj, refine_runs)

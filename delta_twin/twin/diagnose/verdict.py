@@ -159,7 +159,11 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
 def judge(obj: Objective, r_before, r_after, selected, chaotic: bool, lp_noise: dict, levels: dict,
           held: bool = False, scales: dict | None = None) -> str:
     """nominal / explained / unexplained (module docstring); levels: {block: (measured, model)} for chaotic effects."""
-    blocks = judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels, held, scales)
+    return verdict_of(judged_blocks(obj, r_before, r_after, selected, chaotic, lp_noise, levels, held, scales), selected)
+
+
+def verdict_of(blocks: dict, selected) -> str:
+    """nominal / explained / unexplained from ``judged_blocks``' blocks and the selection."""
     if not selected:
         return "nominal" if not blocks else "unexplained"
     return "explained" if all(b["explained"] for b in blocks.values()) else "unexplained"
