@@ -205,12 +205,15 @@ def _forward(q, parent, kind, axis, R0, p0, placed, oR, op, S, Rpre, o, a):
 
 @njit(cache=_CACHE, error_model="numpy")
 def _body_inertias(oR, op, mass, com, inertia, I6, c_w, RI):
-    """Spatial inertia I6 (nv, 6, 6) of each coordinate's body in base about its origin (zero where none: I6
-    must be zero there on entry); centres of mass c_w; RI: a (3, 3) work array."""
+    """Spatial inertia I6 (nv, 6, 6) of each coordinate's body in base about its origin (zero where none);
+    centres of mass c_w; RI: a (3, 3) work array."""
     nv = len(mass)
     for e in range(nv):
         m = mass[e]
-        if m == 0.0:
+        if m == 0.0:        # (the mass matrix left a composite here)
+            for i in range(6):
+                for j in range(6):
+                    I6[e, i, j] = 0.0
             continue
         for i in range(3):
             c_w[e, i] = op[e, i] + oR[e, i, 0] * com[e, 0] + oR[e, i, 1] * com[e, 1] + oR[e, i, 2] * com[e, 2]
@@ -266,7 +269,9 @@ def _accelerations(v, a, S, V, parent, base, A):
 @njit(cache=_CACHE, error_model="numpy")
 def _mass_matrix(S, Ic, parent, armature, M, F):
     """The joint-space mass matrix M (nv, nv) by composite rigid bodies, in base; Ic (nv, 6, 6) holds the
-    bodies' inertias on entry and their composites on return; F: a (6,) work array."""
+    bodies' inertias on entry and their composites on return; F: a (6,) work array. Writes the entries of
+    the tree's ancestor pairs only: the others are zero from M's allocation and stay so (zeroing all of M at
+    every evaluation was a tenth of its cost with 87 coordinates)."""
     nv = len(parent)
     for e in range(nv - 1, -1, -1):
         p = parent[e]
@@ -274,7 +279,6 @@ def _mass_matrix(S, Ic, parent, armature, M, F):
             for i in range(6):
                 for j in range(6):
                     Ic[p, i, j] += Ic[e, i, j]
-    M[:, :] = 0.0
     for e in range(nv):
         for i in range(6):
             r = 0.0
@@ -429,7 +433,6 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
         q[u_v[i]] = y[i]
         v[u_v[i]] = y[nu + i]
     _forward(q, parent, kind, axis, R0, p0, placed, oR, op, S, W33, W3a, W3b)
-    I6[:, :, :] = 0.0
     _body_inertias(oR, op, mass, com, inertia, I6, c_w, W33)
     _velocities(v, S, parent, V)
     # the points the forces act at (balls, sockets, the tool point) and their velocities
@@ -506,10 +509,13 @@ def _evaluate(t, y, tree, forces, ctrl, knots, full, ws):
     for k in range(len(spring_v)):
         iv = spring_v[k]
         tau0[iv] += spring_k[k] * q[iv] + spring_d[k] * v[iv]
-    for i in range(nu):
+    for i in range(nu):         # M_uu on the free tree's ancestor pairs, the only entries its LTDL reads
         rhs[i] = -tau0[u_v[i]]
-        for j in range(nu):
+        M_uu[i, i] = M[u_v[i], u_v[i]]
+        j = u_parent[i]
+        while j >= 0:
             M_uu[i, j] = M[u_v[i], u_v[j]]
+            j = u_parent[j]
     a_u, ok = _ltdl_solve_in_place(M_uu, rhs, u_parent)
     dy[:nu] = y[nu:]
     dy[nu:] = a_u
@@ -650,6 +656,8 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
         last = t_new >= t_bound
         if last:
             sv[5] = 1.0
+        if not (i < n and (t_out[i] < t_new or last or (t_out[i] == t_new and not after))):
+            continue                                   # no stamp in this step (most, at 10 kHz output)
         for m in range(ny):                            # the step's dense output (scipy's RkDenseOutput)
             for j in range(4):
                 acc = 0.0
