@@ -227,7 +227,7 @@ def write_csv(path, m: SyntheticMeasurement, *, t0_abs_s: float | None = None) -
         columns += ["tau_a", "tau_b", "tau_c"]
     if "r_P" in m.ee:
         columns += ["x", "y", "z"]
-    t_all = np.unique(np.concatenate([m.t_joints] + [m.ee["r_P"][0]] * ("r_P" in m.ee)))
+    t_all = np.unique(np.concatenate([m.t_joints] + ([m.ee["r_P"][0]] if "r_P" in m.ee else [])))
     rows = {t: [""] * (len(columns) - 1) for t in t_all}
     for arr, names in ((m.q, ("q_a", "q_b", "q_c")), (m.dq, ("dq_a", "dq_b", "dq_c")),
                        (m.tau, ("tau_a", "tau_b", "tau_c"))):

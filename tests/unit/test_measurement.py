@@ -79,6 +79,18 @@ def test_csv_takes_the_command_from_the_motor_angles(tmp_path, synth, quiet):
     assert any("rest-to-rest quintic" in n for n in m.notes)
 
 
+def test_csv_without_the_tracker_has_joint_columns_only(tmp_path, synth):
+    """The contract allows a recording without a tracker: its CSV has joint columns only (writing it raised a
+    KeyError on the absent r_P until 2026-12-24)."""
+    path = write_csv(tmp_path / "joints_only.csv", drop(synth, "r_P", "v_P", "a_P"), t0_abs_s=1234.5)
+    assert path.read_text().splitlines()[0].split(",") == ["t", "q_a", "q_b", "q_c", "dq_a", "dq_b", "dq_c",
+                                                             "tau_a", "tau_b", "tau_c"]
+    with pytest.warns(MeasurementWarning, match="not compared: r_P, v_P, a_P"):
+        m = load_measurement(path)
+    assert m.missing == ["r_P", "v_P", "a_P"]
+    np.testing.assert_allclose(m.channels["TA"].t, synth.t_joints, atol=1e-9)
+
+
 def test_missing_channels_are_reported_and_warned(tmp_path, synth):
     path = write_bag(tmp_path / "rec", drop(synth, "tau", "v_P", "a_P"))
     with pytest.warns(MeasurementWarning, match="not compared: v_P, a_P, TA, TB, TC"):
