@@ -18,6 +18,8 @@ springs (ours: constant forces). What holds, and is asserted here:
 * diagnose on the engine's rattling recording, from a bag and from a CSV (no command: rebuilt from the angles),
   names clearance, its gap within 20 % (measured 0.118 mm for 0.12 mm, both forms), finds that the balls rattle (preload 0), brings the low-passed tool point down by 80 % on every
   axis (measured 86-93 % from the bag, 88-95 % from the CSV), and reproduces the impact level within 1.5 x;
+* rattling balls of 0.07 mm (a bag): clearance alone, its gap within 20 % (measured 0.0688 mm), "explained" (the
+  impact level compared as the sensor reads it, since 2026-12-24);
 * diagnose on the engine's held-ball recording (a bag) names clearance, its gap and preload within 20 % (measured
   0.1003 mm and 1509 N for 0.1 mm and 1.5 kN), the low-passed tool point down 80 % and the torques' residual RMS
   down 80 % (measured 97-98 %);
@@ -128,6 +130,27 @@ def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, 
         measured, model = d.levels[ch]
         measured_n_m = np.hypot(measured, 1.0) * d.noise_floor[ch]
         assert 1 / 1.5 < model * d.noise_floor[ch] / measured_n_m < 1.5, ch
+
+
+@pytest.mark.slow
+def test_rattling_balls_of_a_smaller_gap_are_believed_at_their_impact_level(tmp_path, cfg, engine):
+    """0.07 mm, no springs (a bag): clearance named alone, its gap within 20 %, the low-passed tool point down 80 %,
+    and "explained". Until 2026-12-24 "unexplained" naming TB: the level rule took the noise floor off the measured
+    deviation, and that floor is the impacts' own aliased content (213 N m on TB), so the robot's impacts read
+    1.13 floors against the model's 1.81; as the sensor reads both (the floor added to the model's level) 1.51
+    against 2.07. Measured (bag, seed 601): 0.0688 mm, r_P low-passed 90-94 % down, the levels 0.84-1.20 x."""
+    effects = Effects(clearance_m=0.7e-4)
+    m = record(engine(effects), Motion(), effects, seed=601)
+    d = diagnose(load_measurement(write_bag(tmp_path / "rattle_small", m)), config_with(),
+                 candidates=["clearance", "friction", "payload_mass"])
+    assert d.ranking[0].name == "clearance" and d.selected == ["clearance"]
+    fit = d.as_json()["ranking"][0]["parameters"]
+    assert fit["clearance_m"] == pytest.approx(effects.clearance_m, rel=0.2)
+    assert fit["preload_N"] < 1.0
+    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
+    for axis in (f"r_P.{a}" for a in AXES):
+        assert after[axis] <= 0.2 * before[axis], axis
+    assert d.verdict == "explained", d.as_json()["standing_out"]
 
 
 @pytest.mark.slow

@@ -20,8 +20,8 @@ within that limit. The floor is the nominal model's residual's, or the final mod
 ``FLOOR_DROP`` (half) of it (``floor_scales``: the nominal floor held the effect's own vibrations). With a
 chaotic effect selected (impacts), the residual low-passed at LOWPASS_HZ is judged so (the
 position offset, slow levels) on the channels whose residual stands out as measured, and on
-channels where impacts dominate, the level of the deviation from the nominal model is: the model's RMS deviation within a factor
-``LEVEL_FACTOR`` (1.5) of the measured one (less its noise). Not where the selected model's balls never leave
+channels where impacts dominate, the level of the deviation from the nominal model is, both as the sensor reads them: the
+model's RMS deviation with the noise floor added within a factor ``LEVEL_FACTOR`` (1.5) of the measured deviation's RMS. Not where the selected model's balls never leave
 their walls (held by a preload: ``held``): there the deviation is smooth and repeatable, the low-passed residual
 must fall as for any effect, and a level matched by a fit on the wrong ridge explains nothing (our 0.08 mm /
 1.4 kN fitted as 0.12 mm / 2.2 kN, torques 17-32 % down, was "explained" by the level rule until 2026-12-21). Otherwise "unexplained", with what
@@ -148,8 +148,13 @@ def judged_blocks(obj: Objective, r_before, r_after, selected, chaotic: bool, lp
         if stood and (lp_a[key] <= (1 - EXPLAINED_FALL) * lp_b[key] or lp_a[key] <= limit * floor):
             explained = True
         elif impacts:                                       # impacts: is their level reproduced?
+            # both as the sensor reads them (the floor added to the model's level, not taken off the measured one):
+            # rattling balls' floor is their impacts' own content aliased at 1 kHz (210-260 N m against the drives'
+            # 0.2 N m), and taking it off the measured level put the independent engine's 0.07 mm gap, fitted as
+            # 0.069 mm, at 1.6 x the robot's impacts on TB (387 against 322 N m RMS as measured: 1.2 x)
             measured, model = levels[key]
-            explained = measured / LEVEL_FACTOR <= model <= measured * LEVEL_FACTOR
+            as_measured = math.hypot(measured, 1.0)
+            explained = as_measured / LEVEL_FACTOR <= math.hypot(model, 1.0) <= as_measured * LEVEL_FACTOR
         else:
             explained = False
         out[key] = {"ratio_before": lp_b[key] / floor, "ratio_after": lp_a[key] / floor, "explained": explained}
