@@ -656,15 +656,16 @@ def _advance(sv, y, f, K, y_old, t_bound, rtol, atol, max_step, budget, after, t
         last = t_new >= t_bound
         if last:
             sv[5] = 1.0
-        if not (i < n and (t_out[i] < t_new or last or (t_out[i] == t_new and not after))):
-            continue                                   # no stamp in this step (most, at 10 kHz output)
-        for m in range(ny):                            # the step's dense output (scipy's RkDenseOutput)
-            for j in range(4):
-                acc = 0.0
-                for k in range(7):
-                    acc += K[k, m] * _P[k, j]
-                Q[m, j] = acc
+        dense = False
         while i < n and (t_out[i] < t_new or last or (t_out[i] == t_new and not after)):
+            if not dense:       # the step's dense output (scipy's RkDenseOutput), where a stamp falls in the step
+                for m in range(ny):
+                    for j in range(4):
+                        acc = 0.0
+                        for k in range(7):
+                            acc += K[k, m] * _P[k, j]
+                        Q[m, j] = acc
+                dense = True
             x = (t_out[i] - t) / h
             x2 = x * x
             for m in range(ny):
