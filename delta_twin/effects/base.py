@@ -237,7 +237,9 @@ class FitSpec:
     and ``fit_try_stated_keep``: the parameters that fast fit gets right, from which that form is fitted again
     on the effect's own analysis where it leaves a channel above its noise, the others from their start;
     ``fit_try_stated_polish_from`` ({name: value}: only where the fast fit puts one of these at or above it,
-    e.g. where the stretch is large enough for the fast analysis' error to matter)).
+    e.g. where the stretch is large enough for the fast analysis' error to matter)) and ``fit_unexplained_hint``
+    (a note, formatted with the fitted parameters, that diagnose adds where the effect is selected and the verdict
+    is "unexplained": what the effect's own model may leave, e.g. its discretisation, and what to change).
     """
 
     parameters: tuple[str, ...]
@@ -260,6 +262,7 @@ class FitSpec:
     try_stated_simulation: Mapping[str, object] = field(default_factory=dict)
     try_stated_keep: tuple[str, ...] = ()
     try_stated_polish_from: Mapping[str, float] = field(default_factory=dict)
+    unexplained_hint: str = ""
 
     def step_of(self, name: str) -> float:
         """The relative forward-difference step of parameter name."""
@@ -293,7 +296,8 @@ class FitSpec:
                    try_stated_simulation=dict(getattr(effect, "fit_try_stated_simulation", None) or {}),
                    try_stated_keep=tuple(getattr(effect, "fit_try_stated_keep", None) or ()),
                    try_stated_polish_from={n: float(v) for n, v in
-                                           (getattr(effect, "fit_try_stated_polish_from", None) or {}).items()})
+                                           (getattr(effect, "fit_try_stated_polish_from", None) or {}).items()},
+                   unexplained_hint=str(getattr(effect, "fit_unexplained_hint", None) or ""))
 
 
 class Effect(abc.ABC):

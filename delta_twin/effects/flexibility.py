@@ -265,6 +265,16 @@ class RodFlexibility(Effect):
     # by < 1e-3 of their size (the method stays the config's: BDF would be faster for stretching rods, 3.7 s
     # against RK45's 6.0 s on S2 at 1 kHz, but would change every integrated group run, rigid rods' too)
     fit_parameters = ("compliance_scale", "damping_ratio", "axial_compliance_scale")
+    # what the rods' discretisation leaves (measured 2026-12-24 on the independent engine's beams, 30 % softer, with
+    # their true stiffnesses): with 4 segments the stretching's modes (245 / 276 / 317 Hz) sit ~4 % below the beams'
+    # (255 / 301 / 334 Hz; 8 segments: 253 / 295 / 329) and the third bending pair 8 % (282 against 307 Hz), which
+    # left a_P's deviation at the motion's start 0.375 m/s^2 RMS off (0.040 with 8 segments) and made the fit take
+    # the stretch 11 % stiff
+    fit_unexplained_hint = ("the rods are {segments:g} rigid elements each (flexibility.segments), whose modes above "
+                            "the second bending pair sit a few per cent low (4 segments: the stretching's near 250 Hz "
+                            "by ~4 %, the third bending pair by ~8 %); what is left at the rods' frequencies may be "
+                            "that: a model with segments: 8 follows them to ~1 %, at some 9 times the cost of an "
+                            "integrated run")
     # the axial compliance is fitted where the model states stretching rods (axial_compliance_scale > 0 in its
     # effects.flexibility, e.g. with enabled: false): off by default, it makes every run an integrated one
     fit_when_stated = ("axial_compliance_scale",)

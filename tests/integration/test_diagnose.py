@@ -194,6 +194,11 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
         assert all(v > 0 for v in spec.significant.values()), name
         assert spec.significant, name
     assert FitSpec.of(builtins["clearance"]).chaotic and not FitSpec.of(builtins["friction"]).chaotic
+    # what an effect's own model may leave, formatted with its parameters (the rods' discretisation)
+    hint = FitSpec.of(builtins["flexibility"]).unexplained_hint
+    assert hint.format(**config_with().effect_parameters("flexibility")).startswith(
+        "the rods are 4 rigid elements each (flexibility.segments)")
+    assert FitSpec.of(builtins["friction"]).unexplained_hint == ""
 
     class Undeclared(Effect):           # without fit_* attributes: every numeric parameter, from config
         name = "undeclared"

@@ -210,6 +210,8 @@ def _assert_explained_but_the_start_acceleration(d):
     print("left standing out:", {k: round(b["ratio_after"], 2) for k, b in left.items()})
     assert all(k.startswith("a_P") and b["ratio_after"] < 3.0 for k, b in left.items()), left
     assert d.verdict == ("unexplained" if left else "explained"), d.standing_out
+    if left:        # and says what may leave it: the rods' 4 segments (effects.flexibility's fit_unexplained_hint)
+        assert any(n.startswith("flexibility: the rods are 4 rigid elements each") for n in d.notes), d.notes
 
 
 @pytest.mark.slow

@@ -194,6 +194,8 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
         b.update(describe(obj, sel.residual, key, measurement.command))
     if verdict == "unexplained":
         notes.append("unexplained: " + "; ".join(b["text"] for b in standing.values() if not b["explained"]))
+        notes += [f"{c.name}: {c.spec.unexplained_hint.format(**c.parameters())}" for c in sel.selected
+                  if c.spec.unexplained_hint]
     sel_parameters, sel_unc = {}, {}
     if sel.selected:
         J = np.column_stack([c.J for c in sel.selected])
