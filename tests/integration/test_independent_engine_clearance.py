@@ -108,17 +108,25 @@ def test_rattling_balls_agree_in_offset_and_impact_level(engine, ours):
         assert 1 / 1.5 < _rms(tau_o[:, k]) / _rms(tau_e[:, k]) < 1.5, ch
 
 
+#: a smaller gap (a bag): "unexplained" naming TB until 2026-12-24: the level rule took the noise floor off the
+#: measured deviation, and that floor is the impacts' own aliased content (213 N m on TB), so the robot's impacts
+#: read 1.13 floors against the model's 1.81; as the sensor reads both (the floor added to the model's level) 1.51
+#: against 2.07. Measured (seed 601): 0.0688 mm, r_P low-passed 90-94 % down, the levels 0.84-1.20 x
+RATTLE_SMALL = Effects(clearance_m=0.7e-4)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("form", ["bag", "csv"])
-def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, form):
-    m = record(engine(RATTLE), Motion(), RATTLE, seed=201)
+@pytest.mark.parametrize("effects, seed, form", [(RATTLE, 201, "bag"), (RATTLE, 201, "csv"), (RATTLE_SMALL, 601, "bag")],
+                         ids=["bag", "csv", "small_gap_bag"])
+def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, effects, seed, form):
+    m = record(engine(effects), Motion(), effects, seed=seed)
     path = write_bag(tmp_path / "rattle", m) if form == "bag" else write_csv(tmp_path / "rattle.csv", m)
     measurement = load_measurement(path)
     d = diagnose(measurement, config_with(), candidates=["clearance", "friction", "payload_mass"])
     assert d.ranking[0].name == "clearance" and d.selected == ["clearance"]
     assert d.verdict == "explained", d.as_json()["standing_out"]
     fit = d.as_json()["ranking"][0]["parameters"]
-    assert fit["clearance_m"] == pytest.approx(RATTLE.clearance_m, rel=0.2)
+    assert fit["clearance_m"] == pytest.approx(effects.clearance_m, rel=0.2)
     assert fit["preload_N"] < 1.0                              # the balls rattle: no springs found
     assert not any("(held)" in n for n in d.notes)             # judged by the level of its impacts
     before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
@@ -130,27 +138,6 @@ def test_diagnose_names_rattling_clearance_on_the_engine(tmp_path, cfg, engine, 
         measured, model = d.levels[ch]
         measured_n_m = np.hypot(measured, 1.0) * d.noise_floor[ch]
         assert 1 / 1.5 < model * d.noise_floor[ch] / measured_n_m < 1.5, ch
-
-
-@pytest.mark.slow
-def test_rattling_balls_of_a_smaller_gap_are_believed_at_their_impact_level(tmp_path, cfg, engine):
-    """0.07 mm, no springs (a bag): clearance named alone, its gap within 20 %, the low-passed tool point down 80 %,
-    and "explained". Until 2026-12-24 "unexplained" naming TB: the level rule took the noise floor off the measured
-    deviation, and that floor is the impacts' own aliased content (213 N m on TB), so the robot's impacts read
-    1.13 floors against the model's 1.81; as the sensor reads both (the floor added to the model's level) 1.51
-    against 2.07. Measured (bag, seed 601): 0.0688 mm, r_P low-passed 90-94 % down, the levels 0.84-1.20 x."""
-    effects = Effects(clearance_m=0.7e-4)
-    m = record(engine(effects), Motion(), effects, seed=601)
-    d = diagnose(load_measurement(write_bag(tmp_path / "rattle_small", m)), config_with(),
-                 candidates=["clearance", "friction", "payload_mass"])
-    assert d.ranking[0].name == "clearance" and d.selected == ["clearance"]
-    fit = d.as_json()["ranking"][0]["parameters"]
-    assert fit["clearance_m"] == pytest.approx(effects.clearance_m, rel=0.2)
-    assert fit["preload_N"] < 1.0
-    before, after = d.ladder_lowpass[0][1], d.ladder_lowpass[-1][1]
-    for axis in (f"r_P.{a}" for a in AXES):
-        assert after[axis] <= 0.2 * before[axis], axis
-    assert d.verdict == "explained", d.as_json()["standing_out"]
 
 
 @pytest.mark.slow
