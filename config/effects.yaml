@@ -32,6 +32,10 @@ effects:
                                            # not stretch either); 1 = the stated steel rods stretch, E A / (c_a l) per
                                            # element, 30 um under S2's 1.8 kN (effects/flexibility.py). The linearised
                                            # path does not model it: a run with c_a > 0 is integrated
+    axial_segments: 0                      # CHOSEN: a stretching spring at every bending joint (as the rods were built
+                                           # until 2026-12-24); n_a < segments puts n_a of them at the joints nearest
+                                           # the classic layout: 8 segments with 2 follow an independent engine's
+                                           # beams as closely as with 8, at a seventh of an integrated run's cost
     damping_ratio: 0.01                    # notes: ADAMS' default modal damping, 1 % below 100 Hz, which the paper's
                                            # 78.7 Hz first rod mode got; applied to the rod's first free-free mode,
                                            # stiffness-proportional (d = beta k), so higher modes get more

@@ -6,6 +6,7 @@ Shared by the robot model (delta_twin.plant.model) and the effects that need a b
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -29,14 +30,16 @@ def cylinder_inertia(mass: float, length: float, radius: float, com_x: float) ->
 
 
 def add_rod_chain(m: pin.Model, parent: int, placement: pin.SE3, lengths: list[float], mass_kg: float,
-                  radius_m: float, tag: str, axial: bool = False) -> Rod:
+                  radius_m: float, tag: str, axial: bool = False, axial_joints: Sequence[int] | None = None) -> Rod:
     """A rod along local x of ``placement``: a universal joint at its first end, then one rigid
     element per length, consecutive elements joined by two-axis bending joints (local y, z).
 
     With ``axial``, each element joint also stretches: a prismatic joint along the element's axis
     (local x, massless: the next element hangs on the bending joint that follows it at the same
-    point), so that the joint is a spring element in bending and in stretching. ``joint_ids`` keeps
-    the universal joints only (the rod's nodes, as drawn); ``axial_v`` lists the prismatic coordinates.
+    point), so that the joint is a spring element in bending and in stretching; ``axial_joints`` (element
+    joint indices from the crank end, 0 to len(lengths) - 2) limits that to those joints (None: every one).
+    ``joint_ids`` keeps the universal joints only (the rod's nodes, as drawn); ``axial_v`` lists the
+    prismatic coordinates.
 
     One length gives a rigid rod. The mass is spread in proportion to the element lengths.
     Returns the Rod with its joint ids and the velocity slices of the bending joints.
@@ -50,7 +53,7 @@ def add_rod_chain(m: pin.Model, parent: int, placement: pin.SE3, lengths: list[f
         m.appendBodyToJoint(jid, cylinder_inertia(mass_kg * le / total, le, radius_m, le / 2), pin.SE3.Identity())
         if e + 1 < len(lengths):
             at = pin.SE3(np.eye(3), np.array([le, 0, 0]))
-            if axial:
+            if axial and (axial_joints is None or e in axial_joints):
                 jax = m.addJoint(jid, pin.JointModelPX(), at, f"stretch_{tag}_{e}")
                 rod.axial_v.append(m.joints[jax].idx_v)
                 jid, at = jax, pin.SE3.Identity()

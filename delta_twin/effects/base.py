@@ -73,6 +73,8 @@ class ModelSpec:
     rod_element_lengths_m: list[float] | None = None
     #: the rods' element joints also stretch (a prismatic coordinate along the rod at each of them)
     rod_axial: bool = False
+    #: which element joints stretch (indices from the crank end), where rod_axial; None: every one
+    rod_axial_joints: tuple[int, ...] | None = None
     #: balls free in their sockets (clearance): no loop constraints, translation dofs at the crank
     clearance: bool = False
     #: extra point masses [kg] on the platform (e.g. a payload mass error)
@@ -237,7 +239,10 @@ class FitSpec:
     and ``fit_try_stated_keep``: the parameters that fast fit gets right, from which that form is fitted again
     on the effect's own analysis where it leaves a channel above its noise, the others from their start;
     ``fit_try_stated_polish_from`` ({name: value}: only where the fast fit puts one of these at or above it,
-    e.g. where the stretch is large enough for the fast analysis' error to matter)) and ``fit_unexplained_hint``
+    e.g. where the stretch is large enough for the fast analysis' error to matter)), ``fit_stated_resolution``
+    ({name: value}: parameters of the model's resolution, not fitted, that every form with a ``fit_when_stated`` part
+    on takes, the model's or tried, where the model's value of the first name is below its value here: the part
+    may need a finer model than the rest, e.g. stretching rods more elements) and ``fit_unexplained_hint``
     (a note, formatted with the fitted parameters, that diagnose adds where the effect is selected and the verdict
     is "unexplained": what the effect's own model may leave, e.g. its discretisation, and what to change).
     """
@@ -263,10 +268,22 @@ class FitSpec:
     try_stated_keep: tuple[str, ...] = ()
     try_stated_polish_from: Mapping[str, float] = field(default_factory=dict)
     unexplained_hint: str = ""
+    stated_resolution: Mapping[str, float] = field(default_factory=dict)
 
     def step_of(self, name: str) -> float:
         """The relative forward-difference step of parameter name."""
         return float(self.rel_steps.get(name, self.rel_step))
+
+    def at_stated_resolution(self, params: Mapping[str, float]) -> dict:
+        """params, with ``stated_resolution`` where a ``when_stated`` part is on in them and the first name's value is
+        below the resolution's (see the class docstring); else params unchanged."""
+        res = self.stated_resolution
+        if not res or not any(float(params.get(p, 0.0)) != 0.0 for p in self.when_stated):
+            return dict(params)
+        first = next(iter(res))
+        if float(params.get(first, 0.0)) >= res[first]:
+            return dict(params)
+        return {**params, **res}
 
     def negligible(self, values: Mapping[str, float]) -> bool:
         """Whether fitted values are below the smallest size worth reporting on every parameter that declares one."""
@@ -297,7 +314,9 @@ class FitSpec:
                    try_stated_keep=tuple(getattr(effect, "fit_try_stated_keep", None) or ()),
                    try_stated_polish_from={n: float(v) for n, v in
                                            (getattr(effect, "fit_try_stated_polish_from", None) or {}).items()},
-                   unexplained_hint=str(getattr(effect, "fit_unexplained_hint", None) or ""))
+                   unexplained_hint=str(getattr(effect, "fit_unexplained_hint", None) or ""),
+                   stated_resolution={n: float(v) for n, v in
+                                      (getattr(effect, "fit_stated_resolution", None) or {}).items()})
 
 
 class Effect(abc.ABC):

@@ -83,6 +83,19 @@ the axial modes' damping makes RK45's step stability-bound, so stiffer stretchin
 80 s with RK45 for S2's motion at 1 kHz outputs, 8.4 s with BDF at 10 kHz; BDF agrees with RK45 to
 3.6e-4 N m on S2 at c_a = 1). diagnose fits c_a where the model states it (``fit_when_stated``).
 
+Fewer axial springs than bending joints (``axial_segments`` n_a; 0, the default: one at every joint, as above):
+n_a springs ``E A n_a / (c_a L)`` (in series: the same E A / (c_a L), the same static stretch) at the bending joints
+nearest the classic layout's spring places (2 i - 1) L / (2 n_a) (``axial_joint_indices``). The springs' damped modes
+bind an explicit step (stiffness-proportional damping: the fastest decays at beta omega_max^2, omega_max growing with
+their number), and the stretch matters at the robot's frequencies only quasi-statically (its axial modes lie 2-12 kHz
+up), so a finer bending discretisation need not bring more of them: 8 segments with 2 springs took 4.4 s for the
+0.22 s motion of tests/engines/exudyn_delta.py, with a spring at every joint 58 s (4 segments, every joint: 6.2 s),
+and follow the engine's 16-element beams as closely (a_P over 0-60 ms 0.047 against 0.060 m/s^2 RMS; 4 segments:
+0.36; the engine's own deviation 0.75). The first axial mode of 2 springs on 8 segments (three lumped masses) is
+19.5 % below the uniform bar's (1883 against 2338 Hz). Stretching rods need the finer bending (``fit_stated_resolution``,
+below): their stretch brings modes near 250-330 Hz that couple with the third pinned-pinned bending pair, which 4
+segments place 6 % low (282 against 301 Hz).
+
 Rod mass (a consequence of the paper's inconsistent data)
 ---------------------------------------------------------
 The effect keeps the robot's rod mass (``robot.rod.mass_kg``: the built-in robot uses the
@@ -131,6 +144,24 @@ def rfe_element_lengths(length_m: float, segments: int) -> list[float]:
     return [l / 2] + [l] * (n - 1) + [l / 2]
 
 
+def axial_joint_indices(segments: int, axial_segments: int) -> list[int]:
+    """Which of a rod's ``segments`` element joints stretch where it has ``axial_segments`` axial spring elements
+    (0: every joint): those nearest the springs of the classic RFE layout of that many axial elements,
+    (2 i - 1) L / (2 n_a) from the crank end (joint e sits at (e + 1/2) L / n), a tie toward the rod's middle
+    (then toward the crank). With n_a = n that is every joint."""
+    n, na = int(segments), int(axial_segments) or int(segments)
+    if not 1 <= na <= n:
+        raise ValueError(f"axial_segments must be 0 (every joint) or 1 to segments = {n}, got {axial_segments}")
+    middle = (n - 1) / 2
+    out = []
+    for i in range(1, na + 1):
+        x = (2 * i - 1) * n / (2 * na) - 0.5          # the spring's place in joint indices
+        lo, hi = math.floor(x), math.ceil(x)
+        e = lo if x - lo < hi - x else hi if hi - x < x - lo else min((lo, hi), key=lambda k: (abs(k - middle), k))
+        out.append(int(e))
+    return out
+
+
 def second_moment_of_area(diameter_m: float) -> float:
     """I = pi d^4 / 64 [m^4] of a solid circular section."""
     return math.pi * diameter_m**4 / 64.0
@@ -161,7 +192,8 @@ def euler_bernoulli_free_free(length_m: float, diameter_m: float, mass_kg: float
     return bl**2 / (2 * math.pi * length_m**2) * math.sqrt(ei / mu)
 
 
-def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int, axial: bool = False):
+def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments: int, axial: bool = False,
+                    axial_segments: int = 0):
     """A free rod as the robot builds it: free 6-dof root, then ``add_rod_chain``.
 
     Returns (model, rod, keep): ``keep`` are the velocity indices of the rod's coordinates
@@ -174,18 +206,19 @@ def _free_rod_model(length_m: float, diameter_m: float, mass_kg: float, segments
     jt = m.addJoint(0, pin.JointModelTranslation(), pin.SE3.Identity(), "root_xyz")
     jr = m.addJoint(jt, pin.JointModelSphericalZYX(), pin.SE3.Identity(), "root_zyx")
     rod = add_rod_chain(m, jr, pin.SE3.Identity(), rfe_element_lengths(length_m, segments), mass_kg,
-                        diameter_m / 2, "free", axial=axial)
+                        diameter_m / 2, "free", axial=axial, axial_joints=axial_joint_indices(segments, axial_segments))
     iv = m.joints[rod.joint_ids[0]].idx_v
     keep = np.setdiff1d(np.arange(m.nv), [iv, iv + 1])
     return m, rod, keep
 
 
-def _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
+def _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None,
+                       axial_segments=0):
     """(M, K, rod, keep) of the free rod as built, linearised about the straight rod at rest (no gravity):
-    M from Pinocchio's CRBA, K = E I / l on the bending coordinates (and E_a A / l on the prismatic ones
+    M from Pinocchio's CRBA, K = E I / l on the bending coordinates (and E_a A n_a / L on the n_a prismatic ones
     with axial_youngs_modulus_Pa), both on the ``keep`` coordinates of ``_free_rod_model``."""
     axial = axial_youngs_modulus_Pa is not None
-    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments, axial)
+    m, rod, keep = _free_rod_model(length_m, diameter_m, mass_kg, segments, axial, axial_segments)
     data = m.createData()
     M = pin.crba(m, data, pin.neutral(m))
     M = np.triu(M) + np.triu(M, 1).T            # crba fills the upper triangle only
@@ -194,7 +227,7 @@ def _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segment
     for sl in rod.bending_v:
         K[sl, sl] = k * np.eye(2)
     if axial:
-        K[rod.axial_v, rod.axial_v] = axial_youngs_modulus_Pa * section_area(diameter_m) * segments / length_m
+        K[rod.axial_v, rod.axial_v] = axial_youngs_modulus_Pa * section_area(diameter_m) * len(rod.axial_v) / length_m
     return M[np.ix_(keep, keep)], K[np.ix_(keep, keep)], rod, keep
 
 
@@ -216,12 +249,13 @@ def free_free_frequencies(length_m: float, diameter_m: float, mass_kg: float, yo
     return f[:n_modes]
 
 
-def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None):
+def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, axial_youngs_modulus_Pa=None,
+                    axial_segments=0):
     """Elastic frequencies [Hz] of the free rod as built (6 rigid-body modes dropped) and, per mode, the share of
     its strain energy in the axial springs (0: bending; with axial_youngs_modulus_Pa the rod stretches,
     with springs E_a A / l on its prismatic coordinates)."""
     M, K, rod, keep = _free_rod_matrices(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments,
-                                         axial_youngs_modulus_Pa)
+                                         axial_youngs_modulus_Pa, axial_segments)
     w2, X = scipy.linalg.eigh(K, M)
     order = np.argsort(w2)[6:]                  # the 6 rigid-body modes (x, y, z and three rotations)
     f = np.sqrt(np.clip(w2[order], 0.0, None)) / (2 * math.pi)
@@ -231,13 +265,15 @@ def _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, 
 
 
 def free_free_axial_frequencies(length_m: float, diameter_m: float, mass_kg: float, youngs_modulus_Pa: float,
-                                segments: int) -> np.ndarray:
+                                segments: int, axial_segments: int = 0) -> np.ndarray:
     """Axial (stretching) frequencies [Hz] of a free-free rod discretised exactly as in the robot, stretching with
-    E A / l per spring element (E: the effective modulus, E / c_a): the n modes of n + 1 lumped masses
-    (m / 2n, m / n, ..., m / 2n) on n springs, f_j = (n / pi) sqrt(E A / (m L)) sin(j pi / 2n), which tends to the
-    uniform bar's j / (2 L) sqrt(E A L / m) as n grows (from below). Bending enters with the stated E (it
-    decouples from the stretching about the straight rod at rest)."""
-    f, share = _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, youngs_modulus_Pa)
+    E A n_a / L per axial spring element (E: the effective modulus, E / c_a). With a spring at every joint
+    (axial_segments 0 or n): the n modes of n + 1 lumped masses (m / 2n, m / n, ..., m / 2n) on n springs,
+    f_j = (n / pi) sqrt(E A / (m L)) sin(j pi / 2n), which tends to the uniform bar's j / (2 L) sqrt(E A L / m) as n
+    grows (from below); with fewer, the n_a modes of the masses between them (``axial_joint_indices``). Bending
+    enters with the stated E (it decouples from the stretching about the straight rod at rest)."""
+    f, share = _free_rod_modes(length_m, diameter_m, mass_kg, youngs_modulus_Pa, segments, youngs_modulus_Pa,
+                               axial_segments)
     return np.sort(f[share > 0.5])
 
 
@@ -256,6 +292,9 @@ class RodFlexibility(Effect):
         Parameter("axial_compliance_scale", "-", 0.0, 100.0,
                   doc="axial (stretching) compliance relative to the solid section's: k_a = (E A / l) / c_a "
                       "(1: the stated steel rods stretch; 0, or below 0.01: axially rigid, no axial coordinates)"),
+        Parameter("axial_segments", "-", 0.0, 1000.0,
+                  doc="number n_a of axial (stretching) spring elements per rod, each E A n_a / (c_a L), at the bending "
+                      "joints nearest the classic layout's (2 i - 1) L / (2 n_a); 0: one at every bending joint"),
         Parameter("damping_ratio", "-", 0.0, 1.0, lower_inclusive=False,
                   doc="damping ratio of the rod's first free-free bending mode (stiffness-proportional damping)"),
         Parameter("start_in_static_equilibrium", "-", 0.0, 1.0,
@@ -265,16 +304,22 @@ class RodFlexibility(Effect):
     # by < 1e-3 of their size (the method stays the config's: BDF would be faster for stretching rods, 3.7 s
     # against RK45's 6.0 s on S2 at 1 kHz, but would change every integrated group run, rigid rods' too)
     fit_parameters = ("compliance_scale", "damping_ratio", "axial_compliance_scale")
-    # what the rods' discretisation leaves (measured 2026-12-24 on the independent engine's beams, 30 % softer, with
-    # their true stiffnesses): with 4 segments the stretching's modes (245 / 276 / 317 Hz) sit ~4 % below the beams'
-    # (255 / 301 / 334 Hz; 8 segments: 253 / 295 / 329) and the third bending pair 8 % (282 against 307 Hz), which
-    # left a_P's deviation at the motion's start 0.375 m/s^2 RMS off (0.040 with 8 segments) and made the fit take
-    # the stretch 11 % stiff
+    # CHOSEN: stretching rods are fitted with 8 bending segments and 2 axial springs where the model's are coarser
+    # (measured 2026-12-24 against the independent engine's 16-element beams, 30 % softer, with their true
+    # stiffnesses, a_P's deviation over 0-60 ms): the stretching brings modes near 250-330 Hz that couple with the
+    # rods' third bending pair, which 4 segments place 6 % low (282 against 301 Hz; 8: 300.5), and so sit ~4 % low
+    # (245 / 276 / 317 Hz against the beams' 255 / 301 / 334; 8 segments: 253 / 295 / 329); a_P's residual was
+    # 0.36 m/s^2 RMS with 4 segments (the engine's deviation 0.75), 0.060 with 8 (a spring at every joint), 0.047
+    # with 8 and axial_segments 2, and the fit took the stretch 11 % stiff. The axial springs' damped modes (2-12
+    # kHz) bind RK45's step: 8 segments with a spring at every joint took 58 s for the 0.22 s motion, with 2 springs
+    # 4.4 s (4 segments, a spring at every joint: 6.2 s)
+    fit_stated_resolution = {"segments": 8, "axial_segments": 2}
+    # what the rods' discretisation may still leave
     fit_unexplained_hint = ("the rods are {segments:g} rigid elements each (flexibility.segments), whose modes above "
-                            "the second bending pair sit a few per cent low (4 segments: the stretching's near 250 Hz "
-                            "by ~4 %, the third bending pair by ~8 %); what is left at the rods' frequencies may be "
-                            "that: a model with segments: 8 follows them to ~1 %, at some 9 times the cost of an "
-                            "integrated run")
+                            "the second bending pair sit low (4 segments: the third pinned-pinned pair by ~6 %, the "
+                            "stretching's near 250-330 Hz by ~4 %; 8 segments: within ~1 %); what is left at the "
+                            "rods' frequencies may be that: a model with more segments follows them closer (each "
+                            "run costs more; few axial springs, flexibility.axial_segments, keep stretching rods cheap)")
     # the axial compliance is fitted where the model states stretching rods (axial_compliance_scale > 0 in its
     # effects.flexibility, e.g. with enabled: false): off by default, it makes every run an integrated one
     fit_when_stated = ("axial_compliance_scale",)
@@ -327,6 +372,11 @@ class RodFlexibility(Effect):
         if n != int(n):
             raise ConfigError(f"{where}: 'segments' = {n} must be a whole number of spring elements")
         self.params["segments"] = int(n)
+        na = self.params.get("axial_segments", 0.0)
+        if na != int(na) or na > n:
+            raise ConfigError(f"{where}: 'axial_segments' = {na} must be a whole number of axial spring elements, "
+                              f"0 (one at every bending joint) to segments = {int(n)}")
+        self.params["axial_segments"] = int(na)
         s = self.params["start_in_static_equilibrium"]
         if s not in (0.0, 1.0):
             raise ConfigError(f"{where}: 'start_in_static_equilibrium' = {s} must be 0 or 1")
@@ -350,8 +400,10 @@ class RodFlexibility(Effect):
         if ca < AXIAL_RIGID_BELOW:
             ca = 0.0
         spec.rod_axial = ca > 0
+        na = int(self.params.get("axial_segments", 0)) or n
+        spec.rod_axial_joints = tuple(axial_joint_indices(n, na))
         self.EA = robot.youngs_modulus_Pa / ca * section_area(dia) if ca > 0 else math.inf
-        self.k_axial = self.EA * n / L
+        self.k_axial = self.EA * na / L
         self.d_axial = self.beta * self.k_axial
         self.stats.update({
             "compliance_scale": float(c),
@@ -363,9 +415,11 @@ class RodFlexibility(Effect):
             "damping_ratio_highest_rfe_mode": float(self.params["damping_ratio"] * f[-1] / f[0]),
         })
         if spec.rod_axial:
-            fa = free_free_axial_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa / ca, n)
+            fa = free_free_axial_frequencies(L, dia, robot.rod_mass_kg, robot.youngs_modulus_Pa / ca, n, na)
             self.stats.update({
                 "axial_compliance_scale": ca,
+                "axial_segments": na,
+                "axial_joints": list(spec.rod_axial_joints),
                 "axial_stiffness_N_m": self.k_axial,
                 "axial_damping_N_s_m": self.d_axial,
                 "rod_axial_stiffness_N_m": self.EA / L,

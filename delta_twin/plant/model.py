@@ -108,7 +108,8 @@ class DeltaModel:
                     translation_v = slice(m.joints[parent].idx_v, m.joints[parent].idx_v + 3)
                     placement = pin.SE3.Identity()
                 rod = add_rod_chain(m, parent, placement, lengths, robot.rod_mass_kg, radius, tag,
-                                    axial=spec.rod_axial and len(lengths) > 1)
+                                    axial=spec.rod_axial and len(lengths) > 1,
+                                    axial_joints=spec.rod_axial_joints)
                 rod.arm, rod.rod = k, j
                 ball1 = m.addFrame(pin.Frame(f"ball_{tag}1", rod.joint_ids[0], pin.SE3.Identity(), pin.FrameType.OP_FRAME))
                 self.spherical.append(SphericalJoint(f"S_{tag}1", k, j, 1, ball1, socket_fid, rod.joint_ids[0],

@@ -19,8 +19,11 @@ import pinocchio as pin
 import pytest
 
 from delta_twin.core.trajectory import QuinticTrajectory
-from delta_twin.effects.flexibility import (AXIAL_RIGID_BELOW, _free_rod_model, _free_rod_modes, free_free_axial_frequencies,
-                                            free_free_frequencies, section_area, uniform_bar_axial_free_free)
+from hypothesis import given, settings, strategies as st
+
+from delta_twin.effects.flexibility import (AXIAL_RIGID_BELOW, _free_rod_model, _free_rod_modes, axial_joint_indices,
+                                            free_free_axial_frequencies, free_free_frequencies, section_area,
+                                            uniform_bar_axial_free_free)
 from delta_twin.io.config import load_config
 from delta_twin.plant.loop import Plant
 
@@ -66,12 +69,59 @@ def test_bending_modes_are_unchanged_by_the_axial_coordinates():
     np.testing.assert_allclose(bending, free_free_frequencies(L, D, MASS, E, 4, n_modes=8), rtol=1e-9)
 
 
-def test_a_rod_under_a_known_axial_force_stretches_by_NL_over_EA():
+def test_axial_modes_with_two_springs_on_eight_segments_are_three_lumped_masses():
+    """8 bending segments, 2 axial springs (``axial_segments``) at joints 2 and 5 ((e + 1/2) L / 8 = 2.5 and 5.5
+    eighths of L): three lumped masses 2.5 / 8, 3 / 8, 2.5 / 8 of m on two springs 2 E A / L. Closed forms of the
+    symmetric chain m1, m2, m1: the middle mass still, w^2 = k / m1; the ends against the middle, w^2 = k (1 / m1 + 2 / m2)."""
+    assert axial_joint_indices(8, 2) == [2, 5]
+    k, m1, m2 = 2 * E * section_area(D) / L, 2.5 / 8 * MASS, 3 / 8 * MASS
+    closed = np.sqrt([k / m1, k * (1 / m1 + 2 / m2)]) / (2 * math.pi)
+    np.testing.assert_allclose(free_free_axial_frequencies(L, D, MASS, E, 8, 2), closed, rtol=1e-9)
+    # two springs put the lowest axial mode 19.5 % below the uniform bar's (1883 against 2338 Hz): the price of the
+    # cheap layout, kept because it stays over five times above the modes the stretching brings to the robot
+    # (250-330 Hz, tests/integration/test_independent_engine_beams.py), where the stretch acts quasi-statically
+    bar = uniform_bar_axial_free_free(L, D, MASS, E)[0]
+    assert closed[0] / bar == pytest.approx(0.805, abs=0.005) and closed[0] > 5 * 334.0
+
+
+@given(n=st.integers(1, 40), data=st.data())
+@settings(max_examples=200, deadline=None)
+def test_axial_springs_sit_at_the_joints_nearest_the_classic_layout(n, data):
+    """Property: n_a distinct joints in order, each within half a joint spacing of its spring's place in the classic
+    layout of n_a axial elements; every joint for n_a = n (or 0); mirror-symmetric about the rod's middle unless
+    the middle spring falls between two joints (n even, n_a odd)."""
+    na = data.draw(st.integers(1, n))
+    joints = axial_joint_indices(n, na)
+    assert joints == sorted(set(joints)) and len(joints) == na and 0 <= joints[0] and joints[-1] <= n - 1
+    for i, e in enumerate(joints, start=1):
+        assert abs((e + 0.5) / n - (2 * i - 1) / (2 * na)) <= 0.5 / n + 1e-12
+    if not (n % 2 == 0 and na % 2 == 1):
+        assert sorted(n - 1 - e for e in joints) == joints
+    assert axial_joint_indices(n, n) == axial_joint_indices(n, 0) == list(range(n))
+
+
+def test_more_axial_springs_than_segments_is_refused():
+    with pytest.raises(ValueError, match="axial_segments"):
+        axial_joint_indices(4, 5)
+    from delta_twin.core.errors import ConfigError
+    from delta_twin.effects.flexibility import RodFlexibility
+
+    stated = dict(segments=4, compliance_scale=1.0, axial_compliance_scale=1.0, damping_ratio=0.01,
+                  start_in_static_equilibrium=1)
+    with pytest.raises(ConfigError, match="'axial_segments' = 6.0 must be a whole number.* to segments = 4"):
+        RodFlexibility({**stated, "axial_segments": 6}, where="model.yaml: effects.flexibility")
+    with pytest.raises(ConfigError, match="axial_segments"):
+        RodFlexibility({**stated, "axial_segments": 1.5}, where="model.yaml: effects.flexibility")
+
+
+@pytest.mark.parametrize("n, na", [(4, 0), (8, 2), (8, 1), (5, 3)])
+def test_a_rod_under_a_known_axial_force_stretches_by_NL_over_EA(n, na):
     """A free rod held at its first element, N at its far end along the rod and across it: the static solve
     K q = J^T F on the rod's coordinates gives the tip displacement N L / (E A) along the rod (the springs
-    in series) and none across it from the axial springs."""
-    n, N = 4, 1000.0                                                # N
-    m, rod, keep = _free_rod_model(L, D, MASS, n, axial=True)
+    in series, however many: E A n_a / L each) and none across it from the axial springs."""
+    N = 1000.0                                                      # N
+    m, rod, keep = _free_rod_model(L, D, MASS, n, axial=True, axial_segments=na)
+    assert len(rod.axial_v) == (na or n)
     d = m.createData()
     q = pin.neutral(m)
     tip = m.addFrame(pin.Frame("tip", rod.joint_ids[-1], pin.SE3(np.eye(3), np.array([L / (2 * n), 0, 0])),
@@ -84,14 +134,14 @@ def test_a_rod_under_a_known_axial_force_stretches_by_NL_over_EA():
     free = np.array([i for sl in rod.bending_v for i in range(sl.start, sl.stop)] + rod.axial_v)
     K = np.zeros(m.nv)
     K[[i for sl in rod.bending_v for i in range(sl.start, sl.stop)]] = E * math.pi * D**4 / 64 * n / L
-    K[rod.axial_v] = E * section_area(D) * n / L
+    K[rod.axial_v] = E * section_area(D) * len(rod.axial_v) / L
     dq = np.zeros(m.nv)
     dq[free] = (J[:, free].T @ np.array([N, 0, 0])) / K[free]
     pin.framesForwardKinematics(m, d, q + dq)
     stretch = d.oMf[tip].translation - np.array([L, 0, 0])
     assert stretch[0] == pytest.approx(N * L / (E * section_area(D)), rel=1e-9)     # 16.8 um
     assert abs(stretch[1]) < 1e-15 and abs(stretch[2]) < 1e-15
-    np.testing.assert_allclose(dq[rod.axial_v], N * L / n / (E * section_area(D)), rtol=1e-12)
+    np.testing.assert_allclose(dq[rod.axial_v], N * L / len(rod.axial_v) / (E * section_area(D)), rtol=1e-12)
 
 
 def _axial_plant(overlay, c_a=1.0, analysis="dynamic", **extra):
@@ -100,11 +150,13 @@ def _axial_plant(overlay, c_a=1.0, analysis="dynamic", **extra):
                                                        "simulation": {"analysis": analysis}})]))
 
 
-def test_the_robots_rods_in_static_equilibrium_stretch_by_their_force(overlay):
+@pytest.mark.parametrize("resolution", [{}, {"segments": 8, "axial_segments": 2}])
+def test_the_robots_rods_in_static_equilibrium_stretch_by_their_force(overlay, resolution):
     """At rest at the start pose (static start): each rod's stretch is N L c_a / (E A), N its tension from the
-    joint forces the model reports (the mean of its two ends': the rod's own weight varies it along the rod)."""
+    joint forces the model reports (the mean of its two ends': the rod's own weight varies it along the rod);
+    with a spring at every joint of 4 segments, and with 2 springs on 8 segments."""
     c_a = 2.0
-    plant = _axial_plant(overlay, c_a)
+    plant = _axial_plant(overlay, c_a, **resolution)
     eff = next(e for e in plant.effects if e.name == "flexibility")
     command = QuinticTrajectory.from_config(load_config([S2]))
     y0 = plant.start_state(command, 0.0)
@@ -129,7 +181,7 @@ def test_the_robots_rods_in_static_equilibrium_stretch_by_their_force(overlay):
           f"N L c_a / (E A): {np.round(1e6 * np.array(expected), 6).tolist()}")
     assert np.max(np.abs(stretch)) > 1e-7                             # visible: 0.1 um and more
     np.testing.assert_allclose(stretch, expected, rtol=2e-4)      # 4e-5: the sag tilts the elements
-    assert eff.stats["axial_coordinates"] == 6 * 4
+    assert eff.stats["axial_coordinates"] == 6 * resolution.get("axial_segments", 4)
     assert eff.stats["static_stretch_max_element_m"] == pytest.approx(max(np.abs(q[eff.axial_v])))
 
 

@@ -13,7 +13,10 @@
    does not state (``FitSpec.try_stated``: the rods' stretching) and a channel above its noise, it is
    fitted once more with that part stated and fitted too, from the first fit; the better form is kept.
    Where that form ran on a fast analysis (``FitSpec.try_stated_simulation``), it is fitted again on the
-   effect's own (``polish_stated_form``), from the parameters ``FitSpec.try_stated_keep`` names.
+   effect's own (``polish_stated_form``), from the parameters ``FitSpec.try_stated_keep`` names. Where the
+   model states that part (the best candidate was fitted with it from the start) and a channel stays above its
+   noise, it is fitted again by Gauss-Newton steps from its fit (``polish_model_stated_form``). A form with that
+   part on takes the effect's ``FitSpec.stated_resolution`` where the model's is coarser (``make_candidate``).
 3. *Greedy selection.* After the first effect, each remaining candidate is added in the
    linearisation (its sensitivities from step 1, the selected effects' parameters free too:
    no runs); the best prediction, if significant, is verified with a real run and refined
@@ -75,7 +78,10 @@ POLISH_MAX_PASSES = 5
 def make_candidate(n: str, cls, cfg: Mapping, notes: list[str]) -> Candidate | None:
     """The candidate of effect n (class cls) at its start values, or None (with a note) if it cannot be fitted."""
     spec = FitSpec.of(cls)
-    params = start_parameters(cls, cfg, spec)
+    stated = start_parameters(cls, cfg, spec)
+    params = spec.at_stated_resolution(stated)
+    if params != stated:
+        notes.append(f"{n}: fitted at {resolution_text(spec, stated)}")
     try:
         cls(params)
     except ConfigError as exc:
@@ -242,9 +248,12 @@ def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, o
     # from the first form's fit: its grid has found the valley, not run again; on the effect's fast analysis
     # where it declares one for the stated form (flexibility: the stretch condensed on the linearised path)
     sim = {**c.spec.simulation, **c.spec.try_stated_simulation}
+    first = {**c.parameters(), **extra}
     c2 = candidate_at(c.name, library[c.name], replace(c.spec, grid={}, simulation=sim),
-                      {**c.parameters(), **extra}, c.fitted + tuple(extra))
+                      c.spec.at_stated_resolution(first), c.fitted + tuple(extra))
     stated = ", ".join(f"{p} = {v:g}" for p, v in extra.items())
+    if c2.params != first:
+        stated += f", at {resolution_text(c.spec, first)}"
     try:
         gauss_newton_step(c2, runner, obj, y0)
         refine([c2], runner, obj, refine_runs)
@@ -264,6 +273,12 @@ def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, o
         notes.append(f"{c.name}: tried with {stated} (criterion {c2.criterion:.1f} against {c.criterion:.1f}); "
                      "kept without")
     return sorted(cands, key=lambda x: x.criterion)
+
+
+def resolution_text(spec: FitSpec, params: Mapping) -> str:
+    """What ``FitSpec.at_stated_resolution`` changes, in words: 'segments 8 (the model's 4), ...'."""
+    return ", ".join(f"{p} {v:g} (the model's {float(params.get(p, 0.0)):g})" for p, v in spec.stated_resolution.items()) + \
+        " (the resolution its stated part needs)"
 
 
 def restart_values(c: Candidate, c2: Candidate) -> dict:
@@ -289,22 +304,8 @@ def polish_stated_form(c: Candidate, c2: Candidate, library: Mapping, runner: Ru
     if c.spec.try_stated_polish_from and not any(float(fast[n]) >= v for n, v in c.spec.try_stated_polish_from.items()
                                                   if n in fast):
         return c2
-    values = restart_values(c, c2)
-    spec = replace(c.spec, grid={})
-    runs = 0
     try:
-        best = None
-        for _ in range(POLISH_MAX_PASSES):
-            c3 = candidate_at(c.name, library[c.name], spec, values, c2.fitted)
-            gauss_newton_step(c3, runner, obj, y0)
-            runs += c3.runs
-            if best is not None and c3.criterion > best.criterion - MIN_BIC_DROP:
-                c3 = best if best.criterion < c3.criterion else c3
-                break
-            best, values = c3, c3.parameters()
-        before = c3.runs
-        refine([c3], runner, obj, refine_runs)
-        runs += c3.runs - before
+        c3, runs = gauss_newton_passes(c, library, runner, obj, y0, restart_values(c, c2), c2.fitted, refine_runs)
     except DeltaTwinError as exc:
         c2.note += f"; on its full analysis its plant run failed ({exc}): the fast form kept"
         return c2
@@ -316,6 +317,54 @@ def polish_stated_form(c: Candidate, c2: Candidate, library: Mapping, runner: Ru
     c2.note += f"; fitted again on its full analysis (criterion {c3.criterion:.1f}), the fast form kept"
     c2.runs += runs
     return c2
+
+
+def gauss_newton_passes(c: Candidate, library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray, values: Mapping,
+                        fitted: tuple[str, ...], refine_runs: int) -> tuple[Candidate, int]:
+    """Gauss-Newton steps of c's effect from values (fresh sensitivities at each) while they lower the criterion by
+    MIN_BIC_DROP, at most POLISH_MAX_PASSES, then ``refine``: (the fitted candidate, the runs it took)."""
+    spec = replace(c.spec, grid={})
+    runs, best = 0, None
+    for _ in range(POLISH_MAX_PASSES):
+        c3 = candidate_at(c.name, library[c.name], spec, values, fitted)
+        gauss_newton_step(c3, runner, obj, y0)
+        runs += c3.runs
+        if best is not None and c3.criterion > best.criterion - MIN_BIC_DROP:
+            c3 = best if best.criterion < c3.criterion else c3
+            break
+        best, values = c3, c3.parameters()
+    before = c3.runs
+    refine([c3], runner, obj, refine_runs)
+    return c3, runs + c3.runs - before
+
+
+def polish_model_stated_form(cands: list[Candidate], library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
+                             refine_runs: int, rms_of: Callable[[np.ndarray], dict], notes: list[str]) -> list[Candidate]:
+    """Where the model states the best candidate's ``try_stated`` part (it was fitted with it from the start, on the
+    effect's own analysis: one linear step and a ``refine`` whose Broyden updates keep the first sensitivities) and
+    a channel stays above its noise: fitted again by ``gauss_newton_passes`` from its fit, kept if better. Measured
+    2026-12-24 on the engine's beams 30 % softer, the model stating stretching rods (bag): the first fit left the
+    axial stiffness at 0.739 (truth 0.7), the damping ratio at 0.0089 and a_P.x at 2.5 x its floor."""
+    c = cands[0]
+    stated = [p for p in c.spec.try_stated if p in c.spec.when_stated and p in c.fitted]
+    if not stated or not c.spec.try_stated_keep or c.predicted or at_noise_floor(obj, c.residual):
+        return cands
+    try:
+        c3, runs = gauss_newton_passes(c, library, runner, obj, y0, c.parameters(), c.fitted, refine_runs)
+    except DeltaTwinError as exc:
+        notes.append(f"{c.name}: fitted again from its fit: its plant run failed ({exc}); the first fit kept")
+        return cands
+    c3.runs = runs + c.runs
+    if c3.criterion < c.criterion - MIN_BIC_DROP:
+        c3.rms_after = rms_of(c3.residual)
+        c3.note = (f"{c.note + '; ' if c.note else ''}fitted again by Gauss-Newton steps from its fit (criterion "
+                   f"{c.criterion:.1f} -> {c3.criterion:.1f}), kept")
+        notes.append(f"{c.name}: {c3.note}")
+        return sorted([c3] + cands[1:], key=lambda x: x.criterion)
+    c.runs = c3.runs
+    notes.append(f"{c.name}: fitted again by Gauss-Newton steps from its fit (criterion {c3.criterion:.1f} against "
+                 f"{c.criterion:.1f}); the first fit kept")
+    return cands
 
 
 def next_effect(cands, selected, sel_params, current_res, runner, obj, refine_runs):
