@@ -197,7 +197,7 @@ def test_every_builtin_effect_declares_its_fit_settings_on_its_class():
     # what an effect's own model may leave, formatted with its parameters (the rods' discretisation)
     hint = FitSpec.of(builtins["flexibility"]).unexplained_hint
     assert hint.format(**config_with().effect_parameters("flexibility")).startswith(
-        "the rods are 4 rigid elements each (flexibility.segments)")
+        "the rods are 4 rigid elements each (flexibility.segments), whose modes above the second bending pair sit low")
     assert FitSpec.of(builtins["friction"]).unexplained_hint == ""
 
     class Undeclared(Effect):           # without fit_* attributes: every numeric parameter, from config

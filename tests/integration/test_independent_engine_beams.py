@@ -19,13 +19,15 @@ What holds, and is asserted here:
 * diagnose (rigid model, flexibility among the candidates) names flexibility and fits the rods'
   stiffness within a few per cent, from a bag and from a CSV; the residual that leaves is the stretch (r_P's
   is the quasi-static stretch estimate), so it tries the rods stretching as stated, first on the condensed
-  linearised path, then on the integrated model: both stiffnesses within 6 %, every channel explained; on the engine
+  linearised path, then on the integrated model, with 8 segments and 2 axial springs per rod (the resolution the
+  stretching needs: effects.flexibility's fit_stated_resolution): both stiffnesses within 2 %, every channel
+  explained, P's acceleration included; on the engine
   with its stretching stiffened tenfold the same diagnosis explains the torques and r_P (at most the
   platform's acceleration, with a tenth of the stretching left, stands out still), stiffness and
   damping ratio within 20 %;
 * with a model that states stretching rods (``axial_compliance_scale`` 1 in its effects.flexibility),
-  diagnose fits the axial compliance too: on the beams 30 % softer, bending stiffness 0.701 and axial
-  stiffness 0.777 (truth 0.7 for both), verdict "explained", r_P included, from a bag and from a CSV.
+  diagnose fits the axial compliance too (at that resolution): on the beams 30 % softer, bending stiffness 0.7005
+  and axial stiffness 0.709 (truth 0.7 for both), verdict "explained", every channel, from a bag and from a CSV.
 """
 import sys
 from pathlib import Path
@@ -174,9 +176,10 @@ def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_tries_them_st
     stiffness fitted; r_P left above its noise, so flexibility is tried again with the rods stretching as
     stated (``fit_try_stated``: the stretch condensed on the linearised path, which lands the axial scale 35 %
     low and the damping 2x low) and kept so; that form leaves r_P above its noise still, so it is fitted again
-    on the integrated model (``search.polish_stated_form``) from its compliances and the start damping. Measured
-    2026-12-20: bending stiffness 0.701, axial 0.739 (bag) / 0.740 (CSV) for 0.7 and 0.7, the torque residual
-    down 96 %, every channel explained (r_P at 1.0-1.2 x its floor), 76-80 plant runs, 4-5 minutes here."""
+    on the integrated model (``search.polish_stated_form``) from its compliances and the start damping; both forms
+    with the rods stretching at 8 segments and 2 axial springs. Measured 2026-12-24: bending stiffness 0.7005,
+    axial 0.709 (bag and CSV) for 0.7 and 0.7, every channel explained, a_P included, 80-81 plant runs, ~100 s here
+    (with the model's 4 segments until then: axial 0.739, a_P.x left at 2.7 x its floor, 4-5 minutes)."""
     files = _recording(engine, tmp_path_factory, SOFT, 301)
     m = load_measurement(files[form])
     d = diagnose(m, cfg, candidates=CANDIDATES, run_cache=RUNS)
@@ -189,29 +192,30 @@ def test_diagnose_names_flexibility_and_its_stiffness_on_beams_and_tries_them_st
 
 
 def _assert_beams_found(d, effects):
-    """Flexibility named first and alone, the beams' bending stiffness within 5 % and their stretching within
-    20 % (both scaled by effects.rod_stiffness_scale), the torque residual 90 % down, the verdict "explained"."""
+    """Flexibility named first and alone, the beams' bending stiffness and their stretching within 5 % (both scaled
+    by effects.rod_stiffness_scale; measured 2026-12-24: within 1.3 %), the torque residual 90 % down, the verdict
+    "explained"."""
     assert d.ranking[0].name == "flexibility" and d.selected == ["flexibility"]
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(effects.rod_stiffness_scale, rel=0.05)
-    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(effects.rod_stiffness_scale, rel=0.2)
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(effects.rod_stiffness_scale, rel=0.05)
     for ch in TORQUES:
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
     _assert_explained_but_the_start_acceleration(d)
 
 
 def _assert_explained_but_the_start_acceleration(d):
-    """Every block that stood out explained, but for what the beams leave in P's acceleration (sampled at 250 Hz,
-    where the rods' ringing sits near Nyquist and held the nominal model's floor): judged against the floor from
-    the final model's residual (verdict.FLOOR_DROP, since 2026-12-21), an oscillation at the start (0-22 ms) of
-    up to ~3 x the sensor's floor on a_P's axes: "unexplained", naming them (measured 2026-12-21 from the bag with the
-    model stating stretching rods: a_P.x 2.7 x, a_P.y 1.8 x, fallen 58 % and 76 %; until then "explained")."""
-    left = {k: b for k, b in d.standing_out.items() if not b["explained"]}
-    print("left standing out:", {k: round(b["ratio_after"], 2) for k, b in left.items()})
-    assert all(k.startswith("a_P") and b["ratio_after"] < 3.0 for k, b in left.items()), left
-    assert d.verdict == ("unexplained" if left else "explained"), d.standing_out
-    if left:        # and says what may leave it: the rods' 4 segments (effects.flexibility's fit_unexplained_hint)
-        assert any(n.startswith("flexibility: the rods are 4 rigid elements each") for n in d.notes), d.notes
+    """Every block that stood out explained, P's acceleration included: its oscillation at the start (0-46 ms, the
+    stretching's modes near 250-330 Hz seen aliased at the tracker's 250 Hz) was left at up to ~2.7 x the sensor's
+    floor until 2026-12-24 (a_P.x, fallen 58 %: 'unexplained'), by our rods' 4 segments, which place the third
+    bending pair 6 % low; the stretching forms are now fitted with 8 segments and 2 axial springs
+    (effects.flexibility's fit_stated_resolution)."""
+    left = {k: round(b["ratio_after"], 2) for k, b in d.standing_out.items() if not b["explained"]}
+    print("left standing out:", left)
+    assert not left and d.verdict == "explained", (left, d.notes)
+    fitted = d.selected_parameters["flexibility"]
+    assert (fitted["segments"], fitted["axial_segments"]) == (8, 2)
+    assert any("segments 8 (the model's 4), axial_segments 2" in n for n in d.notes), d.notes
 
 
 @pytest.mark.slow
@@ -256,7 +260,9 @@ def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_str
     """The same beams, 30 % softer in bending and stretching, with a model that states stretching rods
     (effects.flexibility: enabled false, axial_compliance_scale 1: diagnose then fits c_a too, on integrated
     runs): flexibility named, both stiffnesses and the damping fitted with their uncertainties, every channel
-    that stood out explained, r_P included (with axially rigid rods: 'unexplained', naming r_P, above)."""
+    that stood out explained, r_P and a_P included (with axially rigid rods: 'unexplained', naming r_P, above).
+    Measured 2026-12-24: stiffness 0.7005 and axial 0.709, the torques 24.9 / 12.7 / 19.2 -> 0.31 / 0.24 / 0.32 N m
+    RMS, 62-66 runs, ~100 s (with the model's 4 segments until then: axial 0.777, a_P.x at 2.5-2.7 x its floor)."""
     model = load_config([overlay({"effects": {"flexibility": {"enabled": False, "axial_compliance_scale": 1.0}}})])
     files = _recording(engine, tmp_path_factory, SOFT, 301)
     d = diagnose(load_measurement(files[form]), model, candidates=["flexibility", "payload_mass", "encoder_offset"],
@@ -268,13 +274,11 @@ def test_diagnose_fits_bending_stretching_and_damping_where_the_model_states_str
     _assert_explained_but_the_start_acceleration(d)
     fitted = d.selected_parameters["flexibility"]
     assert 1 / fitted["compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.02)        # 0.701
-    # 0.777: 11 % stiff (the refinement gets one run: an integrated run of stretching rods evaluates
-    # its equations more than EXPENSIVE_RUN_EVALUATIONS times; with
-    # more, 0.749); the statistical 1-sigma below (0.3 %) does not cover the two rod models' difference
-    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.2)
-    assert all(block["explained"] for k, block in d.standing_out.items() if not k.startswith("a_P")), d.standing_out
+    # 0.709: 1.3 % stiff; the statistical 1-sigma below (0.07 %) does not cover the two rod models' difference
+    assert 1 / fitted["axial_compliance_scale"] == pytest.approx(SOFT.rod_stiffness_scale, rel=0.05)
     assert all(d.standing_out[f"r_P.{x}"]["ratio_after"] < 1.5 for x in "xyz")
-    for ch in TORQUES:                                                    # 94-96 % of the torque residual
+    assert any("fitted again by Gauss-Newton steps from its fit" in n and n.endswith("), kept") for n in d.notes), d.notes
+    for ch in TORQUES:                                                    # 98-99 % of the torque residual
         assert d.residual_rms_final[ch] < 0.1 * d.residual_rms_before[ch], ch
     std = d.selected_uncertainty["flexibility"]
     assert set(std) >= {"compliance_scale", "damping_ratio", "axial_compliance_scale"}

@@ -108,3 +108,39 @@ def test_a_second_form_fitted_again_on_its_full_analysis_restarts_what_the_fast_
     assert values["compliance_scale"] == fitted["compliance_scale"] == pytest.approx(1.4 * first.params["compliance_scale"])
     assert values["axial_compliance_scale"] == pytest.approx(1.4 * spec.try_stated["axial_compliance_scale"])
     assert values["damping_ratio"] == first.params["damping_ratio"] != fitted["damping_ratio"]
+
+
+def test_stretching_forms_take_the_resolution_their_stretch_needs(reference_cfg):
+    """FitSpec.at_stated_resolution (flexibility's fit_stated_resolution): a form whose rods stretch, stated by the
+    model or tried by diagnose, is fitted with 8 segments and 2 axial springs where the model's rods are coarser; the
+    axially rigid form, and a model with 8 segments or more, keep the model's; the notes say where it changed."""
+    from delta_twin.twin.diagnose.search import candidate_at, make_candidate
+
+    cls = effect_class("flexibility")
+    spec = FitSpec.of(cls)
+    assert spec.stated_resolution == {"segments": 8.0, "axial_segments": 2.0}
+    rigid = {"segments": 4, "axial_segments": 0, "axial_compliance_scale": 0.0}
+    assert spec.at_stated_resolution(rigid) == rigid
+    assert spec.at_stated_resolution({**rigid, "axial_compliance_scale": 1.0}) == {
+        "segments": 8.0, "axial_segments": 2.0, "axial_compliance_scale": 1.0}
+    fine = {"segments": 12, "axial_segments": 0, "axial_compliance_scale": 1.0}
+    assert spec.at_stated_resolution(fine) == fine
+    assert FitSpec.of(effect_class("friction")).at_stated_resolution({"ball_radius_m": 1e-3}) == {"ball_radius_m": 1e-3}
+
+    notes = []
+    first = make_candidate("flexibility", cls, reference_cfg, notes)              # the default: axially rigid rods
+    assert first.params["segments"] == 4 and notes == []
+    stated = reference_cfg.with_effects({"flexibility": {"axial_compliance_scale": 1.0}})
+    model_stated = make_candidate("flexibility", cls, stated, notes)
+    assert (model_stated.params["segments"], model_stated.params["axial_segments"]) == (8, 2)
+    assert "axial_compliance_scale" in model_stated.fitted and "segments" not in model_stated.fitted
+    assert notes == ["flexibility: fitted at segments 8 (the model's 4), axial_segments 2 (the model's 0) "
+                     "(the resolution its stated part needs)"]
+    cls(model_stated.params)                                                      # a valid effect as built
+    finer = make_candidate("flexibility", cls, reference_cfg.with_effects(
+        {"flexibility": {"axial_compliance_scale": 1.0, "segments": 10}}), notes)
+    assert finer.params["segments"] == 10 and len(notes) == 1
+    first.theta = first.theta0.copy()                         # the first form's fit, at its start
+    second = candidate_at("flexibility", cls, first.spec, spec.at_stated_resolution(
+        {**first.parameters(), **spec.try_stated}), first.fitted + tuple(spec.try_stated))
+    assert second.params["segments"] == 8 and first.params["segments"] == 4
