@@ -269,6 +269,8 @@ class FitSpec:
     try_stated_polish_from: Mapping[str, float] = field(default_factory=dict)
     unexplained_hint: str = ""
     stated_resolution: Mapping[str, float] = field(default_factory=dict)
+    #: {name: (low, high)} on the diagnosed robot, from the effect's ``fit_limits`` (``diagnose`` sets it)
+    limits: Mapping[str, tuple[float, float]] = field(default_factory=dict)
 
     def step_of(self, name: str) -> float:
         """The relative forward-difference step of parameter name."""
@@ -380,6 +382,13 @@ class Effect(abc.ABC):
         when it has none (it only changes the model in ``configure``, or acts on the measurement).
         Not implemented: the effect needs the dynamic analysis (the plant integrates)."""
         raise NotImplementedError
+
+    @classmethod
+    def fit_limits(cls, robot: RobotParams) -> dict[str, tuple[float, float]]:
+        """{name: (low, high)}: where a fitted parameter's physical range on ``robot`` is narrower than its
+        ``Parameter``'s (a payload error cannot leave the robot without a payload); diagnose fits within both.
+        Default: none."""
+        return {}
 
     @classmethod
     def in_kinematic_analysis(cls) -> bool:

@@ -25,6 +25,12 @@ class PayloadMassError(Effect):
     # mass is usually known to, yet 1.4 N m on T_A's torque peak, 68 N m/kg on the reference motion)
     fit_significant = {"mass_error_kg": 0.02}
 
+    @classmethod
+    def fit_limits(cls, robot) -> dict:
+        """A fit may not leave the robot without a payload: the error above minus the nominal payload (by a
+        milligram, CHOSEN: far below fit_significant's 20 g)."""
+        return {"mass_error_kg": (-robot.payload_mass_kg + 1e-6, 100.0)}
+
     def configure(self, spec) -> None:
         if spec.robot.payload_mass_kg + self.params["mass_error_kg"] <= 0:
             raise ConfigError(f"effects.payload_mass: 'mass_error_kg' = {self.params['mass_error_kg']} leaves "

@@ -286,14 +286,26 @@ def test_a_floor_that_held_the_effects_own_vibration_is_re_estimated_from_the_fi
     assert now[TORQUES[0]]["ratio_after"] == pytest.approx(np.sqrt(9 * 16 + 1), rel=0.2)
 
 
-def test_a_fit_the_model_refuses_is_not_selected_and_the_diagnosis_goes_on(tmp_path):
+def test_a_fit_the_model_refuses_is_not_selected_and_the_diagnosis_goes_on(tmp_path, monkeypatch):
     """A drive whose torque reading is 1e10 N m off (a CSV without its command; a broken sensor, a unit gone wrong):
     the payload's linear step went to its bound, -100 kg, which leaves no payload, and the diagnosis ended in a
-    ConfigError traceback until 2026-12-22. The candidate is now marked as not runnable, never selected, and the
-    verdict names the channel."""
+    ConfigError traceback until 2026-12-22. Such a candidate (here the payload without its robot-aware limits, as a
+    user's effect that declares none) is marked as not runnable, never selected, and the verdict names the channel.
+    With the payload's own limits (``fit_limits``, since 2026-12-24: above minus the nominal payload) its fit stays
+    runnable, inside them, and is not selected either."""
+    from delta_twin.effects.payload_mass import PayloadMassError
+
     synth = make_measurement(config_with(), seed=11)
     synth.tau[:, 2] += 1e10 + 10.0 * synth.t_joints
-    d = diagnose(load_measurement(write_csv(tmp_path / "runaway.csv", synth)), config_with(), candidates=RIGID)
+    path = write_csv(tmp_path / "runaway.csv", synth)
+    d = diagnose(load_measurement(path), config_with(), candidates=RIGID)
+    assert d.verdict == "unexplained" and d.selected == []
+    assert [k for k, v in d.standing_out.items() if not v["explained"]] == ["TC"]
+    payload = next(c for c in d.ranking if c.name == "payload_mass")
+    assert not payload.unrunnable and payload.values[0] > -config_with().robot.payload_mass_kg
+    with monkeypatch.context() as mp:
+        mp.setattr(PayloadMassError, "fit_limits", classmethod(lambda cls, robot: {}))
+        d = diagnose(load_measurement(path), config_with(), candidates=RIGID)
     assert d.verdict == "unexplained" and d.selected == []
     assert [k for k, v in d.standing_out.items() if not v["explained"]] == ["TC"]
     refused = [c for c in d.ranking if c.unrunnable]

@@ -144,3 +144,24 @@ def test_stretching_forms_take_the_resolution_their_stretch_needs(reference_cfg)
     second = candidate_at("flexibility", cls, first.spec, spec.at_stated_resolution(
         {**first.parameters(), **spec.try_stated}), first.fitted + tuple(spec.try_stated))
     assert second.params["segments"] == 8 and first.params["segments"] == 4
+
+
+def test_a_payload_fit_is_bounded_by_the_robots_payload(reference_cfg):
+    """fit_limits: the payload's error may not leave the robot without a payload (its config refuses that), so its fit's
+    lower bound is minus the nominal payload, not the Parameter's -100 kg; other effects keep their Parameter ranges."""
+    from delta_twin.effects.base import ModelSpec
+    from delta_twin.twin.diagnose.fit import bounds, linear_step
+    from delta_twin.twin.diagnose.search import make_candidate
+
+    payload = make_candidate("payload_mass", effect_class("payload_mass"), reference_cfg, [])
+    lo, hi = payload.bounds
+    assert lo[0] * payload.scale[0] == pytest.approx(-reference_cfg.robot.payload_mass_kg + 1e-6, abs=1e-12)
+    assert hi[0] * payload.scale[0] == pytest.approx(100.0)
+    # a step that would take it to -40 kg stops there
+    J = np.ones((3, 1))
+    u = linear_step(np.full(3, -40.0 / payload.scale[0]), J, payload.theta0 * 0, payload.bounds)
+    assert u[0] * payload.scale[0] == pytest.approx(-reference_cfg.robot.payload_mass_kg + 1e-6)
+    effect_class("payload_mass")({"mass_error_kg": u[0] * payload.scale[0]}).configure(ModelSpec(reference_cfg.robot))
+    friction = make_candidate("friction", effect_class("friction"), reference_cfg, [])
+    assert friction.spec.limits == {}
+    np.testing.assert_array_equal(friction.bounds[0], bounds(effect_class("friction"), friction.fitted, friction.scale)[0])

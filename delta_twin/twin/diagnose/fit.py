@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares, lsq_linear, minimize_scalar
@@ -135,17 +135,23 @@ def start_parameters(cls, cfg, spec: FitSpec) -> dict:
     return params
 
 
-def bounds(cls, names: Sequence[str], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The scaled bounds of the fitted parameters, from the class's ``Parameter`` ranges."""
+def bounds(cls, names: Sequence[str], scale: np.ndarray,
+           limits: Mapping[str, tuple[float, float]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The scaled bounds of the fitted parameters, from the class's ``Parameter`` ranges, narrowed to ``limits``
+    ({name: (low, high)}: the robot's, ``FitSpec.limits``) where given."""
     by_name = {p.name: p for p in cls.parameters}
+    limits = limits or {}
     lo, hi = [], []
     for n, s in zip(names, scale):
         p = by_name[n]
         low = p.lower if np.isfinite(p.lower) else -np.inf
         if not p.lower_inclusive and np.isfinite(low):
             low = low + 1e-9 * s
+        high = p.upper if np.isfinite(p.upper) else np.inf
+        if n in limits:
+            low, high = max(low, float(limits[n][0])), min(high, float(limits[n][1]))
         lo.append(low / s)
-        hi.append((p.upper if np.isfinite(p.upper) else np.inf) / s)
+        hi.append(high / s)
     return np.array(lo), np.array(hi)
 
 

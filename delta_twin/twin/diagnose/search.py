@@ -78,6 +78,7 @@ POLISH_MAX_PASSES = 5
 def make_candidate(n: str, cls, cfg: Mapping, notes: list[str]) -> Candidate | None:
     """The candidate of effect n (class cls) at its start values, or None (with a note) if it cannot be fitted."""
     spec = FitSpec.of(cls)
+    spec = replace(spec, limits=cls.fit_limits(cfg.robot))
     stated = start_parameters(cls, cfg, spec)
     params = spec.at_stated_resolution(stated)
     if params != stated:
@@ -100,7 +101,7 @@ def candidate_at(n: str, cls, spec: FitSpec, params: Mapping, fitted: tuple[str,
     scaled by its start value (1 where that is zero), within the class's bounds."""
     theta0 = np.array([float(params[p]) for p in fitted])
     scale = np.array([abs(v) if v != 0 else 1.0 for v in theta0])
-    return Candidate(n, spec, dict(params), fitted, scale, bounds(cls, fitted, scale), theta0 / scale)
+    return Candidate(n, spec, dict(params), fitted, scale, bounds(cls, fitted, scale, spec.limits), theta0 / scale)
 
 
 def linearised_pass(names: Sequence[str], library: Mapping, cfg: Mapping, runner: Runner, obj: Objective,
