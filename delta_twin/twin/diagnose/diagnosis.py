@@ -16,8 +16,7 @@ from delta_twin.twin.compare import ModelSamples, quantisation_step, residuals
 from delta_twin.twin.diagnose.fit import Candidate, fitted_std
 from delta_twin.twin.diagnose.objective import ANGLE_CHANNELS, Objective, block_key, fitted_channels
 from delta_twin.twin.diagnose.runner import Runner
-from delta_twin.twin.diagnose.search import (Selection, linearised_pass, polish_held, polish_model_stated_form, rank, select,
-                                            try_stated_forms)
+from delta_twin.twin.diagnose.search import Selection, linearised_pass, polish_held, rank, select, try_stated_forms
 from delta_twin.twin.diagnose.verdict import (correlations, describe, deviation_levels, floor_scales, judged_blocks,
                                               verdict_of)
 
@@ -159,7 +158,6 @@ def diagnose(measurement: Measurement, cfg: Mapping, *, candidates: Sequence[str
     cands = rank(cands, runner, obj, bic0, refine_runs, rms_of)
     cands = sorted([polish_held(cands[0], library, runner, obj, y0, rms_of)] + cands[1:], key=lambda c: c.criterion)
     cands = try_stated_forms(cands, library, runner, obj, y0, refine_runs, rms_of, notes)
-    cands = polish_model_stated_form(cands, library, runner, obj, y0, refine_runs, rms_of, notes)
     sel = select(cands, runner, obj, base, y0, max_effects, refine_runs, rms_of, notes)
 
     def judged(sel):

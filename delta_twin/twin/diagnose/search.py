@@ -241,10 +241,13 @@ def gauss_newton_step(c: Candidate, runner: Runner, obj: Objective, y0: np.ndarr
 def try_stated_forms(cands: list[Candidate], library: Mapping, runner: Runner, obj: Objective, y0: np.ndarray,
                      refine_runs: int, rms_of: Callable[[np.ndarray], dict], notes: list[str]) -> list[Candidate]:
     """The best candidate again with the parts of it the model leaves off (``FitSpec.try_stated``) stated and
-    fitted too, where it leaves a channel above its noise without them; the better form is kept."""
+    fitted too, where it leaves a channel above its noise without them; the better form is kept. Where the model
+    states them already, the candidate is fitted again from its fit instead (``polish_model_stated_form``)."""
     c = cands[0]
     extra = {p: v for p, v in c.spec.try_stated.items() if p in c.spec.when_stated and p not in c.fitted}
-    if not extra or c.predicted or at_noise_floor(obj, c.residual):
+    if not extra:
+        return polish_model_stated_form(cands, library, runner, obj, y0, refine_runs, rms_of, notes)
+    if c.predicted or at_noise_floor(obj, c.residual):
         return cands
     # from the first form's fit: its grid has found the valley, not run again; on the effect's fast analysis
     # where it declares one for the stated form (flexibility: the stretch condensed on the linearised path)
