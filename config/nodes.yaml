@@ -79,6 +79,8 @@ monitor:
     stamp_tolerance_s: 1.0e-6   # [s] stamps this close are the same sample
     match_window_s: 0.5         # [s] sim time after which a row missing channels goes out with NaN
                                 # (live twin loop: at least the bag's duration; see monitor_node.py)
+    quiet_flush_s: 1.0          # [s] wall clock without input after which rows missing channels go out with NaN (CHOSEN:
+                                # the input has stopped; longer on a machine whose publishers may stall)
     # levels from RMS / noise floor (1 = noise only): OK below warn (and below 1 + 4 / sqrt(n) for
     # n samples), WARN from warn, ERROR from error; one number for every channel or nine, order
     # q_a, q_b, q_c, r_P, v_P, a_P, TA, TB, TC (dimensionless ratios; see monitor_node.py)

@@ -16,7 +16,8 @@ t = 0 of the engine (its header stamp, as compare's); without a command windows 
 
 ``/delta/deviation`` (std_msgs/Float64MultiArray), one message per twin stamp once every channel
 is paired (or once it lies ``match_window_s`` of sim time behind the newest pair, or when input
-stops for a second, QUIET_FLUSH_S; unpaired channels are then NaN). Layout::
+stops for ``quiet_flush_s``, a second by default, QUIET_FLUSH_S; unpaired channels are then NaN; a channel
+that comes after its row was so published starts a row of its own). Layout::
 
     layout.dim[0].label  = "q_a,q_b,q_c,r_P.x,r_P.y,r_P.z,v_P.x,v_P.y,v_P.z,a_P.x,a_P.y,a_P.z,TA,TB,TC"
     layout.dim[0].size   = 15,  layout.dim[0].stride = 15
@@ -124,7 +125,8 @@ from delta_twin.twin.monitor import (COLUMNS, DEFAULT_ERROR_RATIO, DEFAULT_TOLER
                                      values_from_sample)
 from delta_twin.twin.residuals import worst_window
 
-#: CHOSEN: a second without input means the input stopped (rows still incomplete are then published)
+#: CHOSEN: a second without input means the input stopped (rows still incomplete are then published); the default
+#: of ``quiet_flush_s``: a publisher stalled longer mid-burst on a loaded machine splits its rows (CI, 2026-12-24)
 QUIET_FLUSH_S = 1.0
 DEVIATION_TOPIC = contract.relative(contract.DEVIATION)
 DIAGNOSTICS_TOPIC = contract.relative(contract.DIAGNOSTICS)
@@ -164,6 +166,9 @@ class MonitorNode(Node):
         window = declare(self, "match_window_s", 0.5, "a deviation row still missing channels is "
                          "published (with NaN) once this much sim time behind the newest pair [s]",
                          minimum=0.0)
+        self.quiet_flush_s = declare(self, "quiet_flush_s", QUIET_FLUSH_S, "rows still missing channels are "
+                                     "published (with NaN) after this long without input [s of wall clock]",
+                                     minimum=0.0)
         order = ", ".join(CHANNELS)
         warn = declare(self, "warn_thresholds", DEFAULT_WARN, "RMS / noise floor from which a channel is "
                        f"WARN: one for all or one per channel ({order})", array_of=float)
@@ -455,7 +460,7 @@ class MonitorNode(Node):
             # input stopped: publish the rows still missing channels (NaN there). "Stopped" is a
             # second of silence, not one timer period: a loaded machine delivers a burst with pauses,
             # and a row flushed early would come again, complete, when its last channel arrives
-            quiet = time.monotonic() - self._last_input_s >= QUIET_FLUSH_S
+            quiet = time.monotonic() - self._last_input_s >= self.quiet_flush_s
             for row in self.core.flush(everything=quiet):
                 self._publish_row(row)
             res, fresh = self.core.latest()

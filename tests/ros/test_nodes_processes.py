@@ -138,6 +138,9 @@ monitor:
   ros__parameters:
     diagnostics_rate_hz: 10.0
     diagnose: false             # a whole-library diagnosis in the background would take a core from the pipeline
+    quiet_flush_s: 5.0          # a loaded run (CI, 2026-12-24) published one row (t = 0.1666 s) with a_P unpaired
+    match_window_s: 5.0         # (NaN): a stall of over a second mid-burst read as the input's end; the sim-time
+                                # window covers the unpaced bursts as in the other pipeline tests
 recorder:
   ros__parameters:
     bag_path: {bag}
