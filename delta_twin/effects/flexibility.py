@@ -156,9 +156,7 @@ def axial_joint_indices(segments: int, axial_segments: int) -> list[int]:
     out = []
     for i in range(1, na + 1):
         x = (2 * i - 1) * n / (2 * na) - 0.5          # the spring's place in joint indices
-        lo, hi = math.floor(x), math.ceil(x)
-        e = lo if x - lo < hi - x else hi if hi - x < x - lo else min((lo, hi), key=lambda k: (abs(k - middle), k))
-        out.append(int(e))
+        out.append(min((math.floor(x), math.ceil(x)), key=lambda k: (abs(k - x), abs(k - middle), k)))
     return out
 
 
