@@ -370,7 +370,7 @@ class RodFlexibility(Effect):
         if n != int(n):
             raise ConfigError(f"{where}: 'segments' = {n} must be a whole number of spring elements")
         self.params["segments"] = int(n)
-        na = self.params.get("axial_segments", 0.0)
+        na = self.params["axial_segments"]
         if na != int(na) or na > n:
             raise ConfigError(f"{where}: 'axial_segments' = {na} must be a whole number of axial spring elements, "
                               f"0 (one at every bending joint) to segments = {int(n)}")
@@ -398,8 +398,8 @@ class RodFlexibility(Effect):
         if ca < AXIAL_RIGID_BELOW:
             ca = 0.0
         spec.rod_axial = ca > 0
-        na = int(self.params.get("axial_segments", 0)) or n
-        spec.rod_axial_joints = tuple(axial_joint_indices(n, na))
+        spec.rod_axial_joints = tuple(axial_joint_indices(n, self.params["axial_segments"]))   # 0: every joint
+        na = len(spec.rod_axial_joints)
         self.EA = robot.youngs_modulus_Pa / ca * section_area(dia) if ca > 0 else math.inf
         self.k_axial = self.EA * na / L
         self.d_axial = self.beta * self.k_axial
